@@ -1,0 +1,196 @@
+"""The study's environments: MiniHack rooms (10x10, 15x15; Random / Monster) and MuJoCo Ant.
+
+Seeding: NLE ignores ``reset(seed=...)``. Every env here is wrapped in :class:`SeedStream`,
+which draws a fresh per-episode seed from its own generator before EVERY reset (NetHack's core,
+disp and lgen RNGs for MiniHack; gymnasium's ``reset(seed=...)`` for Ant). The generator is
+built from a :class:`numpy.random.SeedSequence` keyed by ``(stream, ppo_seed, env_index)``, so
+
+- one PPO seed always sees the same level sequence;
+- different PPO seeds (and different envs of one vector env) see different level streams;
+- training, evaluation and held-out envs draw from disjoint seed streams.
+
+Vector envs are SB3 ``DummyVecEnv``: on this 2-core machine ``SubprocVecEnv`` was never faster
+(envs cost 130-500 us a step, while inter-process communication and oversubscription cost more;
+see ../shared/reference/MACHINE-FACTS.md and ``benchmarks/throughput.py``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+Stream = Literal["train", "eval", "heldout"]
+
+_STREAM_CODES: dict[str, int] = {"train": 0, "eval": 1, "heldout": 2}
+_ENTROPY = 0x6752_4F57  # fixed project entropy ("gROW"): seeds are stable across machines
+HELDOUT_EPISODES = 10  # fixed held-out levels for the final evaluation after each stage
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """One environment of the study."""
+
+    name: str
+    """Study name, e.g. ``Room-Random-10x10``."""
+    kind: Literal["minihack", "mujoco"]
+    """Which simulator backs it."""
+    max_episode_steps: int
+    """Episode limit (MiniHack: size*20, enforced by NLE; Ant: 1000)."""
+    size: int = 0
+    """MiniHack room side length (0 for Ant)."""
+    n_monster: int = 0
+    """Number of random monsters in the room."""
+
+    @property
+    def gym_id(self) -> str:
+        """The id registered with gymnasium."""
+        return f"growlib/{self.name}-v0"
+
+
+ENVS: dict[str, EnvSpec] = {
+    s.name: s
+    for s in (
+        EnvSpec("Room-Random-10x10", "minihack", 200, size=10),
+        EnvSpec("Room-Monster-10x10", "minihack", 200, size=10, n_monster=1),
+        EnvSpec("Room-Random-15x15", "minihack", 300, size=15),
+        EnvSpec("Room-Monster-15x15", "minihack", 300, size=15, n_monster=1),
+        EnvSpec("Ant", "mujoco", 1000),
+    )
+}
+"""Every environment of the study, by name."""
+
+
+def env_spec(name: str) -> EnvSpec:
+    """Return the spec of `name`, or raise one clear error listing the valid names."""
+    try:
+        return ENVS[name]
+    except KeyError:
+        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENVS)}") from None
+
+
+def seed_sequence(stream: Stream, seed: int, index: int = 0) -> np.random.SeedSequence:
+    """The seed sequence of one env: training / evaluation streams depend on the PPO `seed`,
+    the held-out stream does not (the same fixed levels for every seed and configuration)."""
+    if stream not in _STREAM_CODES:
+        raise ValueError(f"unknown seed stream {stream!r}; valid: {', '.join(_STREAM_CODES)}")
+    key = (_STREAM_CODES[stream], index) if stream == "heldout" else (_STREAM_CODES[stream], seed, index)
+    return np.random.SeedSequence(_ENTROPY, spawn_key=key)
+
+
+class SeedStream(gym.Wrapper):
+    """Seeds the wrapped env before every reset from a generator of per-episode seeds."""
+
+    def __init__(self, env: gym.Env, seeds: np.random.SeedSequence) -> None:
+        super().__init__(env)
+        self._rng = np.random.default_rng(seeds)
+        self._nethack = hasattr(env.unwrapped, "nethack")
+        self.episode_seed: int = -1
+        """The seed of the current episode (for logging and tests)."""
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:  # gymnasium API: restart the stream from `seed`
+            self._rng = np.random.default_rng(seed)
+        self.episode_seed = int(self._rng.integers(0, 2**62))
+        if self._nethack:
+            core, disp, lgen = np.random.default_rng(self.episode_seed).integers(0, 2**62, size=3)
+            self.env.unwrapped.seed(int(core), int(disp), reseed=False, lgen=int(lgen))
+            return self.env.reset(options=options)
+        return self.env.reset(seed=self.episode_seed, options=options)
+
+
+class Chars(gym.ObservationWrapper):
+    """MiniHack dict observation -> the full 21x79 ``chars`` array (uint8)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.observation_space = env.observation_space["chars"]
+
+    def observation(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        return observation["chars"]
+
+
+def _make_room(size: int, n_monster: int, pixels: bool = False, **kwargs: Any) -> gym.Env:
+    with warnings.catch_warnings():  # minihack imports pkg_resources (deprecated)
+        warnings.simplefilter("ignore")
+        from minihack.envs.room import MiniHackRoom
+    keys = ("chars", "pixel") if pixels else ("chars",)
+    # max_episode_steps goes to NLE itself (size*20); NLE returns terminated=True at the limit.
+    env = MiniHackRoom(size=size, random=True, n_monster=n_monster, observation_keys=keys, **kwargs)
+    return env if pixels else Chars(env)
+
+
+def _make_ant(**kwargs: Any) -> gym.Env:
+    # 27-dim observation as in the thesis (Ant-v5 adds 78 contact forces by default).
+    return gym.make("Ant-v5", include_cfrc_ext_in_observation=False, **kwargs)
+
+
+def _register() -> None:
+    for spec in ENVS.values():
+        if spec.gym_id in gym.registry:
+            continue
+        if spec.kind == "minihack":
+            gym.register(
+                spec.gym_id,
+                entry_point="growlib.envs:_make_room",
+                kwargs={"size": spec.size, "n_monster": spec.n_monster},
+                disable_env_checker=True,
+            )
+        else:
+            gym.register(spec.gym_id, entry_point="growlib.envs:_make_ant", disable_env_checker=True)
+
+
+_register()
+
+
+def make_env(name: str, stream: Stream = "train", seed: int = 0, index: int = 0) -> gym.Env:
+    """One seeded env of the study by name (see the module docstring for the seed streams)."""
+    spec = env_spec(name)
+    return SeedStream(gym.make(spec.gym_id), seed_sequence(stream, seed, index))
+
+
+def make_vec_env(name: str, n_envs: int, stream: Stream = "train", seed: int = 0) -> VecEnv:
+    """A ``DummyVecEnv`` of `n_envs` seeded envs; env i uses stream index i."""
+    env_spec(name)
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    return DummyVecEnv([lambda i=i: make_env(name, stream, seed, i) for i in range(n_envs)])
+
+
+def is_minihack(name: str) -> bool:
+    """True for the MiniHack rooms."""
+    return env_spec(name).kind == "minihack"
+
+
+def end_status(name: str, info: dict[str, Any], terminated: bool, truncated: bool, steps: int) -> str:
+    """How an episode ended: ``success`` / ``death`` / ``timeout`` (MiniHack) or
+    ``healthy_end`` / ``unhealthy`` (Ant)."""
+    spec = env_spec(name)
+    if spec.kind == "mujoco":
+        return "unhealthy" if terminated and not truncated and steps < spec.max_episode_steps else "healthy_end"
+    status = int(info.get("end_status", 0))
+    # NLE StepStatus: -1 ABORTED (episode limit), 1 DEATH, 2 TASK_SUCCESSFUL
+    return {2: "success", 1: "death"}.get(status, "timeout")
+
+
+def render_room(name: str, seed: int = 0, steps: int = 0) -> np.ndarray:
+    """An RGB image (H, W, 3) of a MiniHack room, cropped to the room, after `steps` random moves."""
+    spec = env_spec(name)
+    if spec.kind != "minihack":
+        raise ValueError(f"render_room needs a MiniHack room, got {name!r}")
+    env = SeedStream(_make_room(spec.size, spec.n_monster, pixels=True), seed_sequence("heldout", seed))
+    obs, _ = env.reset()
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        obs, *_ = env.step(int(rng.integers(env.action_space.n)))
+    env.close()
+    chars, pixel = obs["chars"], obs["pixel"]
+    rows, cols = np.nonzero(chars != ord(" "))
+    tile_h, tile_w = pixel.shape[0] // chars.shape[0], pixel.shape[1] // chars.shape[1]
+    r0, r1 = max(rows.min() - 1, 0), min(rows.max() + 2, chars.shape[0])
+    c0, c1 = max(cols.min() - 1, 0), min(cols.max() + 2, chars.shape[1])
+    return pixel[r0 * tile_h : r1 * tile_h, c0 * tile_w : c1 * tile_w]

@@ -1,0 +1,267 @@
+"""Policy networks: fixed preprocessing, the growable MLP extractor, and SB3 PPO construction.
+
+The network of one agent is ``preprocessing -> GrowableMLP -> SB3 policy / value heads``.
+Only the :class:`GrowableMLP` grows (:mod:`growlib.morph`); preprocessing and heads keep their
+shapes because the extractor's input and output widths never change under growth.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import gymnasium as gym
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from growlib.envs import env_spec, is_minihack, make_vec_env
+
+N_CHARS = 256  # chars are uint8: one embedding row per possible value
+CHAR_CHANNELS = 2  # the thesis's 1x1 convolution has 2 output channels
+
+
+@dataclass(frozen=True)
+class Arch:
+    """Architecture of the growable extractor: one Linear + ReLU per entry of ``sizes``."""
+
+    sizes: tuple[int, ...]
+    """Output width of each extractor layer; ``sizes[-1]`` is the features width seen by the heads."""
+
+    def __post_init__(self) -> None:
+        if not self.sizes or any(int(s) < 1 for s in self.sizes):
+            raise ValueError(f"extractor sizes must be a non-empty tuple of positive ints, got {self.sizes!r}")
+        object.__setattr__(self, "sizes", tuple(int(s) for s in self.sizes))
+
+    @classmethod
+    def static(cls, depth: int, width: int, out: int | None = None) -> Arch:
+        """`depth` layers, hidden layers `width` wide, the last `out` wide (default `width`)."""
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
+        return cls((width,) * (depth - 1) + (out if out is not None else width,))
+
+    @property
+    def depth(self) -> int:
+        """Number of extractor layers."""
+        return len(self.sizes)
+
+    @property
+    def out(self) -> int:
+        """Output width of the extractor."""
+        return self.sizes[-1]
+
+    def deeper(self) -> Arch:
+        """The architecture after Net2DeeperNet (one more layer of the output width)."""
+        return Arch(self.sizes + (self.out,))
+
+    def wider(self, factor: int = 2) -> Arch:
+        """The architecture after Net2WiderNet (every hidden layer `factor` times wider)."""
+        if self.depth < 2:
+            raise ValueError("Net2WiderNet needs an extractor of depth >= 2 (its input and output widths are kept)")
+        return Arch(tuple(s * factor for s in self.sizes[:-1]) + (self.out,))
+
+
+class GrowableMLP(nn.Module):
+    """``depth`` x (Linear + ReLU); the module that Net2DeeperNet / Net2WiderNet grow."""
+
+    def __init__(self, in_features: int, sizes: Sequence[int]) -> None:
+        super().__init__()
+        widths = [in_features, *sizes]
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.activation = nn.ReLU()
+
+    @property
+    def arch(self) -> Arch:
+        """The current architecture."""
+        return Arch(tuple(layer.out_features for layer in self.layers))
+
+    @property
+    def in_features(self) -> int:
+        """Input width (kept by every morphism)."""
+        return self.layers[0].in_features
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, in) -> (B, sizes[-1])
+        for layer in self.layers:
+            x = self.activation(layer(x))
+        return x
+
+
+class CharsEncoder(nn.Module):
+    """MiniHack preprocessing: one-hot(256) -> 1x1 conv (2 ch) + ReLU -> flatten -> Linear + ReLU.
+
+    One-hot followed by a 1x1 convolution is an embedding lookup plus bias:
+    ``conv(onehot(c))[k] = W[k, c] + b[k]``. The lookup is exact and skips the 256-channel tensor.
+    """
+
+    def __init__(self, grid: tuple[int, int] = (21, 79), out: int = 512) -> None:
+        super().__init__()
+        self.grid = grid
+        self.embed = nn.Embedding(N_CHARS, CHAR_CHANNELS)  # == conv.weight[:, :, 0, 0].T
+        self.embed_bias = nn.Parameter(torch.empty(CHAR_CHANNELS))  # == conv.bias
+        self.proj = nn.Linear(CHAR_CHANNELS * grid[0] * grid[1], out)
+        # Initialise like the Conv2d(256, 2, 1) it replaces (fan_in = 256).
+        nn.init.kaiming_uniform_(self.embed.weight, a=math.sqrt(5))
+        bound = 1 / math.sqrt(N_CHARS)
+        nn.init.uniform_(self.embed_bias, -bound, bound)
+
+    @property
+    def out_features(self) -> int:
+        """Output width."""
+        return self.proj.out_features
+
+    def forward(self, chars: torch.Tensor) -> torch.Tensor:  # (B, 21, 79) float or int
+        h = torch.relu(self.embed(chars.long()) + self.embed_bias)  # (B, 21, 79, 2)
+        h = h.permute(0, 3, 1, 2).flatten(1)  # (B, 2*21*79): channel-major like the conv's flatten
+        return torch.relu(self.proj(h))  # (B, out)
+
+    @classmethod
+    def from_conv(cls, conv: nn.Conv2d, proj: nn.Linear, grid: tuple[int, int] = (21, 79)) -> CharsEncoder:
+        """The encoder computing exactly ``relu(proj(flatten(relu(conv(onehot(x))))))``."""
+        enc = cls(grid, proj.out_features)
+        with torch.no_grad():
+            enc.embed.weight.copy_(conv.weight[:, :, 0, 0].T)
+            enc.embed_bias.copy_(conv.bias)
+            enc.proj.load_state_dict(proj.state_dict())
+        return enc
+
+
+class VectorEncoder(nn.Module):
+    """Ant preprocessing: one Linear without activation (as in the original code)."""
+
+    def __init__(self, in_features: int, out: int) -> None:
+        super().__init__()
+        self.proj = nn.Linear(in_features, out)
+
+    @property
+    def out_features(self) -> int:
+        """Output width."""
+        return self.proj.out_features
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:  # (B, obs_dim) -> (B, out)
+        return self.proj(obs.float())
+
+
+class GrowableExtractor(BaseFeaturesExtractor):
+    """SB3 features extractor = preprocessing + :class:`GrowableMLP` (shared by policy and value)."""
+
+    def __init__(self, observation_space: gym.Space, sizes: Sequence[int], embed_width: int) -> None:
+        arch = Arch(tuple(sizes))
+        super().__init__(observation_space, features_dim=arch.out)
+        shape = observation_space.shape
+        if len(shape) == 2:  # MiniHack chars
+            self.pre: nn.Module = CharsEncoder(grid=(shape[0], shape[1]), out=embed_width)
+        else:
+            self.pre = VectorEncoder(int(shape[0]), embed_width)
+        self.mlp = GrowableMLP(embed_width, arch.sizes)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.pre(observations))
+
+
+@dataclass(frozen=True)
+class PPOParams:
+    """PPO hyperparameters: the four tuned ones first, then the protocol's fixed values."""
+
+    learning_rate: float = 3e-4
+    """Adam step size (tuned: log-uniform [1e-4, 1e-2])."""
+    ent_coef: float = 0.0
+    """Entropy bonus (tuned: uniform [0, 0.3])."""
+    n_epochs: int = 10
+    """Epochs per update (tuned: int [5, 20])."""
+    batch_size: int = 64
+    """Minibatch size (tuned: {32, 64, 128, 256})."""
+    n_steps: int = 2048
+    """Rollout length per env per update."""
+    n_envs: int = 5
+    """Parallel training envs."""
+    gamma: float = 0.99
+    """Discount."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_range: float = 0.2
+    """PPO clip."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping."""
+    vf_coef: float = 0.5
+    """Value loss weight (Ant: 0.001 as in the original code)."""
+    normalize_advantage: bool = False
+    """Advantage normalisation (Ant: True)."""
+
+    @classmethod
+    def for_env(cls, env_name: str, **overrides: Any) -> PPOParams:
+        """The protocol's defaults for `env_name`, with `overrides` applied."""
+        base = cls() if is_minihack(env_name) else cls(vf_coef=0.001, normalize_advantage=True)
+        return replace(base, **overrides)
+
+    def sb3_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``stable_baselines3.PPO``."""
+        kw = asdict(self)
+        kw.pop("n_envs")
+        return kw
+
+
+@dataclass(frozen=True)
+class NetSpec:
+    """The whole policy network of one environment family."""
+
+    arch: Arch
+    """Growable extractor."""
+    embed_width: int
+    """Preprocessing output width (MiniHack 512, Ant 64)."""
+    heads: tuple[int, ...] = field(default=(512,))
+    """Hidden widths of each of the policy and value heads."""
+
+    @classmethod
+    def for_env(cls, env_name: str, arch: Arch) -> NetSpec:
+        """The protocol's network around `arch`: MiniHack 512-wide, Ant 64-wide."""
+        width = 512 if is_minihack(env_name) else 64
+        return cls(arch=arch, embed_width=width, heads=(width,))
+
+    def policy_kwargs(self) -> dict[str, Any]:
+        """``policy_kwargs`` for SB3 (the architecture is recorded here, so save/load keeps it)."""
+        return {
+            "features_extractor_class": GrowableExtractor,
+            "features_extractor_kwargs": {"sizes": list(self.arch.sizes), "embed_width": self.embed_width},
+            "net_arch": {"pi": list(self.heads), "vf": list(self.heads)},
+            "share_features_extractor": True,
+        }
+
+
+def build_ppo(
+    env_name: str,
+    arch: Arch,
+    params: PPOParams | None = None,
+    seed: int = 0,
+    env: VecEnv | None = None,
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+) -> PPO:
+    """A PPO agent for `env_name` with extractor `arch` (protocol defaults for `params`).
+
+    `env` defaults to the training vector env of `seed` (``params.n_envs`` envs).
+    """
+    env_spec(env_name)
+    params = params or PPOParams.for_env(env_name)
+    env = env if env is not None else make_vec_env(env_name, params.n_envs, "train", seed)
+    return PPO(
+        "MlpPolicy",
+        env,
+        policy_kwargs=NetSpec.for_env(env_name, arch).policy_kwargs(),
+        seed=seed,
+        device="cpu",
+        tensorboard_log=tensorboard_log,
+        verbose=verbose,
+        **params.sb3_kwargs(),
+    )
+
+
+def extractor_mlp(model: PPO) -> GrowableMLP:
+    """The growable part of a PPO agent's (shared) features extractor."""
+    extractor = model.policy.features_extractor
+    if not isinstance(extractor, GrowableExtractor):
+        raise TypeError(f"agent's features extractor is {type(extractor).__name__}, not a GrowableExtractor")
+    return extractor.mlp
