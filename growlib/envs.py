@@ -73,12 +73,15 @@ def env_spec(name: str) -> EnvSpec:
         raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENVS)}") from None
 
 
-def seed_sequence(stream: Stream, seed: int, index: int = 0) -> np.random.SeedSequence:
-    """The seed sequence of one env: training / evaluation streams depend on the PPO `seed`,
-    the held-out stream does not (the same fixed levels for every seed and configuration)."""
+def seed_sequence(stream: Stream, seed: int, index: int = 0, stage: int = 0) -> np.random.SeedSequence:
+    """The seed sequence of one env: training / evaluation streams depend on the PPO `seed` and
+    the training `stage` (a stage recomputed after a crash sees the same levels; later stages
+    see new ones); the held-out stream does not (the same fixed levels for every seed,
+    stage and configuration)."""
     if stream not in _STREAM_CODES:
         raise ValueError(f"unknown seed stream {stream!r}; valid: {', '.join(_STREAM_CODES)}")
-    key = (_STREAM_CODES[stream], index) if stream == "heldout" else (_STREAM_CODES[stream], seed, index)
+    code = _STREAM_CODES[stream]
+    key = (code, index) if stream == "heldout" else (code, seed, stage, index)
     return np.random.SeedSequence(_ENTROPY, spawn_key=key)
 
 
@@ -147,18 +150,18 @@ def _register() -> None:
 _register()
 
 
-def make_env(name: str, stream: Stream = "train", seed: int = 0, index: int = 0) -> gym.Env:
+def make_env(name: str, stream: Stream = "train", seed: int = 0, index: int = 0, stage: int = 0) -> gym.Env:
     """One seeded env of the study by name (see the module docstring for the seed streams)."""
     spec = env_spec(name)
-    return SeedStream(gym.make(spec.gym_id), seed_sequence(stream, seed, index))
+    return SeedStream(gym.make(spec.gym_id), seed_sequence(stream, seed, index, stage))
 
 
-def make_vec_env(name: str, n_envs: int, stream: Stream = "train", seed: int = 0) -> VecEnv:
+def make_vec_env(name: str, n_envs: int, stream: Stream = "train", seed: int = 0, stage: int = 0) -> VecEnv:
     """A ``DummyVecEnv`` of `n_envs` seeded envs; env i uses stream index i."""
     env_spec(name)
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-    return DummyVecEnv([lambda i=i: make_env(name, stream, seed, i) for i in range(n_envs)])
+    return DummyVecEnv([lambda i=i: make_env(name, stream, seed, i, stage) for i in range(n_envs)])
 
 
 def is_minihack(name: str) -> bool:
