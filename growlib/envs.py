@@ -90,14 +90,20 @@ class SeedStream(gym.Wrapper):
 
     def __init__(self, env: gym.Env, seeds: np.random.SeedSequence) -> None:
         super().__init__(env)
+        self._seeds = seeds
         self._rng = np.random.default_rng(seeds)
         self._nethack = hasattr(env.unwrapped, "nethack")
         self.episode_seed: int = -1
         """The seed of the current episode (for logging and tests)."""
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if seed is not None:  # gymnasium API: restart the stream from `seed`
-            self._rng = np.random.default_rng(seed)
+        if seed is not None:
+            # gymnasium API: restart the stream from `seed`, but keyed by this env's own stream
+            # too: SB3 seeds env i of a vector env with ``seed + i``, so a bare
+            # ``default_rng(seed)`` gave PPO seed s's env 1 the levels of seed s+1's env 0 and
+            # dropped the train / eval / held-out separation.
+            key = (*self._seeds.spawn_key, int(seed))
+            self._rng = np.random.default_rng(np.random.SeedSequence(self._seeds.entropy, spawn_key=key))
         self.episode_seed = int(self._rng.integers(0, 2**62))
         if self._nethack:
             core, disp, lgen = np.random.default_rng(self.episode_seed).integers(0, 2**62, size=3)
@@ -185,7 +191,8 @@ def render_room(name: str, seed: int = 0, steps: int = 0) -> np.ndarray:
     spec = env_spec(name)
     if spec.kind != "minihack":
         raise ValueError(f"render_room needs a MiniHack room, got {name!r}")
-    env = SeedStream(_make_room(spec.size, spec.n_monster, pixels=True), seed_sequence("heldout", seed))
+    # held-out level number `seed` (the held-out stream ignores the PPO seed; its index selects the level)
+    env = SeedStream(_make_room(spec.size, spec.n_monster, pixels=True), seed_sequence("heldout", 0, index=seed))
     obs, _ = env.reset()
     rng = np.random.default_rng(seed)
     for _ in range(steps):
@@ -197,3 +204,32 @@ def render_room(name: str, seed: int = 0, steps: int = 0) -> np.ndarray:
     r0, r1 = max(rows.min() - 1, 0), min(rows.max() + 2, chars.shape[0])
     c0, c1 = max(cols.min() - 1, 0), min(cols.max() + 2, chars.shape[1])
     return pixel[r0 * tile_h : r1 * tile_h, c0 * tile_w : c1 * tile_w]
+
+
+def room_text(chars: np.ndarray, margin: int = 0) -> str:
+    """The map area of a MiniHack `chars` array (21, 79) as text: the bounding box of all
+    non-blank cells plus `margin` cells each side, one line per row (the thesis's Fig 4.1)."""
+    rows, cols = np.nonzero(chars != ord(" "))
+    if rows.size == 0:
+        raise ValueError("chars has no non-blank cell")
+    r0, r1 = max(rows.min() - margin, 0), min(rows.max() + 1 + margin, chars.shape[0])
+    c0, c1 = max(cols.min() - margin, 0), min(cols.max() + 1 + margin, chars.shape[1])
+    return "\n".join(bytes(row).decode("ascii") for row in chars[r0:r1, c0:c1].astype(np.uint8))
+
+
+def random_steps_per_second(name: str, steps: int, seed: int = 0) -> float:
+    """Raw env steps per second of one env of `name` under uniformly random actions (resets
+    included, as in training)."""
+    import time
+
+    env = make_env(name, "train", seed)
+    env.action_space.seed(seed)
+    env.reset()
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset()
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
