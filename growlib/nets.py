@@ -103,9 +103,11 @@ class CharsEncoder(nn.Module):
         self.embed = nn.Embedding(N_CHARS, CHAR_CHANNELS)  # == conv.weight[:, :, 0, 0].T
         self.embed_bias = nn.Parameter(torch.empty(CHAR_CHANNELS))  # == conv.bias
         self.proj = nn.Linear(CHAR_CHANNELS * grid[0] * grid[1], out)
-        # Initialise like the Conv2d(256, 2, 1) it replaces (fan_in = 256).
-        nn.init.kaiming_uniform_(self.embed.weight, a=math.sqrt(5))
+        # Initialise like the Conv2d(256, 2, 1) it replaces (fan_in = 256): PyTorch's default
+        # conv init gives weight and bias U(-1/sqrt(fan_in), 1/sqrt(fan_in)). (kaiming_uniform_ on
+        # the (256, 2) embedding table would take fan_in = 2 and draw 11x too wide.)
         bound = 1 / math.sqrt(N_CHARS)
+        nn.init.uniform_(self.embed.weight, -bound, bound)
         nn.init.uniform_(self.embed_bias, -bound, bound)
 
     @property
