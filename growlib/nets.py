@@ -16,6 +16,7 @@ import gymnasium as gym
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
@@ -244,16 +245,19 @@ def build_ppo(
 ) -> PPO:
     """A PPO agent for `env_name` with extractor `arch` (protocol defaults for `params`).
 
-    `env` defaults to the training vector env of `seed` (``params.n_envs`` envs).
+    `env` defaults to the training vector env of `seed` (``params.n_envs`` envs). `seed` seeds
+    torch / numpy / random (network init, sampling); it is NOT passed to SB3 as ``PPO(seed=)``,
+    which would also call ``env.seed()`` and replace the envs' own seed streams
+    (:mod:`growlib.envs`).
     """
     env_spec(env_name)
     params = params or PPOParams.for_env(env_name)
     env = env if env is not None else make_vec_env(env_name, params.n_envs, "train", seed)
+    set_random_seed(seed)
     return PPO(
         "MlpPolicy",
         env,
         policy_kwargs=NetSpec.for_env(env_name, arch).policy_kwargs(),
-        seed=seed,
         device="cpu",
         tensorboard_log=tensorboard_log,
         verbose=verbose,

@@ -1,0 +1,237 @@
+"""The SQLite results store: runs, their stages and evaluation episodes (the HPO adds trials).
+
+One database per scale (``data/<scale>/results.sqlite``, see :mod:`growlib.paths`). Every write
+is one transaction, so a run killed mid-stage leaves no trace of that stage; readers see
+complete stages only. WAL journaling lets notebooks read while a run writes. Only one process
+(the HPO driver, or a single run) writes: Dask workers return results to the driver instead
+of writing this file over a network filesystem.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    run_key    TEXT PRIMARY KEY,          -- hash of the run spec's canonical JSON (seed included)
+    spec_json  TEXT NOT NULL,
+    seed       INTEGER NOT NULL,
+    n_stages   INTEGER NOT NULL,
+    status     TEXT NOT NULL,             -- running | finished | diverged
+    created    REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS stages (
+    run_key     TEXT NOT NULL REFERENCES runs(run_key),
+    stage       INTEGER NOT NULL,         -- 0-based
+    env         TEXT NOT NULL,
+    grow        TEXT,                     -- growth op applied before this stage (NULL: none)
+    arch        TEXT NOT NULL,            -- JSON list of extractor layer widths
+    n_params    INTEGER NOT NULL,         -- whole policy
+    step_start  INTEGER NOT NULL,         -- num_timesteps at the stage's start
+    step_end    INTEGER NOT NULL,
+    wall_s      REAL NOT NULL,
+    steps_per_s REAL NOT NULL,
+    status      TEXT NOT NULL,            -- ok | diverged
+    final_return REAL,                    -- mean return on the held-out levels
+    checkpoint  TEXT,                     -- path relative to the store's folder
+    checkpoint_sha256 TEXT,
+    PRIMARY KEY (run_key, stage)
+);
+CREATE TABLE IF NOT EXISTS evaluations (
+    run_key   TEXT NOT NULL REFERENCES runs(run_key),
+    stage     INTEGER NOT NULL,
+    kind      TEXT NOT NULL,              -- periodic (eval stream) | final (held-out levels)
+    timestep  INTEGER NOT NULL,
+    episode   INTEGER NOT NULL,
+    return    REAL NOT NULL,
+    length    INTEGER NOT NULL,
+    status    TEXT NOT NULL,              -- success | death | timeout | healthy_end | unhealthy
+    action_size REAL,                     -- Ant: mean squared action norm per step
+    PRIMARY KEY (run_key, stage, kind, timestep, episode)
+);
+CREATE INDEX IF NOT EXISTS evaluations_run ON evaluations(run_key);
+"""
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One evaluation episode."""
+
+    kind: str
+    """``periodic`` (evaluation stream, during training) or ``final`` (held-out levels)."""
+    timestep: int
+    """Agent's num_timesteps when evaluated."""
+    episode: int
+    """Episode index within the evaluation."""
+    ret: float
+    """Undiscounted return."""
+    length: int
+    """Steps."""
+    status: str
+    """How it ended (see :func:`growlib.envs.end_status`)."""
+    action_size: float | None = None
+    """Mean squared action norm per step (continuous actions only)."""
+
+
+@dataclass(frozen=True)
+class StageRecord:
+    """One finished (or diverged) training stage of a run."""
+
+    run_key: str
+    """The run."""
+    stage: int
+    """0-based stage index."""
+    env: str
+    """Environment trained on."""
+    grow: str | None
+    """Growth op applied before the stage."""
+    arch: tuple[int, ...]
+    """Extractor widths during the stage."""
+    n_params: int
+    """Policy parameter count."""
+    step_start: int
+    """num_timesteps at the start."""
+    step_end: int
+    """num_timesteps at the end."""
+    wall_s: float
+    """Wall time of the stage."""
+    steps_per_s: float
+    """Env steps per second (training, evaluations included)."""
+    status: str
+    """``ok`` or ``diverged``."""
+    final_return: float | None
+    """Mean held-out return after the stage (None if diverged)."""
+    checkpoint: str | None
+    """SB3 zip, relative to the store's folder."""
+    checkpoint_sha256: str | None
+    """Checksum of the checkpoint, verified before reuse."""
+
+
+class Store:
+    """Results of runs in one SQLite file (created with its schema on first use)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self._connect() as con:
+            con.executescript(SCHEMA)
+
+    @property
+    def root(self) -> Path:
+        """The folder that checkpoint paths are relative to."""
+        return self.path.parent
+
+    @contextmanager
+    def _connect(self) -> Iterator[sqlite3.Connection]:
+        con = sqlite3.connect(self.path, timeout=60)
+        try:
+            con.execute("PRAGMA journal_mode=WAL")
+            con.execute("PRAGMA foreign_keys=ON")
+            yield con
+            con.commit()
+        except BaseException:
+            con.rollback()
+            raise
+        finally:
+            con.close()
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """One atomic write (used by other modules that add tables, e.g. the HPO's trials)."""
+        with self._connect() as con:
+            con.execute("BEGIN IMMEDIATE")
+            yield con
+
+    # --- runs -------------------------------------------------------------------------------
+    def register_run(self, run_key: str, spec: dict[str, Any], seed: int, n_stages: int) -> None:
+        """Record a run (no-op if it exists)."""
+        with self.transaction() as con:
+            con.execute(
+                "INSERT OR IGNORE INTO runs VALUES (?, ?, ?, ?, 'running', ?)",
+                (run_key, json.dumps(spec, sort_keys=True), seed, n_stages, time.time()),
+            )
+
+    def set_run_status(self, run_key: str, status: str) -> None:
+        """Mark a run running / finished / diverged."""
+        with self.transaction() as con:
+            con.execute("UPDATE runs SET status = ? WHERE run_key = ?", (status, run_key))
+
+    def run_status(self, run_key: str) -> str | None:
+        """Status of a run, None if unknown."""
+        with self._connect() as con:
+            row = con.execute("SELECT status FROM runs WHERE run_key = ?", (run_key,)).fetchone()
+        return row[0] if row else None
+
+    # --- stages -----------------------------------------------------------------------------
+    def write_stage(self, record: StageRecord, episodes: Sequence[EpisodeRecord]) -> None:
+        """Write a stage and its evaluation episodes in one transaction (replacing a stale row)."""
+        row = asdict(record)
+        row["arch"] = json.dumps(list(record.arch))
+        with self.transaction() as con:
+            con.execute("DELETE FROM evaluations WHERE run_key = ? AND stage = ?", (record.run_key, record.stage))
+            con.execute(
+                f"INSERT OR REPLACE INTO stages ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
+                tuple(row.values()),
+            )
+            con.executemany(
+                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [
+                    (record.run_key, record.stage, e.kind, e.timestep, e.episode, e.ret, e.length, e.status,
+                     e.action_size)
+                    for e in episodes
+                ],
+            )
+
+    def delete_stages_from(self, run_key: str, stage: int) -> None:
+        """Forget stage `stage` and every later one of a run (their checkpoint is unusable)."""
+        with self.transaction() as con:
+            con.execute("DELETE FROM evaluations WHERE run_key = ? AND stage >= ?", (run_key, stage))
+            con.execute("DELETE FROM stages WHERE run_key = ? AND stage >= ?", (run_key, stage))
+            con.execute("UPDATE runs SET status = 'running' WHERE run_key = ?", (run_key,))
+
+    def stages(self, run_key: str) -> dict[int, StageRecord]:
+        """The recorded stages of a run, by index."""
+        with self._connect() as con:
+            con.row_factory = sqlite3.Row
+            rows = con.execute("SELECT * FROM stages WHERE run_key = ? ORDER BY stage", (run_key,)).fetchall()
+        out = {}
+        for r in rows:
+            d = dict(r)
+            d["arch"] = tuple(json.loads(d["arch"]))
+            out[d["stage"]] = StageRecord(**d)
+        return out
+
+    def episodes(self, run_key: str, stage: int | None = None) -> list[EpisodeRecord]:
+        """Evaluation episodes of a run (optionally of one stage), in order."""
+        query = "SELECT kind, timestep, episode, return, length, status, action_size FROM evaluations WHERE run_key = ?"
+        args: tuple[Any, ...] = (run_key,)
+        if stage is not None:
+            query, args = query + " AND stage = ?", (run_key, stage)
+        with self._connect() as con:
+            rows = con.execute(query + " ORDER BY stage, kind, timestep, episode", args).fetchall()
+        return [EpisodeRecord(*r) for r in rows]
+
+    # --- pandas -----------------------------------------------------------------------------
+    def frame(self, table: str, run_keys: Iterable[str] | None = None) -> pd.DataFrame:
+        """A table (``runs``, ``stages``, ``evaluations`` or any added one) as a DataFrame,
+        joined with the run's seed, optionally restricted to `run_keys`."""
+        with self._connect() as con:
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if table not in tables:
+                raise ValueError(f"unknown table {table!r}; tables: {', '.join(sorted(tables))}")
+            query = f"SELECT * FROM {table}"
+            if table in ("stages", "evaluations"):
+                query = f"SELECT t.*, r.seed FROM {table} t JOIN runs r USING (run_key)"
+            df = pd.read_sql_query(query, con)
+        if run_keys is not None:
+            df = df[df["run_key"].isin(list(run_keys))]
+        return df.reset_index(drop=True)

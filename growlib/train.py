@@ -1,0 +1,380 @@
+"""One run: one PPO agent (one configuration, one seed) trained stage by stage.
+
+Between stages the extractor may grow (:mod:`growlib.morph`) and the environment may switch
+(the 10x10 -> 15x15 curriculum); the timestep axis is continuous. Every stage
+
+1. starts from the previous stage's checkpoint (SB3 zip, loaded even in an uninterrupted run,
+   so that a run resumed after a crash takes exactly the same path), with torch / numpy /
+   random seeded from ``(seed, stage)`` and fresh env seed streams keyed by ``(seed, stage)``;
+2. trains with periodic evaluations (deterministic policy, evaluation seed stream);
+3. ends with a final evaluation on the fixed held-out levels, a checkpoint written atomically
+   and checksummed, and ONE store transaction with the stage and its episodes.
+
+A finished stage is never recomputed; an interrupted stage is recomputed from its start; a
+checkpoint that is missing or fails its checksum is reported once and recomputed. A diverging
+configuration (non-finite parameters or a NaN distribution) ends the run with status
+``diverged`` and the environment's worst cost.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import set_random_seed
+from tqdm.auto import tqdm
+
+from growlib.envs import HELDOUT_EPISODES, end_status, env_spec, is_minihack, make_env, make_vec_env
+from growlib.morph import DEFAULT_NOISE, GROWTH_OPS, grow_agent
+from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp
+from growlib.store import EpisodeRecord, StageRecord, Store
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of a run."""
+
+    env: str
+    """Environment trained on during the stage."""
+    steps: int
+    """Env steps of the stage (SB3 rounds up to whole rollouts of n_steps * n_envs)."""
+    grow: str | None = None
+    """Growth op (``deeper`` / ``wider``) applied at the stage's start; None for no growth."""
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """The evaluation protocol."""
+
+    every: int = 25_000
+    """Periodic evaluation interval in env steps (also one at step 0)."""
+    episodes: int = 10
+    """Episodes per periodic evaluation (evaluation seed stream)."""
+    final_episodes: int = HELDOUT_EPISODES
+    """Episodes of the final evaluation after each stage (fixed held-out levels)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that determines a run; its identity is the hash of its canonical JSON."""
+
+    arch: Arch
+    """Extractor architecture of the first stage."""
+    stages: tuple[StageSpec, ...]
+    """The stages in order."""
+    params: PPOParams
+    """PPO hyperparameters."""
+    seed: int = 0
+    """PPO seed (network init, sampling, env seed streams)."""
+    evaluation: EvalSpec = field(default_factory=EvalSpec)
+    """Evaluation protocol."""
+    widen_factor: int = 2
+    """Net2WiderNet factor."""
+    widen_noise: float = DEFAULT_NOISE
+    """Net2WiderNet symmetry-breaking noise."""
+
+    def __post_init__(self) -> None:
+        if not self.stages:
+            raise ValueError("a run needs at least one stage")
+        kinds = {env_spec(s.env).kind for s in self.stages}
+        if len(kinds) > 1:
+            raise ValueError(f"all stages of a run must use one environment family, got {sorted(kinds)}")
+        for i, s in enumerate(self.stages):
+            if s.steps < 1:
+                raise ValueError(f"stage {i}: steps must be >= 1, got {s.steps}")
+            if s.grow is not None and s.grow not in GROWTH_OPS:
+                raise ValueError(f"stage {i}: unknown growth op {s.grow!r}; valid: {', '.join(GROWTH_OPS)}")
+        if self.stages[0].grow is not None:
+            raise ValueError("the first stage cannot grow (there is nothing trained to grow yet)")
+        self.archs  # validates that every growth is possible
+
+    @property
+    def archs(self) -> tuple[Arch, ...]:
+        """Extractor architecture during each stage."""
+        out = [self.arch]
+        for s in self.stages[1:]:
+            a = out[-1]
+            out.append(a.deeper() if s.grow == "deeper" else a.wider(self.widen_factor) if s.grow else a)
+        return tuple(out)
+
+    @property
+    def total_steps(self) -> int:
+        """Env steps over all stages (before SB3's rounding to whole rollouts)."""
+        return sum(s.steps for s in self.stages)
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys, no whitespace)."""
+        return json.dumps(asdict(self), sort_keys=True, separators=(",", ":"))
+
+    @property
+    def key(self) -> str:
+        """The run's identity: sha256 of its canonical JSON (seed included), 16 hex digits."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+
+    @classmethod
+    def grown(
+        cls,
+        envs: str | list[str],
+        arch: Arch,
+        op: str | None,
+        n_stages: int,
+        steps_per_stage: int,
+        params: PPOParams,
+        **kwargs: Any,
+    ) -> RunSpec:
+        """`n_stages` stages of `steps_per_stage`, growing by `op` before every stage but the
+        first; `envs` is one env name or one per stage (a curriculum). `op=None` keeps the
+        network static across stages (multi-fidelity without growth)."""
+        names = [envs] * n_stages if isinstance(envs, str) else list(envs)
+        if len(names) != n_stages:
+            raise ValueError(f"need one env per stage: {n_stages} stages, {len(names)} envs")
+        stages = tuple(StageSpec(e, steps_per_stage, op if i else None) for i, e in enumerate(names))
+        return cls(arch=arch, stages=stages, params=params, **kwargs)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of training a run up to some stage."""
+
+    key: str
+    """Run identity."""
+    status: str
+    """``ok`` (trained up to the requested stage) or ``diverged``."""
+    stages: tuple[StageRecord, ...]
+    """Recorded stages (0..upto-1, or up to the divergence)."""
+    final_return: float
+    """Mean held-out return after the last requested stage (worst return if diverged)."""
+
+    @property
+    def cost(self) -> float:
+        """The thesis's cost: -(mean final evaluation return); lower is better."""
+        return -self.final_return
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps of the recorded stages."""
+        return sum(s.step_end - s.step_start for s in self.stages)
+
+
+def worst_return(env_name: str) -> float:
+    """The lowest return an episode can get: MiniHack -0.01 per step for the whole episode;
+    Ant -4 per step (the control cost 0.5*||a||^2 with 8 actions in [-1, 1]) for 1000 steps."""
+    spec = env_spec(env_name)
+    per_step = 0.01 if is_minihack(env_name) else 4.0
+    return -per_step * spec.max_episode_steps
+
+
+def stage_seed(seed: int, stage: int) -> int:
+    """The deterministic torch / numpy / random seed of one stage of one run."""
+    return int(np.random.SeedSequence(seed, spawn_key=(stage,)).generate_state(1)[0])
+
+
+def _params_finite(model: PPO) -> bool:
+    return all(bool(torch.isfinite(p).all()) for p in model.policy.parameters())
+
+
+class Evaluator:
+    """Deterministic-policy evaluation of `episodes` episodes, one env per episode, batched."""
+
+    def __init__(self, env_name: str, stream: str, seed: int, stage: int, episodes: int) -> None:
+        self.env_name = env_name
+        self.envs = [make_env(env_name, stream, seed, i, stage) for i in range(episodes)]  # type: ignore[arg-type]
+
+    def __call__(self, model: PPO, kind: str, timestep: int) -> list[EpisodeRecord]:
+        n = len(self.envs)
+        obs = [env.reset()[0] for env in self.envs]
+        returns, lengths, sq_norm = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n)
+        status: list[str | None] = [None] * n
+        continuous = not is_minihack(self.env_name)
+        while (active := [i for i in range(n) if status[i] is None]):
+            actions, _ = model.predict(np.stack([obs[i] for i in active]), deterministic=True)
+            for i, a in zip(active, actions):
+                obs[i], r, terminated, truncated, info = self.envs[i].step(a)
+                returns[i] += r
+                lengths[i] += 1
+                if continuous:
+                    sq_norm[i] += float(np.sum(np.square(a)))
+                if terminated or truncated:
+                    status[i] = end_status(self.env_name, info, terminated, truncated, int(lengths[i]))
+        return [
+            EpisodeRecord(kind, timestep, i, float(returns[i]), int(lengths[i]), str(status[i]),
+                          float(sq_norm[i] / lengths[i]) if continuous else None)
+            for i in range(n)
+        ]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class _StageCallback(BaseCallback):
+    """Periodic evaluations, divergence checks and the progress bar of one stage."""
+
+    def __init__(self, evaluate: Evaluator, every: int, next_eval: int, bar: tqdm) -> None:
+        super().__init__()
+        self.evaluate, self.every, self.next_eval, self.bar = evaluate, every, next_eval, bar
+        self.episodes: list[EpisodeRecord] = []
+        self.diverged = False
+        self._last = 0
+
+    def _on_training_start(self) -> None:
+        self._last = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:  # runs right after each PPO update
+        self.diverged = self.diverged or not _params_finite(self.model)
+
+    def _on_step(self) -> bool:
+        t = self.model.num_timesteps
+        self.bar.update(t - self._last)
+        self._last = t
+        if self.diverged:
+            return False
+        if t >= self.next_eval:
+            eps = self.evaluate(self.model, "periodic", t)
+            self.episodes += eps
+            self.bar.set_postfix(ret=f"{np.mean([e.ret for e in eps]):.3g}", refresh=False)
+            self.next_eval = (t // self.every + 1) * self.every
+        return True
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _checkpoint_ok(store: Store, rec: StageRecord) -> bool:
+    """True if the stage's checkpoint exists and matches its checksum (else says why, once)."""
+    if rec.status != "ok":
+        return True  # a diverged stage has no checkpoint to reuse
+    path = store.root / (rec.checkpoint or "")
+    if not rec.checkpoint or not path.is_file():
+        log.error("run %s stage %d: checkpoint %s is missing; recomputing the stage", rec.run_key, rec.stage, path)
+        return False
+    if _sha256(path) != rec.checkpoint_sha256 or not zipfile.is_zipfile(path):
+        log.error("run %s stage %d: checkpoint %s is corrupt (checksum mismatch); recomputing the stage",
+                  rec.run_key, rec.stage, path)
+        return False
+    return True
+
+
+def run_dir(store: Store, spec: RunSpec) -> Path:
+    """The run's folder (checkpoints, TensorBoard logs): <store folder>/runs/<run key>."""
+    return store.root / "runs" / spec.key
+
+
+def _train_stage(
+    spec: RunSpec, k: int, store: Store, bar: tqdm, tensorboard: bool
+) -> tuple[StageRecord, list[EpisodeRecord]]:
+    stage, folder = spec.stages[k], run_dir(store, spec)
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    set_random_seed(stage_seed(spec.seed, k))
+    venv = make_vec_env(stage.env, spec.params.n_envs, "train", spec.seed, stage=k)
+    tb = str(folder / "tb") if tensorboard else None
+    episodes: list[EpisodeRecord] = []
+    evaluate = Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes)
+    if k == 0:
+        model = build_ppo(stage.env, spec.arch, spec.params, seed=stage_seed(spec.seed, 0), env=venv,
+                          tensorboard_log=tb)
+        episodes += evaluate(model, "periodic", 0)
+    else:
+        prev = store.stages(spec.key)[k - 1]
+        model = PPO.load(store.root / str(prev.checkpoint), env=venv, device="cpu", tensorboard_log=tb)
+        if stage.grow:
+            gen = torch.Generator().manual_seed(stage_seed(spec.seed, k))
+            grow_agent(model, stage.grow, spec.widen_factor, spec.widen_noise, gen)  # type: ignore[arg-type]
+    start = model.num_timesteps
+    every = spec.evaluation.every
+    callback = _StageCallback(evaluate, every, (start // every + 1) * every, bar)
+    bar.set_description(f"run {spec.key[:8]} stage {k + 1}/{len(spec.stages)}")
+    try:
+        model.learn(stage.steps, callback=callback, reset_num_timesteps=False, tb_log_name=f"stage_{k}",
+                    progress_bar=False)
+        diverged = callback.diverged or not _params_finite(model)
+    except ValueError:
+        # torch.distributions rejects NaN logits / means: a diverged update, if parameters say so
+        if _params_finite(model):
+            raise
+        diverged = True
+    episodes += callback.episodes
+    evaluate.close()
+    arch, n_params = extractor_mlp(model).arch, sum(p.numel() for p in model.policy.parameters())
+    common = dict(run_key=spec.key, stage=k, env=stage.env, grow=stage.grow, arch=arch.sizes, n_params=n_params,
+                  step_start=start, step_end=model.num_timesteps)
+    if diverged:
+        wall = time.perf_counter() - t0
+        return StageRecord(**common, wall_s=wall, steps_per_s=(model.num_timesteps - start) / wall,  # type: ignore[arg-type]
+                           status="diverged", final_return=None, checkpoint=None, checkpoint_sha256=None), episodes
+    heldout = Evaluator(stage.env, "heldout", spec.seed, k, spec.evaluation.final_episodes)
+    final = heldout(model, "final", model.num_timesteps)
+    heldout.close()
+    ckpt = folder / f"stage_{k}.zip"
+    tmp = folder / f".stage_{k}.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, ckpt)
+    venv.close()
+    wall = time.perf_counter() - t0
+    rec = StageRecord(**common, wall_s=wall, steps_per_s=(model.num_timesteps - start) / wall,  # type: ignore[arg-type]
+                      status="ok", final_return=float(np.mean([e.ret for e in final])),
+                      checkpoint=str(ckpt.relative_to(store.root)), checkpoint_sha256=_sha256(ckpt))
+    return rec, episodes + final
+
+
+def train(
+    spec: RunSpec,
+    store: Store,
+    upto: int | None = None,
+    progress: bool = True,
+    tensorboard: bool = True,
+) -> RunResult:
+    """Train `spec` through stage ``upto`` (1-based count; default all), reusing finished stages.
+
+    Returns the result after stage ``upto``; a diverged run returns the worst return.
+    """
+    n = len(spec.stages) if upto is None else upto
+    if not 1 <= n <= len(spec.stages):
+        raise ValueError(f"upto must be in 1..{len(spec.stages)}, got {upto}")
+    store.register_run(spec.key, json.loads(spec.to_json()), spec.seed, len(spec.stages))
+    done = store.stages(spec.key)
+    for k in sorted(done):  # the first unusable checkpoint invalidates it and every later stage
+        if not _checkpoint_ok(store, done[k]):
+            store.delete_stages_from(spec.key, k)
+            done = {j: r for j, r in done.items() if j < k}
+            break
+    initial = sum(r.step_end - r.step_start for j, r in done.items() if j < n)
+    total = sum(s.steps for s in spec.stages[:n])
+    with tqdm(total=total, initial=min(initial, total), unit="step", disable=not progress, leave=False,
+              dynamic_ncols=True) as bar:
+        for k in range(n):
+            if k in done:
+                if done[k].status == "diverged":
+                    break
+                continue
+            rec, episodes = _train_stage(spec, k, store, bar, tensorboard)
+            store.write_stage(rec, episodes)
+            done[k] = rec
+            if rec.status == "diverged":
+                break
+    recs = tuple(done[k] for k in sorted(done) if k < n)
+    if any(r.status == "diverged" for r in recs):
+        store.set_run_status(spec.key, "diverged")
+        return RunResult(spec.key, "diverged", recs, worst_return(spec.stages[0].env))
+    if n == len(spec.stages):
+        store.set_run_status(spec.key, "finished")
+    return RunResult(spec.key, "ok", recs, float(recs[-1].final_return))  # type: ignore[arg-type]

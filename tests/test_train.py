@@ -1,0 +1,231 @@
+"""The runner: stages, growth, curriculum, resume after SIGKILL, divergence, the store."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+
+from growlib.morph import grow_agent
+from growlib.nets import Arch, PPOParams
+from growlib.store import Store
+from growlib.train import Evaluator, EvalSpec, RunSpec, StageSpec, train, worst_return
+
+ROOM = "Room-Random-10x10"
+TINY = PPOParams.for_env(ROOM, n_steps=64, n_envs=2, batch_size=64, n_epochs=2)
+EVAL = EvalSpec(every=128, episodes=2, final_episodes=3)
+
+
+def tiny_spec(n_stages: int = 2, op: str | None = "deeper", envs: str | list[str] = ROOM, **kw) -> RunSpec:
+    return RunSpec.grown(envs, Arch.static(1, 32), op, n_stages, 256, TINY, evaluation=EVAL, **kw)
+
+
+def test_spec_identity_and_validation():
+    a, b = tiny_spec(), tiny_spec()
+    assert a.key == b.key and len(a.key) == 16
+    assert tiny_spec(seed=1).key != a.key
+    assert tiny_spec().archs == (Arch((32,)), Arch((32, 32)))
+    with pytest.raises(ValueError, match="depth >= 2"):
+        tiny_spec(op="wider")  # widening a depth-1 extractor is impossible
+    with pytest.raises(ValueError, match="unknown growth op"):
+        RunSpec(Arch((8,)), (StageSpec(ROOM, 10), StageSpec(ROOM, 10, "taller")), TINY)
+    with pytest.raises(ValueError, match="one environment family"):
+        RunSpec(Arch((8,)), (StageSpec(ROOM, 10), StageSpec("Ant", 10)), TINY)
+    with pytest.raises(ValueError, match="unknown environment"):
+        RunSpec(Arch((8,)), (StageSpec("Room-9x9", 10),), TINY)
+
+
+def test_growth_mid_run_keeps_timesteps_and_returns(tmp_path):
+    spec = tiny_spec(n_stages=2, op="deeper")
+    store = Store(tmp_path / "r.sqlite")
+    result = train(spec, store, progress=False, tensorboard=False)
+    s0, s1 = result.stages
+    assert result.status == "ok"
+    assert s0.step_start == 0 and s1.step_start == s0.step_end  # one continuous timestep axis
+    assert s0.arch == (32,) and s1.arch == (32, 32)
+    # Right after growth the agent returns exactly what it returned right before growth.
+    model = PPO.load(store.root / s0.checkpoint, device="cpu")
+    before = Evaluator(ROOM, "heldout", spec.seed, 0, 3)(model, "final", 0)
+    grow_agent(model, "deeper")
+    after = Evaluator(ROOM, "heldout", spec.seed, 0, 3)(model, "final", 0)
+    assert [e.ret for e in before] == [e.ret for e in after]
+    assert [e.length for e in before] == [e.length for e in after]
+    assert [e.ret for e in before] == [e.ret for e in store.episodes(spec.key, 0) if e.kind == "final"]
+
+
+def test_finished_runs_are_not_recomputed(tmp_path):
+    spec = tiny_spec(n_stages=2)
+    store = Store(tmp_path / "r.sqlite")
+    first = train(spec, store, upto=1, progress=False, tensorboard=False)
+    assert len(first.stages) == 1 and store.run_status(spec.key) == "running"
+    full = train(spec, store, progress=False, tensorboard=False)
+    assert full.stages[0] == first.stages[0]  # stage 0 reused, not retrained
+    t0 = time.perf_counter()
+    again = train(spec, store, progress=False, tensorboard=False)
+    assert again == full and time.perf_counter() - t0 < 2.0
+    assert store.run_status(spec.key) == "finished"
+
+
+def test_curriculum_switches_env_at_stage(tmp_path):
+    spec = tiny_spec(n_stages=2, op=None, envs=[ROOM, "Room-Random-15x15"])
+    store = Store(tmp_path / "r.sqlite")
+    result = train(spec, store, progress=False, tensorboard=False)
+    assert [s.env for s in result.stages] == [ROOM, "Room-Random-15x15"]
+    assert result.stages[1].step_start == result.stages[0].step_end == 256
+    assert result.stages[1].arch == (32,)
+    # 15x15 episodes are limited to 300 steps, 10x10 ones to 200
+    lengths = store.frame("evaluations").groupby("stage")["length"].max()
+    assert lengths[0] <= 200 and lengths[1] <= 300
+
+
+def test_corrupt_checkpoint_is_recomputed(tmp_path, caplog):
+    spec = tiny_spec(n_stages=2)
+    store = Store(tmp_path / "r.sqlite")
+    ref = train(spec, store, progress=False, tensorboard=False)
+    ckpt = store.root / ref.stages[1].checkpoint
+    ckpt.write_bytes(b"not a zip")
+    again = train(spec, store, progress=False, tensorboard=False)
+    assert "corrupt" in caplog.text and caplog.text.count("recomputing") == 1
+    assert again.final_return == ref.final_return  # same deterministic stage recomputed
+    (store.root / ref.stages[0].checkpoint).unlink()
+    caplog.clear()
+    third = train(spec, store, progress=False, tensorboard=False)
+    assert "missing" in caplog.text and third.final_return == ref.final_return
+
+
+def test_divergence_ends_run_with_worst_cost(tmp_path):
+    params = PPOParams.for_env("Ant", n_steps=32, n_envs=1, batch_size=32, n_epochs=1)
+    spec = RunSpec.grown("Ant", Arch.static(1, 16), "deeper", 2, 64, params, evaluation=EvalSpec(64, 1, 1))
+    store = Store(tmp_path / "r.sqlite")
+
+    # Poison the policy after the first update (as a NaN loss would): the run must not crash.
+    from growlib import train as train_mod
+
+    original = train_mod._StageCallback._on_rollout_start
+
+    def poison(self):
+        if self.model.num_timesteps > 0:
+            with torch.no_grad():
+                next(self.model.policy.parameters()).fill_(float("nan"))
+        original(self)
+
+    train_mod._StageCallback._on_rollout_start = poison
+    try:
+        result = train(spec, store, progress=False, tensorboard=False)
+    finally:
+        train_mod._StageCallback._on_rollout_start = original
+    assert result.status == "diverged"
+    assert result.final_return == worst_return("Ant") and result.cost == 4000.0
+    assert store.run_status(spec.key) == "diverged"
+    assert len(result.stages) == 1 and result.stages[0].status == "diverged"
+    # asking again returns the same verdict without training
+    assert train(spec, store, progress=False, tensorboard=False).status == "diverged"
+
+
+RUNNER = textwrap.dedent(
+    """
+    import sys, torch
+    torch.set_num_threads(1)
+    sys.path.insert(0, {root!r})
+    from tests.test_train import tiny_spec
+    from growlib.store import Store
+    from growlib.train import train
+    train(tiny_spec(n_stages=3), Store(sys.argv[1]), progress=False, tensorboard=False)
+    """
+)
+
+
+def _run_script(tmp_path: Path, db: Path) -> subprocess.Popen:
+    script = tmp_path / "runner.py"
+    script.write_text(RUNNER.format(root=str(Path(__file__).resolve().parent.parent)))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, str(script), str(db)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _dump(db: Path) -> tuple[list, list]:
+    con = sqlite3.connect(db)
+    # (checkpoint checksums differ between runs: SB3's zip stores file times and system info)
+    stages = con.execute("SELECT stage, env, arch, step_start, step_end, final_return, checkpoint "
+                         "FROM stages ORDER BY stage").fetchall()
+    evals = con.execute("SELECT stage, kind, timestep, episode, return, length, status FROM evaluations "
+                        "ORDER BY stage, kind, timestep, episode").fetchall()
+    con.close()
+    return stages, evals
+
+
+def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
+    ref_db, killed_db = tmp_path / "ref" / "r.sqlite", tmp_path / "killed" / "r.sqlite"
+    ref = _run_script(tmp_path, ref_db)
+    assert ref.wait(timeout=300) == 0, ref.stderr.read().decode()[-2000:]
+    proc = _run_script(tmp_path, killed_db)
+    deadline = time.time() + 300
+    while time.time() < deadline:  # kill in the middle of stage 2 (after stage 1 is written)
+        if killed_db.exists():
+            with sqlite3.connect(killed_db) as con:
+                try:
+                    if con.execute("SELECT COUNT(*) FROM stages").fetchone()[0] >= 1:
+                        break
+                except sqlite3.OperationalError:
+                    pass
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    partial, _ = _dump(killed_db)
+    assert 1 <= len(partial) < 3, "the kill must land mid-run"
+    resumed = _run_script(tmp_path, killed_db)
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()[-2000:]
+    assert _dump(killed_db) == _dump(ref_db)
+    final = [PPO.load(db.parent / "runs" / tiny_spec(n_stages=3).key / "stage_2.zip", device="cpu") for db in
+             (ref_db, killed_db)]
+    for p, q in zip(final[0].policy.parameters(), final[1].policy.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_store_survives_concurrent_readers(tmp_path):
+    store = Store(tmp_path / "r.sqlite")
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def reader():
+        while not stop.is_set():
+            try:
+                df = store.frame("evaluations")
+                # a reader only ever sees complete stages: every stage has its final episodes
+                if len(df):
+                    finals = df[df.kind == "final"].groupby("stage").size()
+                    assert set(finals.index) == set(df.stage.unique())
+            except BaseException as e:  # noqa: BLE001 - surfaced below
+                errors.append(e)
+
+    threads = [threading.Thread(target=reader) for _ in range(3)]
+    for t in threads:
+        t.start()
+    try:
+        train(tiny_spec(n_stages=2), store, progress=False, tensorboard=False)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+    assert not errors, errors[0]
+
+
+def test_determinism_same_seed_same_curve(tmp_path):
+    a = train(tiny_spec(n_stages=1), Store(tmp_path / "a.sqlite"), progress=False, tensorboard=False)
+    b = train(tiny_spec(n_stages=1), Store(tmp_path / "b.sqlite"), progress=False, tensorboard=False)
+    ea = Store(tmp_path / "a.sqlite").frame("evaluations").drop(columns="run_key")
+    eb = Store(tmp_path / "b.sqlite").frame("evaluations").drop(columns="run_key")
+    assert ea.equals(eb) and a.final_return == b.final_return
+    assert np.isfinite(a.final_return)
