@@ -1,0 +1,306 @@
+"""One function per figure kind of the thesis; each draws on an Axes and returns it.
+
+Single-panel functions take ``ax: Axes | None = None`` (a new figure when None) and return the
+Axes they drew on. The two multi-panel ones (:func:`weight_heatmaps`, :func:`morphism_weights`)
+return ``(Figure, ndarray of Axes)`` like ``plt.subplots``. They draw the tidy tables of
+:mod:`growlib.stats`; none computes statistics itself. :func:`save` writes PNG + PDF with the
+scale stamped in a corner, :func:`table_to_files` writes a table as CSV + LaTeX.
+
+No backend is chosen here (notebooks keep their inline backend; tests select "Agg"), and no
+global style is set: colours come from seaborn's colourblind-safe "colorblind" palette, passed
+explicitly, with one colour per approach in the order the approaches are given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import seaborn as sns
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter, PercentFormatter
+
+from growlib.paths import check_scale
+
+GROWTH_COLOR = "black"  # thesis: a black vertical line at each growth
+SWITCH_COLOR = "tab:red"  # thesis: a red vertical line at a difficulty switch
+BAND_ALPHA = 0.25
+_STAMP_GID = "growlib-scale-stamp"
+
+
+def palette(n: int) -> list[tuple[float, float, float]]:
+    """`n` colours of seaborn's colourblind-safe palette (cycled beyond its 10 colours)."""
+    base = sns.color_palette("colorblind")
+    return [base[i % len(base)] for i in range(n)]
+
+
+def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 3.8)) -> Axes:
+    if ax is None:
+        _, ax = plt.subplots(figsize=figsize, layout="constrained")
+    return ax
+
+
+def _style(ax: Axes, xlabel: str, ylabel: str, x_engineering: bool = True) -> None:
+    """Labels, a light grid, no top/right spines; engineering ticks (1M, 500k) on the x-axis."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if x_engineering:
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    ax.grid(True, alpha=0.3, linewidth=0.6)
+    ax.spines[["top", "right"]].set_visible(False)
+
+
+def _require(df: pd.DataFrame, columns: Sequence[str], what: str) -> None:
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise ValueError(f"{what} needs columns {list(columns)}; missing {missing} (has {list(df.columns)})")
+
+
+def _band(ax: Axes, df: pd.DataFrame, prefix: str, color: object, label: str | None) -> None:
+    """Mean line plus a CI band from columns ``{prefix}mean, {prefix}lo, {prefix}hi`` over ``timestep``."""
+    ax.fill_between(df["timestep"], df[f"{prefix}lo"], df[f"{prefix}hi"], color=color, alpha=BAND_ALPHA, linewidth=0)
+    ax.plot(df["timestep"], df[f"{prefix}mean"], color=color, label=label, linewidth=1.6)
+
+
+def optimization_process(curves: Mapping[str, pd.DataFrame], ax: Axes | None = None) -> Axes:
+    """Incumbent cost against environment interactions, one step line per approach (Fig 5.1).
+
+    `curves` maps an approach's label to :func:`growlib.stats.incumbent_trajectory` output
+    (columns ``env_interactions, incumbent_cost``). One Line2D per approach, ``drawstyle
+    steps-post``; the NaN prefix before the first highest-budget result is left blank.
+    """
+    ax = _axes(ax)
+    for (name, df), color in zip(curves.items(), palette(len(curves)), strict=True):
+        _require(df, ["env_interactions", "incumbent_cost"], "optimization_process")
+        ax.step(df["env_interactions"], df["incumbent_cost"], where="post", color=color, label=name, linewidth=1.6)
+    _style(ax, "Environment interactions", "Incumbent cost (−mean return)")
+    ax.legend(frameon=False)
+    return ax
+
+
+def _vlines(ax: Axes, steps: Sequence[float], color: str, label: str, linestyle: str) -> None:
+    """One vertical line per distinct step, the first one labelled for the legend."""
+    for i, step in enumerate(sorted(set(float(s) for s in steps))):
+        ax.axvline(step, color=color, linestyle=linestyle, linewidth=1.0, label=label if i == 0 else None, zorder=1)
+
+
+def training_process(
+    curves: Mapping[str, pd.DataFrame],
+    growth_steps: Mapping[str, Sequence[int]] | Sequence[int] = (),
+    switch_steps: Sequence[int] = (),
+    ax: Axes | None = None,
+) -> Axes:
+    """Incumbent training process: mean return with its 95% CI band per approach (Fig 5.3).
+
+    `curves` maps an approach's label to :func:`growlib.stats.training_curve` output (columns
+    ``timestep, mean, lo, hi``). A black vertical line marks each growth, a red dashed one each
+    difficulty switch (curriculum). `growth_steps` is a list of timesteps or a mapping approach ->
+    timesteps (e.g. ``{"grown 4": [...], "static 4": []}``); either way one line is drawn per
+    distinct timestep. Artists: per approach one Line2D (``ax.lines``) and one band
+    (``ax.collections``), then one Line2D per growth and per switch timestep.
+    """
+    ax = _axes(ax)
+    for (name, df), color in zip(curves.items(), palette(len(curves)), strict=True):
+        _require(df, ["timestep", "mean", "lo", "hi"], "training_process")
+        _band(ax, df, "", color, name)
+    growth = (
+        [s for steps in growth_steps.values() for s in steps] if isinstance(growth_steps, Mapping) else growth_steps
+    )
+    _vlines(ax, list(growth), GROWTH_COLOR, "growth", "-")
+    _vlines(ax, list(switch_steps), SWITCH_COLOR, "difficulty switch", "--")
+    _style(ax, "Environment interactions (timesteps)", "Return (mean over seeds of IQM)")
+    ax.legend(frameon=False)
+    return ax
+
+
+def correlation_matrix(matrix: pd.DataFrame, ax: Axes | None = None, label: str = "Spearman ρ") -> Axes:
+    """Annotated heatmap of a budget rank-correlation matrix (Tab A.1 as a figure).
+
+    `matrix` is :func:`growlib.stats.budget_correlation` output (square, index and columns the
+    budgets; rename them first for labels such as "1 Layer"). Values are printed with 2 decimals;
+    NaN cells are left blank. The colour scale is fixed to [-1, 1] (diverging, colourblind-safe).
+    """
+    ax = _axes(ax, figsize=(1.1 * len(matrix) + 2.0, 1.0 * len(matrix) + 1.0))
+    sns.heatmap(
+        matrix.astype(float),
+        annot=True,
+        fmt=".2f",
+        vmin=-1.0,
+        vmax=1.0,
+        cmap="vlag",
+        square=True,
+        linewidths=0.5,
+        cbar_kws={"label": label},
+        ax=ax,
+    )
+    ax.set_xlabel(str(matrix.columns.name or "budget").capitalize())
+    ax.set_ylabel(str(matrix.index.name or "budget").capitalize())
+    ax.tick_params(axis="y", rotation=0)
+    return ax
+
+
+def _latex_tabular(df: pd.DataFrame, caption: str, float_format: str) -> str:
+    """A minimal LaTeX table, used only when pandas' Styler (jinja2) is unavailable."""
+
+    def cell(v: object) -> str:
+        text = format(v, float_format) if isinstance(v, float | np.floating) else str(v)
+        return text.replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
+
+    header = " & ".join([cell(df.index.name or "")] + [cell(c) for c in df.columns]) + r" \\"
+    body = [
+        " & ".join([cell(i)] + [cell(v) for v in row]) + r" \\" for i, row in zip(df.index, df.to_numpy(), strict=True)
+    ]
+    return "\n".join(
+        [r"\begin{table}", r"\centering", rf"\caption{{{caption}}}", r"\begin{tabular}{l" + "r" * df.shape[1] + "}",
+         r"\toprule", header, r"\midrule", *body, r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
+    )  # fmt: skip
+
+
+def table_to_files(df: pd.DataFrame, path: str | Path, caption: str, float_format: str = ".2f") -> list[Path]:
+    """Write `df` (index included) as ``path.csv`` and ``path.tex`` (booktabs table with `caption`).
+
+    `path` has no suffix. Floats are written with `float_format` in LaTeX and at full precision in
+    the CSV. Uses ``DataFrame.to_latex`` (needs jinja2); without jinja2 a small tabular writer.
+    Returns the two paths.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    csv, tex = path.with_name(path.name + ".csv"), path.with_name(path.name + ".tex")
+    df.to_csv(csv)
+    try:
+        import jinja2  # noqa: F401  (pandas' to_latex renders through jinja2)
+
+        latex = df.to_latex(caption=caption, float_format=lambda v: format(v, float_format), na_rep="--")
+    except ImportError:
+        latex = _latex_tabular(df, caption, float_format)
+    tex.write_text(latex)
+    return [csv, tex]
+
+
+def _panel_grid(n: int, panel: float = 2.6) -> tuple[Figure, np.ndarray]:
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(panel * cols + 0.8, panel * rows), layout="constrained", squeeze=False
+    )
+    for extra in axes.flat[n:]:
+        extra.set_visible(False)
+    return fig, axes
+
+
+def weight_heatmaps(
+    weights: Sequence[np.ndarray], titles: Sequence[str] | None = None, block: int = 50
+) -> tuple[Figure, np.ndarray]:
+    """|W| of the top-left `block` x `block` corner of every extractor layer, shared colour scale (Fig 5.6).
+
+    `weights` are the layers' weight matrices in order, each ``(out_features, in_features)`` as in
+    ``torch.nn.Linear.weight`` (convert with ``.detach().cpu().numpy()``); `titles` default to
+    "Layer 1", ... One panel per layer (at most 4 per row), one shared colourbar whose range is
+    ``[0, max |W| over all panels]``. Returns ``(Figure, axes)`` with ``axes`` the 2-D array of
+    panels (unused cells hidden); panel i is ``axes.flat[i]`` and holds one image.
+    """
+    if not weights:
+        raise ValueError("weight_heatmaps needs at least one weight matrix")
+    titles = [f"Layer {i + 1}" for i in range(len(weights))] if titles is None else list(titles)
+    if len(titles) != len(weights):
+        raise ValueError(f"{len(weights)} weight matrices but {len(titles)} titles")
+    blocks = [np.abs(np.asarray(w, dtype=float)[:block, :block]) for w in weights]
+    vmax = max(float(b.max()) for b in blocks) or 1.0
+    fig, axes = _panel_grid(len(blocks))
+    for ax, b, title in zip(axes.flat, blocks, titles, strict=False):  # hidden cells beyond the panels
+        image = ax.imshow(b, cmap="viridis", vmin=0.0, vmax=vmax, interpolation="nearest")
+        ax.set_title(title)
+        ax.set_xlabel("input unit")
+        ax.set_ylabel("output unit")
+    fig.colorbar(image, ax=axes.ravel().tolist(), label="|weight|", shrink=0.9)
+    return fig, axes
+
+
+def morphism_weights(
+    before: np.ndarray, after: np.ndarray, titles: tuple[str, str] = ("before growth", "after growth")
+) -> tuple[Figure, np.ndarray]:
+    """A weight matrix before and after a morphism, side by side (analogue of thesis Fig 3.2/3.3).
+
+    Signed values on one diverging colour scale symmetric around 0 (shared by both panels), so that
+    an identity layer (Net2DeeperNet) or split units (Net2WiderNet, where `after` is larger) are
+    visible. Matrices are ``(out_features, in_features)``. Returns ``(Figure, axes)`` with ``axes``
+    of shape (2,).
+    """
+    mats = [np.asarray(before, dtype=float), np.asarray(after, dtype=float)]
+    if any(m.ndim != 2 for m in mats):
+        raise ValueError("morphism_weights needs two 2-D weight matrices")
+    vmax = max(float(np.abs(m).max()) for m in mats) or 1.0
+    fig, axes = plt.subplots(1, 2, figsize=(7.5, 3.4), layout="constrained")
+    for ax, m, title in zip(axes, mats, titles, strict=True):
+        image = ax.imshow(m, cmap="vlag", vmin=-vmax, vmax=vmax, interpolation="nearest")
+        ax.set_title(f"{title} {m.shape[0]}×{m.shape[1]}")
+        ax.set_xlabel("input unit")
+        ax.set_ylabel("output unit")
+    fig.colorbar(image, ax=list(axes), label="weight", shrink=0.9)
+    return fig, axes
+
+
+def action_size_vs_return(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
+    """Return (left axis) and mean action size (right, twin axis) over training (Fig 5.17).
+
+    `df` is :func:`growlib.stats.action_size_vs_return` output. Each quantity is a line with its
+    CI band; the left Axes is returned and holds the return line, its twin (``ax.figure.axes``,
+    sharing the x-axis) the action-size line; one legend lists both.
+    """
+    _require(df, ["timestep", "return_mean", "return_lo", "return_hi", "action_size_mean"], "action_size_vs_return")
+    ax = _axes(ax)
+    c_ret, c_size = palette(2)
+    _band(ax, df, "return_", c_ret, "return")
+    twin = ax.twinx()
+    _band(twin, df, "action_size_", c_size, "action size")
+    _style(ax, "Environment interactions (timesteps)", "Return (mean over seeds of IQM)")
+    twin.set_ylabel("Mean action size (L2 norm)")
+    twin.spines[["top"]].set_visible(False)
+    handles = ax.get_legend_handles_labels()[0] + twin.get_legend_handles_labels()[0]
+    ax.legend(handles=handles, frameon=False, loc="best")
+    return ax
+
+
+def death_share(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
+    """Share of evaluation episodes ending in death over training, per approach (Fig A.2).
+
+    `df` is :func:`growlib.stats.share_by_status` output (columns ``approach, timestep, mean, lo,
+    hi``; shares in 0..1, shown in percent). One line and one CI band per approach, in the order
+    the approaches first appear.
+    """
+    _require(df, ["approach", "timestep", "mean", "lo", "hi"], "death_share")
+    ax = _axes(ax)
+    approaches = list(dict.fromkeys(df["approach"]))
+    for name, color in zip(approaches, palette(len(approaches)), strict=True):
+        _band(ax, df[df["approach"] == name].sort_values("timestep"), "", color, str(name))
+    _style(ax, "Environment interactions (timesteps)", "Evaluation episodes ending in death")
+    ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0))
+    ax.set_ylim(0.0, 1.0)
+    ax.legend(frameon=False)
+    return ax
+
+
+def save(fig_or_ax: Figure | Axes, path: str | Path, scale: str, dpi: int = 200) -> list[Path]:
+    """Write the figure as ``path.png`` and ``path.pdf`` with a small "scale=<scale>" stamp.
+
+    `path` has no suffix; its folder is created. The stamp sits in the bottom-right corner in grey
+    (saving again replaces it rather than adding another). `scale` must be one of
+    :data:`growlib.paths.SCALES`. Returns the two paths.
+    """
+    fig = fig_or_ax if isinstance(fig_or_ax, Figure) else fig_or_ax.get_figure(root=True)
+    if not isinstance(fig, Figure):
+        raise ValueError("save needs a Figure or an Axes that belongs to one")
+    for text in [t for t in fig.texts if t.get_gid() == _STAMP_GID]:
+        text.remove()
+    fig.text(0.995, 0.005, f"scale={check_scale(scale)}", ha="right", va="bottom", fontsize=6, color="0.5",
+             gid=_STAMP_GID)  # fmt: skip
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = [path.with_name(path.name + suffix) for suffix in (".png", ".pdf")]
+    for target in out:
+        fig.savefig(target, dpi=dpi, bbox_inches="tight")
+    return out

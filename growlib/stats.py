@@ -1,0 +1,348 @@
+"""Statistics of the study: IQM, bootstrap CIs, probability of improvement, and the tidy tables
+behind every figure (training curves, incumbent trajectories, budget rank correlations).
+
+Every function takes a tidy :class:`pandas.DataFrame` (one row per observation, the columns named
+in its docstring) and returns a tidy one; none reads a database. Every random draw comes from an
+explicit :class:`numpy.random.Generator`; with the same generator state the results are
+bit-identical.
+
+Conventions:
+
+- IQM is the 25% trimmed mean of ``scipy.stats.trim_mean(x, 0.25)`` (what rliable's
+  ``aggregate_iqm`` computes): sort, drop ``floor(0.25 * n)`` values at each end, average the rest.
+  There is no fractional weighting of partially kept values, so for ``n`` not divisible by 4 a
+  little more than half is kept (n=10 keeps 6, n=5 keeps 3, n<4 keeps all). Ties do not matter:
+  the values are sorted, and which of several equal values is dropped does not change the mean.
+- Confidence intervals are percentile bootstrap intervals ``[q(a/2), q(1 - a/2)]`` of the
+  statistic over resamples, ``a = 1 - confidence`` (rliable's default method).
+- ``rliable.library`` (its ``StratifiedBootstrap``) cannot be imported with the pinned pandas 3
+  (``arch`` 7.2 fails on ``pandas.util._decorators.deprecate_kwarg``), and it draws from a global
+  ``RandomState``; the stratified bootstrap is therefore implemented here, with rliable's
+  definition (runs resampled with replacement within each task), and rliable's ``metrics`` are
+  used for the statistics themselves.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+import scipy.stats
+from rliable import metrics as rly_metrics
+
+_MAX_RESAMPLE_ELEMENTS = 2_000_000  # resampled values held at once (bounds bootstrap memory)
+
+
+class Estimate(NamedTuple):
+    """A point estimate with its confidence interval (unpacks as ``point, lo, hi``)."""
+
+    point: float
+    """The statistic on the original sample."""
+    lo: float
+    """Lower end of the confidence interval."""
+    hi: float
+    """Upper end of the confidence interval."""
+
+
+def _require(df: pd.DataFrame, columns: Sequence[str], what: str) -> None:
+    """Raise one clear error naming the columns `df` lacks."""
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise ValueError(f"{what} needs columns {list(columns)}; missing {missing} (has {list(df.columns)})")
+
+
+def _check_confidence(confidence: float) -> float:
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    return confidence
+
+
+def _percentile_interval(stats: np.ndarray, confidence: float) -> tuple[float, float]:
+    """The percentile interval of bootstrap replicates `stats` (shape ``(n_resamples,)``)."""
+    alpha = 1.0 - _check_confidence(confidence)
+    lo, hi = np.quantile(stats, [alpha / 2.0, 1.0 - alpha / 2.0])
+    return float(lo), float(hi)
+
+
+def iqm(x: npt.ArrayLike, axis: int | None = None) -> np.ndarray | float:
+    """Interquartile mean: ``scipy.stats.trim_mean(x, 0.25, axis)``; ``axis=None`` pools all values.
+
+    ``floor(n / 4)`` values are cut at each end of the sorted values and the rest averaged (see the
+    module docstring for ties and sizes not divisible by 4). ``axis=None`` matches rliable's
+    ``aggregate_iqm`` on a (runs x tasks) matrix. NaN is not allowed (it would sort to the top and
+    be silently trimmed or kept); an empty input raises.
+    """
+    arr = np.asarray(x, dtype=float)
+    if arr.size == 0:
+        raise ValueError("iqm of an empty array")
+    if np.isnan(arr).any():
+        raise ValueError("iqm input contains NaN")
+    out = scipy.stats.trim_mean(arr, proportiontocut=0.25, axis=axis)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def _apply_statistic(statistic: Callable[..., Any], resamples: np.ndarray) -> np.ndarray:
+    """`statistic` over the last axis of `resamples` (shape ``(r, n)``) -> shape ``(r,)``."""
+    try:
+        out = np.asarray(statistic(resamples, axis=-1), dtype=float)
+        if out.shape == resamples.shape[:-1]:
+            return out
+    except TypeError:  # a statistic without an `axis` keyword: apply it row by row
+        pass
+    return np.array([float(statistic(row)) for row in resamples])
+
+
+def bootstrap_ci(
+    samples: npt.ArrayLike,
+    statistic: Callable[..., Any] = np.mean,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator,
+) -> Estimate:
+    """Percentile bootstrap CI of ``statistic(samples)`` for a 1-D sample.
+
+    Each of `n_resamples` replicates draws ``len(samples)`` values with replacement. `statistic`
+    is called as ``statistic(resamples, axis=-1)`` when it takes an ``axis`` keyword (numpy
+    reductions, :func:`iqm`), else once per replicate. A constant sample (or a single value) gives
+    a zero-width interval.
+    """
+    x = np.asarray(samples, dtype=float)
+    if x.ndim != 1 or x.size == 0:
+        raise ValueError(f"bootstrap_ci needs a non-empty 1-D sample, got shape {x.shape}")
+    if n_resamples < 1:
+        raise ValueError(f"n_resamples must be >= 1, got {n_resamples}")
+    n = x.size
+    chunk = max(1, _MAX_RESAMPLE_ELEMENTS // n)
+    reps = []
+    for start in range(0, n_resamples, chunk):
+        idx = rng.integers(0, n, size=(min(chunk, n_resamples - start), n))  # (r, n)
+        reps.append(_apply_statistic(statistic, x[idx]))
+    lo, hi = _percentile_interval(np.concatenate(reps), confidence)
+    return Estimate(float(np.asarray(statistic(x), dtype=float)), lo, hi)
+
+
+def _as_runs_by_tasks(scores: npt.ArrayLike, name: str) -> np.ndarray:
+    arr = np.asarray(scores, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[:, None]  # one task
+    if arr.ndim != 2 or arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ValueError(f"{name} must be a non-empty (runs x tasks) matrix, got shape {arr.shape}")
+    return arr
+
+
+def _stratified_resample(scores: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Runs drawn with replacement independently within each task (rliable's StratifiedBootstrap)."""
+    n_runs, n_tasks = scores.shape
+    idx = rng.integers(0, n_runs, size=(n_runs, n_tasks))
+    return scores[idx, np.arange(n_tasks)]
+
+
+def stratified_bootstrap_ci(
+    scores: npt.ArrayLike,
+    statistic: Callable[[np.ndarray], float] = rly_metrics.aggregate_iqm,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator,
+) -> Estimate:
+    """Stratified percentile bootstrap CI of an aggregate over a (runs x tasks) score matrix.
+
+    As in rliable (Agarwal et al., 2021): each replicate resamples the runs (rows) with replacement
+    independently within every task (column), and `statistic` maps the whole matrix to a number;
+    the default is rliable's IQM over all runs and tasks. "Tasks" may be environments or, for a
+    single environment, evaluation-episode indices; a 1-D input is one task.
+    """
+    arr = _as_runs_by_tasks(scores, "scores")
+    if n_resamples < 1:
+        raise ValueError(f"n_resamples must be >= 1, got {n_resamples}")
+    reps = np.array([float(statistic(_stratified_resample(arr, rng))) for _ in range(n_resamples)])
+    lo, hi = _percentile_interval(reps, confidence)
+    return Estimate(float(statistic(arr)), lo, hi)
+
+
+def _poi(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) + P(X = Y) / 2 per task and resample: x ``(..., nx, t)``, y ``(..., ny, t)`` -> ``(..., t)``.
+
+    Equals the Mann-Whitney U statistic of x divided by ``nx * ny`` (rliable's definition).
+    """
+    diff = x[..., :, None, :] - y[..., None, :, :]  # (..., nx, ny, t)
+    return ((diff > 0) + 0.5 * (diff == 0)).mean(axis=(-3, -2))
+
+
+def probability_of_improvement(
+    x: npt.ArrayLike,
+    y: npt.ArrayLike,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator,
+) -> Estimate:
+    """P(X > Y) over runs (seeds), ties counted half, averaged over tasks, with a bootstrap CI.
+
+    `x` and `y` are (runs x tasks) score matrices (1-D: one task) where higher is better (returns;
+    pass ``-cost`` for costs); the run counts may differ, the task counts must match. The point
+    estimate equals ``rliable.metrics.probability_of_improvement`` (Mann-Whitney U / (nx * ny)).
+    The CI resamples the runs of `x` and of `y` independently within each task, as rliable does.
+    """
+    xa, ya = _as_runs_by_tasks(x, "x"), _as_runs_by_tasks(y, "y")
+    if xa.shape[1] != ya.shape[1]:
+        raise ValueError(f"x and y need the same number of tasks, got {xa.shape[1]} and {ya.shape[1]}")
+    point = float(_poi(xa, ya).mean())
+    reps = np.array(
+        [float(_poi(_stratified_resample(xa, rng), _stratified_resample(ya, rng)).mean()) for _ in range(n_resamples)]
+    )
+    lo, hi = _percentile_interval(reps, confidence)
+    return Estimate(point, lo, hi)
+
+
+def _mean_ci_over_seeds(
+    per_seed: pd.DataFrame, keys: list[str], value: str, n_resamples: int, confidence: float, rng: np.random.Generator
+) -> pd.DataFrame:
+    """Per group of `keys`: the mean of `value` over the seeds (rows) with a bootstrap CI over seeds.
+
+    Groups are visited in sorted order, so one generator gives a deterministic result.
+    """
+    rows = []
+    for group, frame in per_seed.groupby(keys, sort=True):
+        est = bootstrap_ci(frame[value].to_numpy(float), np.mean, n_resamples, confidence, rng=rng)
+        group = group if isinstance(group, tuple) else (group,)
+        rows.append((*group, est.point, est.lo, est.hi, len(frame)))
+    return pd.DataFrame(rows, columns=[*keys, "mean", "lo", "hi", "n_seeds"])
+
+
+def training_curve(
+    evals: pd.DataFrame,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator,
+) -> pd.DataFrame:
+    """The thesis's training curve: mean over seeds of the per-seed IQM of the evaluation returns.
+
+    `evals` has one row per evaluation episode, columns ``seed, timestep, episode, return``. Per
+    (seed, timestep) the IQM over the episodes; per timestep the mean over the seeds with a
+    percentile bootstrap CI over the seeds. Returns columns ``timestep, mean, lo, hi, n_seeds``,
+    sorted by timestep (``n_seeds`` may vary if some seed has not reached a timestep yet).
+    """
+    _require(evals, ["seed", "timestep", "episode", "return"], "training_curve")
+    per_seed = evals.groupby(["seed", "timestep"], sort=True)["return"].agg(iqm).rename("iqm").reset_index()
+    return _mean_ci_over_seeds(per_seed, ["timestep"], "iqm", n_resamples, confidence, rng)
+
+
+def incumbent_trajectory(trials: pd.DataFrame, highest_budget: float | None = None) -> pd.DataFrame:
+    """The optimization process: incumbent cost against cumulative environment interactions.
+
+    `trials` has one row per finished trial, in the order the trials finished, columns
+    ``config_id, budget, cost, env_steps``; ``env_steps`` is the number of environment interactions
+    that trial consumed (not cumulative; a survivor continuing from its checkpoint counts only its
+    new steps). The incumbent is the lowest cost among the trials on `highest_budget` (default: the
+    largest budget in `trials`) finished so far; a strictly lower cost replaces it, so on ties the
+    earlier config stays. Returns one row per trial, columns ``env_interactions`` (cumulative
+    ``env_steps`` after that trial), ``incumbent_cost`` and ``incumbent_config_id``; rows before the
+    first highest-budget result are missing (NaN / NA). Plot it as a step function (``where="post"``).
+    Non-finite costs (crashed trials) consume interactions but never become the incumbent.
+    """
+    _require(trials, ["config_id", "budget", "cost", "env_steps"], "incumbent_trajectory")
+    if trials.empty:
+        return pd.DataFrame({"env_interactions": [], "incumbent_cost": [], "incumbent_config_id": []})
+    top = trials["budget"].max() if highest_budget is None else highest_budget
+    best, best_id = np.nan, None
+    costs, ids = [], []
+    for config_id, budget, cost in zip(
+        trials["config_id"], trials["budget"], trials["cost"].astype(float), strict=True
+    ):
+        if budget == top and np.isfinite(cost) and not cost >= best:  # `not >=` is True while best is NaN
+            best, best_id = cost, config_id
+        costs.append(best)
+        ids.append(best_id)
+    return pd.DataFrame(
+        {
+            "env_interactions": trials["env_steps"].cumsum().to_numpy(),
+            "incumbent_cost": np.asarray(costs, dtype=float),
+            "incumbent_config_id": ids,
+        }
+    )
+
+
+def budget_correlation(trials: pd.DataFrame, min_common: int = 3) -> pd.DataFrame:
+    """Spearman rank correlation of cost between every pair of budgets (DeepCAVE's definition).
+
+    `trials` has columns ``config_id, budget, cost``. As DeepCAVE's "Budget Correlation" plugin
+    does, for budgets (b1, b2) it takes the configs evaluated on both, each config's mean cost on
+    each budget (repeated evaluations averaged), and ``scipy.stats.spearmanr`` of the two cost
+    vectors. Rows with a non-finite cost (crashed trials; DeepCAVE keeps only successful ones) are
+    dropped. Returns a symmetric square DataFrame indexed and columned by budget (sorted); the
+    diagonal is 1; an entry is NaN where fewer than `min_common` configs are common or a cost
+    vector is constant. Values are not rounded (DeepCAVE rounds to 2 decimals for display).
+    """
+    _require(trials, ["config_id", "budget", "cost"], "budget_correlation")
+    ok = trials[np.isfinite(trials["cost"].astype(float))]
+    costs = ok.groupby(["config_id", "budget"])["cost"].mean().unstack("budget")  # (configs, budgets)
+    budgets = sorted(trials["budget"].unique())
+    costs = costs.reindex(columns=budgets)
+    out = pd.DataFrame(
+        np.eye(len(budgets)), index=pd.Index(budgets, name="budget"), columns=pd.Index(budgets, name="budget")
+    )
+    for i, b1 in enumerate(budgets):
+        for b2 in budgets[i + 1 :]:
+            both = costs[[b1, b2]].dropna()
+            rho = np.nan
+            if len(both) >= min_common:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", scipy.stats.ConstantInputWarning)
+                    rho = float(scipy.stats.spearmanr(both[b1], both[b2]).statistic)
+            out.loc[b1, b2] = out.loc[b2, b1] = rho
+    return out
+
+
+def share_by_status(
+    episodes: pd.DataFrame,
+    status: str = "death",
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator,
+) -> pd.DataFrame:
+    """Share of evaluation episodes that ended in `status`, per (approach, timestep), CI over seeds.
+
+    `episodes` has one row per evaluation episode, columns ``approach, seed, timestep, episode,
+    status`` (the episode's end status, e.g. ``"death"``, ``"goal"``, ``"timeout"``). Per (approach,
+    seed, timestep) the fraction of episodes with that status (0..1); per (approach, timestep) the
+    mean over seeds with a percentile bootstrap CI over seeds. Returns columns ``approach,
+    timestep, mean, lo, hi, n_seeds``.
+    """
+    _require(episodes, ["approach", "seed", "timestep", "episode", "status"], "share_by_status")
+    hit = (episodes["status"] == status).astype(float).rename("share")
+    per_seed = hit.groupby([episodes["approach"], episodes["seed"], episodes["timestep"]], sort=True).mean()
+    return _mean_ci_over_seeds(per_seed.reset_index(), ["approach", "timestep"], "share", n_resamples, confidence, rng)
+
+
+def action_size_vs_return(
+    evals: pd.DataFrame,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator,
+) -> pd.DataFrame:
+    """Training curve and mean action size side by side (thesis Fig 5.17, Ant).
+
+    `evals` has one row per evaluation episode, columns ``seed, timestep, episode, return,
+    action_size`` (the episode's mean Euclidean norm of the actions, as the producer records it).
+    The return is aggregated as :func:`training_curve` (IQM over episodes, mean over seeds); the
+    action size as the mean over episodes, then the mean over seeds; both with bootstrap CIs over
+    seeds. Returns columns ``timestep, return_mean, return_lo, return_hi, action_size_mean,
+    action_size_lo, action_size_hi, n_seeds``.
+    """
+    _require(evals, ["seed", "timestep", "episode", "return", "action_size"], "action_size_vs_return")
+    ret = training_curve(evals, n_resamples, confidence, rng=rng)
+    per_seed = evals.groupby(["seed", "timestep"], sort=True)["action_size"].mean().reset_index()
+    size = _mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, confidence, rng)
+    ret = ret.rename(columns={"mean": "return_mean", "lo": "return_lo", "hi": "return_hi"})
+    size = size.rename(columns={"mean": "action_size_mean", "lo": "action_size_lo", "hi": "action_size_hi"})
+    merged = ret.drop(columns="n_seeds").merge(size, on="timestep", how="outer", validate="one_to_one")
+    return merged.sort_values("timestep", ignore_index=True)

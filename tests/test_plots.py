@@ -1,0 +1,181 @@
+"""growlib.plots: every figure function returns its Axes (or Figure + axes), draws the expected
+artists, and `save` / `table_to_files` write their files."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # before pyplot; tests only: the library never picks a backend
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.axes import Axes
+from matplotlib.collections import PolyCollection
+from matplotlib.figure import Figure
+
+from growlib import plots, stats
+
+
+@pytest.fixture(autouse=True)
+def _close_figures() -> Iterator[None]:
+    yield
+    plt.close("all")
+
+
+def curve(offset: float = 0.0) -> pd.DataFrame:
+    t = np.arange(0, 2_000_000, 25_000)
+    mean = np.tanh(t / 1e6) + offset
+    return pd.DataFrame({"timestep": t, "mean": mean, "lo": mean - 0.1, "hi": mean + 0.1, "n_seeds": 5})
+
+
+def trajectory(seed: int) -> pd.DataFrame:
+    r = np.random.default_rng(seed)
+    trials = pd.DataFrame(
+        {"config_id": np.arange(20), "budget": r.integers(1, 3, 20), "cost": r.normal(size=20), "env_steps": 500_000}
+    )
+    return stats.incumbent_trajectory(trials)
+
+
+def vertical_lines(ax: Axes, color: str) -> int:
+    rgba = matplotlib.colors.to_rgba(color)
+    return sum(
+        1 for line in ax.lines if np.ptp(line.get_xdata()) == 0 and matplotlib.colors.to_rgba(line.get_color()) == rgba
+    )
+
+
+def test_optimization_process_one_step_line_per_approach() -> None:
+    ax = plots.optimization_process({"grown 4": trajectory(0), "static 4": trajectory(1), "static 1": trajectory(2)})
+    assert isinstance(ax, Axes)
+    assert len(ax.lines) == 3
+    assert all(line.get_drawstyle() == "steps-post" for line in ax.lines)
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["grown 4", "static 4", "static 1"]
+    assert len({line.get_color() for line in ax.lines}) == 3
+    assert ax.get_xlabel() and ax.get_ylabel()
+
+
+def test_optimization_process_draws_on_given_axes() -> None:
+    fig, (left, right) = plt.subplots(1, 2)
+    assert plots.optimization_process({"a": trajectory(0)}, ax=right) is right
+    assert len(left.lines) == 0 and len(right.lines) == 1
+
+
+def test_training_process_lines_bands_and_markers() -> None:
+    curves = {"grown 4": curve(), "static 4": curve(-0.5)}
+    ax = plots.training_process(curves, growth_steps=[500_000, 1_000_000, 1_500_000], switch_steps=[1_000_000])
+    assert isinstance(ax, Axes)
+    assert len(ax.lines) == 2 + 3 + 1  # one mean line per approach, 3 growth lines, 1 switch line
+    assert sum(isinstance(c, PolyCollection) for c in ax.collections) == 2  # one CI band per approach
+    assert vertical_lines(ax, plots.GROWTH_COLOR) == 3
+    assert vertical_lines(ax, plots.SWITCH_COLOR) == 1
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["grown 4", "static 4", "growth", "difficulty switch"]
+
+
+def test_training_process_growth_steps_per_approach_deduplicated() -> None:
+    ax = plots.training_process(
+        {"grown 2": curve(), "grown 4": curve(0.2), "static 4": curve(-0.5)},
+        growth_steps={"grown 2": [1_000_000], "grown 4": [500_000, 1_000_000, 1_500_000], "static 4": []},
+    )
+    assert vertical_lines(ax, plots.GROWTH_COLOR) == 3
+    assert vertical_lines(ax, plots.SWITCH_COLOR) == 0
+    assert len(ax.lines) == 3 + 3
+
+
+def test_correlation_matrix_annotated() -> None:
+    m = pd.DataFrame(
+        [[1.0, 0.67, np.nan], [0.67, 1.0, 0.91], [np.nan, 0.91, 1.0]],
+        index=pd.Index(["1 Layer", "2 Layer", "3 Layer"], name="budget"),
+        columns=pd.Index(["1 Layer", "2 Layer", "3 Layer"], name="budget"),
+    )
+    ax = plots.correlation_matrix(m)
+    assert isinstance(ax, Axes)
+    texts = sorted(t.get_text() for t in ax.texts)
+    assert texts == sorted(["1.00", "0.67", "0.67", "1.00", "0.91", "0.91", "1.00"])  # NaN cells blank
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["1 Layer", "2 Layer", "3 Layer"]
+
+
+def test_weight_heatmaps_shared_scale() -> None:
+    r = np.random.default_rng(0)
+    weights = [r.normal(size=(512, 512)), np.eye(512), 3.0 * np.eye(64)]
+    fig, axes = plots.weight_heatmaps(weights, titles=["Layer 1", "Layer 2", "Layer 3"])
+    assert isinstance(fig, Figure)
+    panels = list(axes.flat[:3])
+    assert all(len(ax.images) == 1 for ax in panels)
+    assert all(ax.images[0].get_array().shape == (50, 50) for ax in panels)
+    clims = {ax.images[0].get_clim() for ax in panels}
+    assert clims == {(0.0, max(3.0, np.abs(weights[0][:50, :50]).max()))}  # one scale: max |W| of all panels
+    assert np.all(panels[1].images[0].get_array() >= 0)  # |W|
+    assert [ax.get_title() for ax in panels] == ["Layer 1", "Layer 2", "Layer 3"]
+
+
+def test_morphism_weights_side_by_side() -> None:
+    before = np.random.default_rng(1).normal(size=(8, 8))
+    after = np.concatenate([before, before], axis=0) / 2  # a widened layer's rows
+    fig, axes = plots.morphism_weights(before, after)
+    assert isinstance(fig, Figure) and axes.shape == (2,)
+    assert axes[0].images[0].get_array().shape == (8, 8)
+    assert axes[1].images[0].get_array().shape == (16, 8)
+    lo, hi = axes[0].images[0].get_clim()
+    assert lo == -hi and axes[1].images[0].get_clim() == (lo, hi)
+
+
+def test_action_size_vs_return_twin_axes() -> None:
+    c = curve()
+    df = pd.DataFrame(
+        {
+            "timestep": c["timestep"],
+            "return_mean": c["mean"],
+            "return_lo": c["lo"],
+            "return_hi": c["hi"],
+            "action_size_mean": 1.0 + c["mean"],
+            "action_size_lo": 0.9 + c["mean"],
+            "action_size_hi": 1.1 + c["mean"],
+            "n_seeds": 5,
+        }
+    )
+    ax = plots.action_size_vs_return(df)
+    assert isinstance(ax, Axes)
+    twins = [other for other in ax.figure.axes if other is not ax]
+    assert len(twins) == 1 and len(ax.lines) == 1 and len(twins[0].lines) == 1
+    assert len(ax.collections) == 1 and len(twins[0].collections) == 1
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["return", "action size"]
+
+
+def test_death_share_one_line_per_approach() -> None:
+    rows = [(a, t, m, m - 0.1, m + 0.1) for a, m in [("static 2", 0.3), ("static 4", 0.6)] for t in (0, 25_000, 50_000)]
+    df = pd.DataFrame(rows, columns=["approach", "timestep", "mean", "lo", "hi"])
+    ax = plots.death_share(df)
+    assert isinstance(ax, Axes)
+    assert len(ax.lines) == 2 and len(ax.collections) == 2
+    assert ax.get_ylim() == (0.0, 1.0)
+
+
+def test_save_writes_png_and_pdf_with_one_stamp(tmp_path: Path) -> None:
+    ax = plots.training_process({"grown": curve()}, growth_steps=[1_000_000])
+    target = tmp_path / "sub" / "fig_5_3"
+    paths = plots.save(ax, target, scale="ci")
+    assert paths == [tmp_path / "sub" / "fig_5_3.png", tmp_path / "sub" / "fig_5_3.pdf"]
+    assert all(p.stat().st_size > 0 for p in paths)
+    assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and paths[1].read_bytes()[:5] == b"%PDF-"
+    plots.save(ax.figure, target, scale="small")  # a second save replaces the stamp
+    stamps = [t.get_text() for t in ax.figure.texts]
+    assert stamps == ["scale=small"]
+    with pytest.raises(ValueError, match="scale"):
+        plots.save(ax, target, scale="huge")
+
+
+def test_table_to_files(tmp_path: Path) -> None:
+    m = pd.DataFrame([[1.0, 0.72], [0.72, 1.0]], index=["1 Layer", "2 Layer"], columns=["1 Layer", "2 Layer"])
+    csv, tex = plots.table_to_files(m, tmp_path / "tab_a_1b", caption="Budget correlation, Net2Deeper depth 2")
+    assert csv.suffix == ".csv" and tex.suffix == ".tex"
+    pd.testing.assert_frame_equal(pd.read_csv(csv, index_col=0), m)
+    latex = tex.read_text()
+    assert "0.72" in latex and r"\caption{Budget correlation, Net2Deeper depth 2}" in latex
+    assert r"\begin{tabular}" in latex
+    fallback = plots._latex_tabular(m, "cap", ".2f")
+    assert r"\begin{tabular}{lrr}" in fallback and "1 Layer & 1.00 & 0.72" in fallback

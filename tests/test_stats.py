@@ -1,0 +1,277 @@
+"""Known-answer tests of growlib.stats: IQM, bootstrap CIs, probability of improvement, and the
+tidy tables behind the figures (training curve, incumbent trajectory, budget correlation)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.stats
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rliable import metrics as rly_metrics
+
+from growlib import stats
+
+
+def gen(seed: int = 0) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
+# --- IQM -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("x", "expected"),
+    [
+        ([1, 2, 3, 4, 100, 200, 300, 400], (3 + 4 + 100 + 200) / 4),  # n=8: 2 cut at each end
+        ([400, 3, 100, 1, 300, 4, 2, 200], (3 + 4 + 100 + 200) / 4),  # order does not matter
+        (list(range(1, 11)), (3 + 4 + 5 + 6 + 7 + 8) / 6),  # n=10: floor(2.5)=2 cut, 6 kept
+        ([5, 1, 3, 1000, -1000], 3.0),  # n=5: 1 cut at each end
+        ([1, 2, 9], 4.0),  # n<4: nothing cut, plain mean
+        ([7.0], 7.0),
+        ([0, 0, 0, 1, 1, 1, 1, 9], (0 + 1 + 1 + 1) / 4),  # ties: which 0 / 1 is cut is irrelevant
+    ],
+)
+def test_iqm_known_values(x: list[float], expected: float) -> None:
+    assert stats.iqm(x) == pytest.approx(expected)
+
+
+def test_iqm_axis_and_rliable_agreement() -> None:
+    m = np.array([[1, 2, 3, 4, 100, 200, 300, 400], [1, 1, 1, 1, 1, 1, 1, 1]], dtype=float)
+    np.testing.assert_allclose(stats.iqm(m, axis=1), [76.75, 1.0])
+    scores = gen().normal(size=(5, 7))
+    assert stats.iqm(scores) == pytest.approx(rly_metrics.aggregate_iqm(scores))  # axis=None pools
+
+
+def test_iqm_rejects_empty_and_nan() -> None:
+    with pytest.raises(ValueError):
+        stats.iqm([])
+    with pytest.raises(ValueError):
+        stats.iqm([1.0, np.nan])
+
+
+# --- bootstrap CIs -------------------------------------------------------------------------------
+
+
+def test_bootstrap_constant_input_zero_width() -> None:
+    est = stats.bootstrap_ci(np.full(10, 3.5), rng=gen())
+    assert est == (3.5, 3.5, 3.5)
+    assert stats.bootstrap_ci([2.0], stats.iqm, n_resamples=50, rng=gen()) == (2.0, 2.0, 2.0)
+
+
+def test_bootstrap_deterministic_and_contains_point() -> None:
+    x = gen(1).exponential(size=30)
+    a = stats.bootstrap_ci(x, n_resamples=500, rng=gen(7))
+    b = stats.bootstrap_ci(x, n_resamples=500, rng=gen(7))
+    c = stats.bootstrap_ci(x, n_resamples=500, rng=gen(8))
+    assert a == b and a != c
+    assert a.lo < a.point < a.hi
+    assert a.point == pytest.approx(x.mean())
+
+
+def test_bootstrap_matches_normal_theory() -> None:
+    # mean of 400 N(0, 1) draws: the 95% CI half-width is about 1.96 / sqrt(400) = 0.098
+    x = gen(2).normal(size=400)
+    est = stats.bootstrap_ci(x, n_resamples=4000, rng=gen(3))
+    half = 1.96 * x.std(ddof=1) / 20
+    assert est.lo == pytest.approx(x.mean() - half, abs=0.015)
+    assert est.hi == pytest.approx(x.mean() + half, abs=0.015)
+    wider = stats.bootstrap_ci(x, n_resamples=4000, confidence=0.99, rng=gen(3))
+    assert wider.lo < est.lo and wider.hi > est.hi
+
+
+def test_bootstrap_statistic_without_axis_keyword() -> None:
+    x = gen(4).normal(size=20)
+    vectorised = stats.bootstrap_ci(x, stats.iqm, n_resamples=300, rng=gen(5))
+    row_by_row = stats.bootstrap_ci(x, lambda v: stats.iqm(v), n_resamples=300, rng=gen(5))
+    assert vectorised == pytest.approx(row_by_row)
+
+
+def test_stratified_bootstrap_iqm() -> None:
+    assert stats.stratified_bootstrap_ci(np.ones((5, 3)), n_resamples=100, rng=gen()) == (1.0, 1.0, 1.0)
+    scores = gen(6).normal(size=(5, 10))
+    a = stats.stratified_bootstrap_ci(scores, n_resamples=300, rng=gen(9))
+    assert a == stats.stratified_bootstrap_ci(scores, n_resamples=300, rng=gen(9))
+    assert a.point == pytest.approx(rly_metrics.aggregate_iqm(scores))
+    assert a.lo < a.point < a.hi
+
+
+def test_stratified_resample_stays_within_task() -> None:
+    # column j holds only the value j, so any within-task resample leaves the matrix unchanged
+    scores = np.tile(np.arange(4.0), (6, 1))
+    np.testing.assert_array_equal(stats._stratified_resample(scores, gen()), scores)
+
+
+# --- probability of improvement ------------------------------------------------------------------
+
+
+def test_probability_of_improvement_extremes() -> None:
+    x, y = np.arange(5.0) + 100, np.arange(5.0)
+    assert stats.probability_of_improvement(x, y, n_resamples=200, rng=gen()) == (1.0, 1.0, 1.0)
+    assert stats.probability_of_improvement(y, x, n_resamples=200, rng=gen()) == (0.0, 0.0, 0.0)
+    same = stats.probability_of_improvement(x, x, n_resamples=200, rng=gen())
+    assert same.point == 0.5 and same.lo < 0.5 < same.hi
+
+
+def test_probability_of_improvement_hand_computed() -> None:
+    x, y = np.array([2.0, 4.0]), np.array([1.0, 3.0, 3.0])
+    # x=2: beats 1 -> 1; x=4: beats 1, 3, 3 -> 3; total 4 / 6
+    assert stats.probability_of_improvement(x, y, n_resamples=10, rng=gen()).point == pytest.approx(4 / 6)
+    x2 = np.array([3.0, 4.0])  # x=3: beats 1, ties 3, 3 -> 2; x=4: 3 -> total 5 / 6
+    assert stats.probability_of_improvement(x2, y, n_resamples=10, rng=gen()).point == pytest.approx(5 / 6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.lists(st.integers(-3, 3), min_size=2, max_size=6),
+    st.lists(st.integers(-3, 3), min_size=2, max_size=6),
+)
+def test_probability_of_improvement_equals_rliable(x: list[int], y: list[int]) -> None:
+    xa, ya = np.array(x, float)[:, None], np.array(y, float)[:, None]
+    expected = rly_metrics.probability_of_improvement(xa, ya)
+    assert stats.probability_of_improvement(xa, ya, n_resamples=5, rng=gen()).point == pytest.approx(expected)
+
+
+# --- training curve ------------------------------------------------------------------------------
+
+
+def _evals(returns: dict[tuple[int, int], list[float]]) -> pd.DataFrame:
+    rows = [(s, t, e, r) for (s, t), rs in returns.items() for e, r in enumerate(rs)]
+    return pd.DataFrame(rows, columns=["seed", "timestep", "episode", "return"])
+
+
+def test_training_curve_known_values() -> None:
+    evals = _evals(
+        {
+            (0, 0): [1, 2, 3, 4, 100, 200, 300, 400],  # IQM 76.75
+            (1, 0): [0, 0, 0, 0, 0, 0, 0, 0],  # IQM 0
+            (0, 25_000): [1, 1, 1, 1, 1, 1, 1, 1],
+            (1, 25_000): [1, 1, 1, 1, 1, 1, 1, 1],
+        }
+    )
+    curve = stats.training_curve(evals, n_resamples=200, rng=gen())
+    assert list(curve.columns) == ["timestep", "mean", "lo", "hi", "n_seeds"]
+    assert curve["timestep"].tolist() == [0, 25_000]
+    assert curve["mean"].tolist() == pytest.approx([76.75 / 2, 1.0])
+    assert curve["n_seeds"].tolist() == [2, 2]
+    assert (curve.loc[1, "lo"], curve.loc[1, "hi"]) == (1.0, 1.0)  # identical seeds: zero width
+    assert 0.0 <= curve.loc[0, "lo"] <= curve.loc[0, "mean"] <= curve.loc[0, "hi"] <= 76.75
+    again = stats.training_curve(evals.sample(frac=1.0, random_state=0), n_resamples=200, rng=gen())
+    pd.testing.assert_frame_equal(curve, again)  # row order of the input does not matter
+
+
+def test_training_curve_missing_column() -> None:
+    with pytest.raises(ValueError, match="return"):
+        stats.training_curve(pd.DataFrame({"seed": [0], "timestep": [0], "episode": [0]}), rng=gen())
+
+
+# --- incumbent trajectory ------------------------------------------------------------------------
+
+
+def test_incumbent_trajectory_hand_made_history() -> None:
+    trials = pd.DataFrame(
+        [
+            # config, budget, cost, env_steps: in finishing order
+            ("a", 1, -0.2, 100),
+            ("b", 1, -0.5, 100),
+            ("b", 2, -0.4, 100),  # first highest-budget result
+            ("c", 1, -0.9, 100),  # low budget: never the incumbent
+            ("a", 2, -0.1, 100),  # worse: incumbent stays b
+            ("c", 2, -0.4, 100),  # tie: the earlier config (b) stays
+            ("c", 2, np.inf, 100),  # crashed trial: consumes steps only
+            ("d", 2, -0.7, 50),
+        ],
+        columns=["config_id", "budget", "cost", "env_steps"],
+    )
+    traj = stats.incumbent_trajectory(trials)
+    assert traj["env_interactions"].tolist() == [100, 200, 300, 400, 500, 600, 700, 750]
+    np.testing.assert_array_equal(traj["incumbent_cost"], [np.nan, np.nan, -0.4, -0.4, -0.4, -0.4, -0.4, -0.7])
+    ids = traj["incumbent_config_id"]
+    assert ids.isna().tolist() == [True, True] + [False] * 6
+    assert ids.iloc[2:].tolist() == ["b", "b", "b", "b", "b", "d"]
+    # an explicit highest budget: the trajectory of budget 1
+    low = stats.incumbent_trajectory(trials, highest_budget=1)
+    np.testing.assert_array_equal(low["incumbent_cost"], [-0.2, -0.5, -0.5, -0.9, -0.9, -0.9, -0.9, -0.9])
+
+
+def test_incumbent_trajectory_monotone_and_empty() -> None:
+    r = gen(10)
+    trials = pd.DataFrame(
+        {"config_id": np.arange(40), "budget": r.integers(1, 4, 40), "cost": r.normal(size=40), "env_steps": 10}
+    )
+    inc = stats.incumbent_trajectory(trials)["incumbent_cost"].dropna().to_numpy()
+    assert np.all(np.diff(inc) <= 0)
+    assert inc[-1] == trials.loc[trials["budget"] == 3, "cost"].min()
+    assert stats.incumbent_trajectory(trials.iloc[:0]).empty
+
+
+# --- budget correlation --------------------------------------------------------------------------
+
+
+def _history(costs: dict[int, dict[str, float]]) -> pd.DataFrame:
+    rows = [(c, b, v) for b, per_config in costs.items() for c, v in per_config.items()]
+    return pd.DataFrame(rows, columns=["config_id", "budget", "cost"])
+
+
+def test_budget_correlation_known_answers() -> None:
+    b1 = {"a": 1.0, "b": 2.0, "c": 3.0, "d": 4.0, "e": 5.0}
+    trials = _history(
+        {
+            1: b1,
+            2: {k: v**3 for k, v in b1.items()},  # monotone transform: rho = 1
+            3: {k: -v for k, v in b1.items()},  # reversed: rho = -1
+            4: {"a": 1.0, "b": 3.0, "c": 2.0, "d": 5.0, "e": 4.0},  # hand-computed below
+            5: {"a": 0.0, "b": 0.0, "x": 1.0},  # only 2 configs shared with the others: NaN
+        }
+    )
+    m = stats.budget_correlation(trials)
+    assert list(m.index) == [1, 2, 3, 4, 5] and list(m.columns) == [1, 2, 3, 4, 5]
+    np.testing.assert_array_equal(np.diag(m), 1.0)
+    np.testing.assert_array_equal(m.to_numpy(), m.to_numpy().T)
+    assert m.loc[1, 2] == pytest.approx(1.0)
+    assert m.loc[1, 3] == pytest.approx(-1.0)
+    # ranks 1..5 vs (1, 3, 2, 5, 4): sum d^2 = 0 + 1 + 1 + 1 + 1 = 4 -> 1 - 6 * 4 / (5 * 24) = 0.8
+    assert m.loc[1, 4] == pytest.approx(0.8)
+    assert m.loc[3, 4] == pytest.approx(-0.8)
+    assert np.isnan(m.loc[1, 5]) and np.isnan(m.loc[5, 4])
+
+
+def test_budget_correlation_common_configs_mean_and_crashes() -> None:
+    # budget 2 lacks "e"; "a" is evaluated twice on budget 2 (mean 1.5); "f" crashed on budget 2
+    trials = _history({1: {"a": 1.0, "b": 2.0, "c": 3.0, "d": 4.0, "e": 0.0, "f": 9.0}})
+    more = pd.DataFrame(
+        [("a", 2, 1.0), ("a", 2, 2.0), ("b", 2, 1.6), ("c", 2, 3.0), ("d", 2, 2.5), ("f", 2, np.inf)],
+        columns=["config_id", "budget", "cost"],
+    )
+    m = stats.budget_correlation(pd.concat([trials, more], ignore_index=True))
+    expected = scipy.stats.spearmanr([1.0, 2.0, 3.0, 4.0], [1.5, 1.6, 3.0, 2.5]).statistic
+    assert m.loc[1, 2] == pytest.approx(expected) == pytest.approx(0.8)
+
+
+# --- share by status and action size -------------------------------------------------------------
+
+
+def test_share_by_status() -> None:
+    rows = []
+    for approach, deaths in [("static 2", [2, 4]), ("static 4", [0, 0])]:  # deaths of 4 episodes per seed
+        for seed, d in enumerate(deaths):
+            for episode in range(4):
+                rows.append((approach, seed, 0, episode, "death" if episode < d else "goal"))
+    df = pd.DataFrame(rows, columns=["approach", "seed", "timestep", "episode", "status"])
+    out = stats.share_by_status(df, n_resamples=200, rng=gen())
+    assert list(out.columns) == ["approach", "timestep", "mean", "lo", "hi", "n_seeds"]
+    assert out["mean"].tolist() == pytest.approx([0.75, 0.0])  # (0.5 + 1.0) / 2 and 0
+    assert out.loc[0, "lo"] >= 0.5 and out.loc[0, "hi"] <= 1.0
+    assert (out.loc[1, "lo"], out.loc[1, "hi"]) == (0.0, 0.0)
+    assert stats.share_by_status(df, status="goal", n_resamples=10, rng=gen())["mean"].tolist() == [0.25, 1.0]
+
+
+def test_action_size_vs_return() -> None:
+    evals = _evals({(s, t): [float(t)] * 4 for s in range(3) for t in (0, 10)})
+    evals["action_size"] = evals["timestep"] / 10 + evals["seed"]  # per-seed means 0,1,2 and 1,2,3
+    out = stats.action_size_vs_return(evals, n_resamples=100, rng=gen())
+    assert out["timestep"].tolist() == [0, 10]
+    assert out["return_mean"].tolist() == [0.0, 10.0]
+    assert out["action_size_mean"].tolist() == pytest.approx([1.0, 2.0])
+    assert out["n_seeds"].tolist() == [3, 3]
