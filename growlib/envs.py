@@ -233,3 +233,19 @@ def random_steps_per_second(name: str, steps: int, seed: int = 0) -> float:
     elapsed = time.perf_counter() - start
     env.close()
     return steps / elapsed
+
+
+def collect_observations(name: str, n: int, stream: Stream = "heldout", seed: int = 0) -> np.ndarray:
+    """`n` observations (n, *obs_shape) of one env of `name` under uniformly random actions,
+    across episodes (resets included): real inputs for checking networks."""
+    env = make_env(name, stream, seed)
+    env.action_space.seed(seed)
+    obs, _ = env.reset()
+    out = []
+    for _ in range(n):
+        out.append(np.array(obs, copy=True))
+        obs, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            obs, _ = env.reset()
+    env.close()
+    return np.stack(out)

@@ -28,9 +28,11 @@ like its source. Net2DeeperNet's new layer starts with fresh Adam state; all old
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
 from stable_baselines3 import PPO
 from torch import nn
@@ -129,6 +131,7 @@ def net2wider(
     gen = generator if generator is not None else torch.Generator().manual_seed(0)
     maps = widen_maps(mlp.arch, factor, gen)
     grown = GrowableMLP(mlp.in_features, mlp.arch.wider(factor).sizes).to(mlp.layers[0].weight.dtype)
+    grown.activation = copy.deepcopy(mlp.activation)  # replication preserves any elementwise activation
     one = lambda m: torch.ones_like(m.scale)  # noqa: E731 - copy without scaling
     for i, (old, new) in enumerate(zip(mlp.layers, grown.layers)):
         rows, cols = _layer_maps(maps, i)
@@ -225,3 +228,65 @@ def grow_agent(
     model.policy_kwargs = {**model.policy_kwargs, "features_extractor_kwargs": fe_kwargs}
     n_after = sum(p.numel() for p in policy.parameters())
     return GrowthReport(op, before, grown.arch, n_before, n_after)
+
+
+# --- checking a growth ---------------------------------------------------------------------------
+
+
+def output_deviation(before: nn.Module, after: nn.Module, x: torch.Tensor) -> dict[str, float]:
+    """How far `after` moved from `before` on inputs `x` (B, in): the max and mean absolute
+    output difference, and the mean one relative to the mean absolute output of `before`."""
+    with torch.no_grad():
+        y0, y1 = before(x), after(x)
+    diff = (y1 - y0).abs()
+    scale = y0.abs().mean().item()
+    return {
+        "max_abs": diff.max().item(),
+        "mean_abs": diff.mean().item(),
+        "rel_mean": diff.mean().item() / scale if scale > 0 else float("nan"),
+    }
+
+
+def morphism_deviations(
+    x: torch.Tensor,
+    widths: Sequence[int] = (64, 512),
+    depths: Sequence[int] = (1, 2, 3, 4),
+    noises: Sequence[float] = (0.0, 0.01, 0.1),
+    factor: int = 2,
+    seed: int = 0,
+) -> list[dict[str, float | int | str]]:
+    """Output deviation of Net2DeeperNet (noise-free by construction: one row per size) and
+    Net2WiderNet (one row per noise level; depth >= 2 only) on freshly initialised
+    extractors of every (width, depth), fed the features `x` (B, in).
+
+    Returns one dict per row: op, width, depth, noise and the keys of :func:`output_deviation`.
+    """
+    rows: list[dict[str, float | int | str]] = []
+    for width in widths:
+        for depth in depths:
+            torch.manual_seed(seed)
+            mlp = GrowableMLP(x.shape[1], Arch.static(depth, width).sizes)
+            size = {"width": width, "depth": depth}
+            rows.append({"op": "deeper", **size, "noise": 0.0, **output_deviation(mlp, net2deeper(mlp), x)})
+            if depth < 2:
+                continue
+            for noise in noises:
+                grown, _ = net2wider(mlp, factor, noise, torch.Generator().manual_seed(seed))
+                rows.append({"op": "wider", **size, "noise": noise, **output_deviation(mlp, grown, x)})
+    return rows
+
+
+def policy_outputs(model: PPO, obs: np.ndarray) -> tuple[torch.distributions.Distribution, torch.Tensor]:
+    """The action distribution (a torch ``Categorical`` or ``Normal``) and the value (B,) of
+    `model` on a batch of raw observations `obs` (B, *obs_shape)."""
+    with torch.no_grad():
+        obs_t, _ = model.policy.obs_to_tensor(obs)
+        dist = model.policy.get_distribution(obs_t).distribution
+        value = model.policy.predict_values(obs_t).flatten()
+    return dist, value
+
+
+def action_kl(before: torch.distributions.Distribution, after: torch.distributions.Distribution) -> torch.Tensor:
+    """KL(before || after) per observation (B,); summed over action dimensions for a ``Normal``."""
+    kl = torch.distributions.kl_divergence(before, after)
+    return kl.sum(-1) if isinstance(before, torch.distributions.Normal) else kl

@@ -10,6 +10,7 @@ from nle.env.tasks import NetHackStaircase
 
 from growlib.envs import (
     ENVS,
+    collect_observations,
     end_status,
     env_spec,
     make_env,
@@ -243,3 +244,10 @@ def test_room_text_crops_to_the_room():
 def test_random_steps_per_second_is_positive():
     assert random_steps_per_second(ROOM, 200) > 0
     assert random_steps_per_second("Ant", 100) > 0
+
+
+def test_collect_observations():
+    room = collect_observations(ROOM, 250)  # crosses an episode boundary at most once (limit 200)
+    assert room.shape == (250, 21, 79) and room.dtype == np.uint8
+    np.testing.assert_array_equal(room, collect_observations(ROOM, 250))  # reproducible
+    assert collect_observations("Ant", 5).shape == (5, 27)
