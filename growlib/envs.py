@@ -206,15 +206,24 @@ def render_room(name: str, seed: int = 0, steps: int = 0) -> np.ndarray:
     return pixel[r0 * tile_h : r1 * tile_h, c0 * tile_w : c1 * tile_w]
 
 
-def room_text(chars: np.ndarray, margin: int = 0) -> str:
-    """The map area of a MiniHack `chars` array (21, 79) as text: the bounding box of all
-    non-blank cells plus `margin` cells each side, one line per row (the thesis's Fig 4.1)."""
+def room_crop(chars: np.ndarray, margin: int = 0) -> np.ndarray:
+    """The map area of a MiniHack `chars` array (21, 79): the bounding box of all non-blank
+    cells plus `margin` cells each side (the thesis's Fig 4.1)."""
     rows, cols = np.nonzero(chars != ord(" "))
     if rows.size == 0:
         raise ValueError("chars has no non-blank cell")
     r0, r1 = max(rows.min() - margin, 0), min(rows.max() + 1 + margin, chars.shape[0])
     c0, c1 = max(cols.min() - margin, 0), min(cols.max() + 1 + margin, chars.shape[1])
-    return "\n".join(bytes(row).decode("ascii") for row in chars[r0:r1, c0:c1].astype(np.uint8))
+    return chars[r0:r1, c0:c1]
+
+
+def room_text(chars: np.ndarray, margin: int = 0) -> str:
+    """:func:`room_crop` as text, one line per row."""
+    return "\n".join(bytes(row).decode("ascii") for row in room_crop(chars, margin).astype(np.uint8))
+
+
+RANDOM_STEPS: dict[str, int] = {"ci": 2_000, "small": 10_000, "full": 50_000}
+"""Random-action steps per env for measuring raw env throughput, by scale."""
 
 
 def random_steps_per_second(name: str, steps: int, seed: int = 0) -> float:

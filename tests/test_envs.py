@@ -10,12 +10,14 @@ from nle.env.tasks import NetHackStaircase
 
 from growlib.envs import (
     ENVS,
+    RANDOM_STEPS,
     collect_observations,
     end_status,
     env_spec,
     make_env,
     make_vec_env,
     random_steps_per_second,
+    room_crop,
     room_text,
     seed_sequence,
 )
@@ -251,3 +253,11 @@ def test_collect_observations():
     assert room.shape == (250, 21, 79) and room.dtype == np.uint8
     np.testing.assert_array_equal(room, collect_observations(ROOM, 250))  # reproducible
     assert collect_observations("Ant", 5).shape == (5, 27)
+
+
+def test_room_crop_and_random_steps_profile():
+    obs, _ = make_env(ROOM, "heldout").reset()
+    crop = room_crop(obs)
+    assert crop.shape == (10, 10) and set(np.unique(crop)) <= set(map(ord, ".>@"))
+    assert set(RANDOM_STEPS) == {"ci", "small", "full"}
+    assert RANDOM_STEPS["ci"] < RANDOM_STEPS["small"] <= RANDOM_STEPS["full"]
