@@ -2,9 +2,12 @@
 
 One database per scale (``data/<scale>/results.sqlite``, see :mod:`growlib.paths`). Every write
 is one transaction, so a run killed mid-stage leaves no trace of that stage; readers see
-complete stages only. WAL journaling lets notebooks read while a run writes. Only one process
-(the HPO driver, or a single run) writes: Dask workers return results to the driver instead
-of writing this file over a network filesystem.
+complete stages only. WAL journaling lets notebooks read while a run writes.
+
+The source of truth of a run is its own folder (checkpoints plus one JSON sidecar per finished
+stage, see :mod:`growlib.train`); this database is the driver's index of them. Only one
+process writes it (a single run, or the HPO driver): Dask workers return their results to the
+driver instead of writing one SQLite file over a network filesystem.
 """
 
 from __future__ import annotations
@@ -79,7 +82,8 @@ class EpisodeRecord:
     status: str
     """How it ended (see :func:`growlib.envs.end_status`)."""
     action_size: float | None = None
-    """Mean squared action norm per step (continuous actions only)."""
+    """Mean squared action norm per step, the quantity Ant's control cost penalises
+    (continuous actions only)."""
 
 
 @dataclass(frozen=True)
@@ -111,7 +115,7 @@ class StageRecord:
     final_return: float | None
     """Mean held-out return after the stage (None if diverged)."""
     checkpoint: str | None
-    """SB3 zip, relative to the store's folder."""
+    """SB3 zip, relative to the runs folder (``<run key>/stage_<k>.zip``)."""
     checkpoint_sha256: str | None
     """Checksum of the checkpoint, verified before reuse."""
 
@@ -127,8 +131,13 @@ class Store:
 
     @property
     def root(self) -> Path:
-        """The folder that checkpoint paths are relative to."""
+        """The folder of the database."""
         return self.path.parent
+
+    @property
+    def runs_root(self) -> Path:
+        """The runs folder beside the database (checkpoint paths are relative to it)."""
+        return self.root / "runs"
 
     @contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:
@@ -171,25 +180,48 @@ class Store:
             row = con.execute("SELECT status FROM runs WHERE run_key = ?", (run_key,)).fetchone()
         return row[0] if row else None
 
+    def record_run(
+        self,
+        run_key: str,
+        spec: dict[str, Any],
+        seed: int,
+        n_stages: int,
+        status: str,
+        stages: Sequence[tuple[StageRecord, Sequence[EpisodeRecord]]],
+    ) -> None:
+        """Record a run with its stages and episodes, all in one transaction (idempotent)."""
+        with self.transaction() as con:
+            con.execute(
+                "INSERT OR IGNORE INTO runs VALUES (?, ?, ?, ?, ?, ?)",
+                (run_key, json.dumps(spec, sort_keys=True), seed, n_stages, status, time.time()),
+            )
+            con.execute("UPDATE runs SET status = ? WHERE run_key = ?", (status, run_key))
+            for record, episodes in stages:
+                self._write_stage(con, record, episodes)
+
     # --- stages -----------------------------------------------------------------------------
-    def write_stage(self, record: StageRecord, episodes: Sequence[EpisodeRecord]) -> None:
-        """Write a stage and its evaluation episodes in one transaction (replacing a stale row)."""
+    @staticmethod
+    def _write_stage(con: sqlite3.Connection, record: StageRecord, episodes: Sequence[EpisodeRecord]) -> None:
         row = asdict(record)
         row["arch"] = json.dumps(list(record.arch))
+        con.execute("DELETE FROM evaluations WHERE run_key = ? AND stage = ?", (record.run_key, record.stage))
+        con.execute(
+            f"INSERT OR REPLACE INTO stages ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
+            tuple(row.values()),
+        )
+        con.executemany(
+            "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            [
+                (record.run_key, record.stage, e.kind, e.timestep, e.episode, e.ret, e.length, e.status,
+                 e.action_size)
+                for e in episodes
+            ],
+        )
+
+    def write_stage(self, record: StageRecord, episodes: Sequence[EpisodeRecord]) -> None:
+        """Write a stage and its evaluation episodes in one transaction (replacing a stale row)."""
         with self.transaction() as con:
-            con.execute("DELETE FROM evaluations WHERE run_key = ? AND stage = ?", (record.run_key, record.stage))
-            con.execute(
-                f"INSERT OR REPLACE INTO stages ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
-                tuple(row.values()),
-            )
-            con.executemany(
-                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [
-                    (record.run_key, record.stage, e.kind, e.timestep, e.episode, e.ret, e.length, e.status,
-                     e.action_size)
-                    for e in episodes
-                ],
-            )
+            self._write_stage(con, record, episodes)
 
     def delete_stages_from(self, run_key: str, stage: int) -> None:
         """Forget stage `stage` and every later one of a run (their checkpoint is unusable)."""

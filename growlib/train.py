@@ -8,7 +8,11 @@ Between stages the extractor may grow (:mod:`growlib.morph`) and the environment
    random seeded from ``(seed, stage)`` and fresh env seed streams keyed by ``(seed, stage)``;
 2. trains with periodic evaluations (deterministic policy, evaluation seed stream);
 3. ends with a final evaluation on the fixed held-out levels, a checkpoint written atomically
-   and checksummed, and ONE store transaction with the stage and its episodes.
+   and checksummed, then a JSON sidecar ``stage_<k>.json`` (the stage record and its episodes)
+   written atomically after it: a stage is finished exactly when its sidecar exists. The run
+   folder ``<runs root>/<run key>/`` is the run's source of truth; a :class:`Store`, if given,
+   is updated after each stage in one transaction (on a cluster the driver does it instead,
+   from the returned :class:`RunResult`).
 
 A finished stage is never recomputed; an interrupted stage is recomputed from its start; a
 checkpoint that is missing or fails its checksum is reported once and recomputed. A diverging
@@ -155,6 +159,8 @@ class RunResult:
     """``ok`` (trained up to the requested stage) or ``diverged``."""
     stages: tuple[StageRecord, ...]
     """Recorded stages (0..upto-1, or up to the divergence)."""
+    episodes: tuple[tuple[EpisodeRecord, ...], ...]
+    """Evaluation episodes of each recorded stage."""
     final_return: float
     """Mean held-out return after the last requested stage (worst return if diverged)."""
 
@@ -258,11 +264,11 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _checkpoint_ok(store: Store, rec: StageRecord) -> bool:
+def _checkpoint_ok(runs_root: Path, rec: StageRecord) -> bool:
     """True if the stage's checkpoint exists and matches its checksum (else says why, once)."""
     if rec.status != "ok":
         return True  # a diverged stage has no checkpoint to reuse
-    path = store.root / (rec.checkpoint or "")
+    path = runs_root / (rec.checkpoint or "")
     if not rec.checkpoint or not path.is_file():
         log.error("run %s stage %d: checkpoint %s is missing; recomputing the stage", rec.run_key, rec.stage, path)
         return False
@@ -273,15 +279,39 @@ def _checkpoint_ok(store: Store, rec: StageRecord) -> bool:
     return True
 
 
-def run_dir(store: Store, spec: RunSpec) -> Path:
-    """The run's folder (checkpoints, TensorBoard logs): <store folder>/runs/<run key>."""
-    return store.root / "runs" / spec.key
+def run_dir(runs_root: Path, spec: RunSpec) -> Path:
+    """The run's folder (checkpoints, sidecars, TensorBoard logs): <runs root>/<run key>."""
+    return Path(runs_root) / spec.key
+
+
+def _sidecar(runs_root: Path, spec: RunSpec, k: int) -> Path:
+    return run_dir(runs_root, spec) / f"stage_{k}.json"
+
+
+def _write_sidecar(path: Path, rec: StageRecord, episodes: list[EpisodeRecord]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"stage": asdict(rec), "episodes": [asdict(e) for e in episodes]}))
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _read_sidecars(runs_root: Path, spec: RunSpec) -> dict[int, tuple[StageRecord, list[EpisodeRecord]]]:
+    out = {}
+    for k in range(len(spec.stages)):
+        path = _sidecar(runs_root, spec, k)
+        if not path.is_file():
+            break
+        d = json.loads(path.read_text())
+        rec = StageRecord(**{**d["stage"], "arch": tuple(d["stage"]["arch"])})
+        out[k] = (rec, [EpisodeRecord(**e) for e in d["episodes"]])
+    return out
 
 
 def _train_stage(
-    spec: RunSpec, k: int, store: Store, bar: tqdm, tensorboard: bool
+    spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool
 ) -> tuple[StageRecord, list[EpisodeRecord]]:
-    stage, folder = spec.stages[k], run_dir(store, spec)
+    stage, folder = spec.stages[k], run_dir(runs_root, spec)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     set_random_seed(stage_seed(spec.seed, k))
@@ -294,8 +324,8 @@ def _train_stage(
                           tensorboard_log=tb)
         episodes += evaluate(model, "periodic", 0)
     else:
-        prev = store.stages(spec.key)[k - 1]
-        model = PPO.load(store.root / str(prev.checkpoint), env=venv, device="cpu", tensorboard_log=tb)
+        assert prev is not None and prev.checkpoint
+        model = PPO.load(runs_root / prev.checkpoint, env=venv, device="cpu", tensorboard_log=tb)
         if stage.grow:
             gen = torch.Generator().manual_seed(stage_seed(spec.seed, k))
             grow_agent(model, stage.grow, spec.widen_factor, spec.widen_noise, gen)  # type: ignore[arg-type]
@@ -332,49 +362,70 @@ def _train_stage(
     wall = time.perf_counter() - t0
     rec = StageRecord(**common, wall_s=wall, steps_per_s=(model.num_timesteps - start) / wall,  # type: ignore[arg-type]
                       status="ok", final_return=float(np.mean([e.ret for e in final])),
-                      checkpoint=str(ckpt.relative_to(store.root)), checkpoint_sha256=_sha256(ckpt))
+                      checkpoint=str(ckpt.relative_to(runs_root)), checkpoint_sha256=_sha256(ckpt))
     return rec, episodes + final
 
 
 def train(
     spec: RunSpec,
-    store: Store,
+    runs_root: str | Path,
     upto: int | None = None,
+    store: Store | None = None,
     progress: bool = True,
     tensorboard: bool = True,
 ) -> RunResult:
     """Train `spec` through stage ``upto`` (1-based count; default all), reusing finished stages.
 
-    Returns the result after stage ``upto``; a diverged run returns the worst return.
+    Checkpoints and sidecars go to ``<runs_root>/<run key>/``; `store`, if given, records the
+    run and each stage as it finishes. A diverged run returns the worst return.
     """
+    runs_root = Path(runs_root)
     n = len(spec.stages) if upto is None else upto
     if not 1 <= n <= len(spec.stages):
         raise ValueError(f"upto must be in 1..{len(spec.stages)}, got {upto}")
-    store.register_run(spec.key, json.loads(spec.to_json()), spec.seed, len(spec.stages))
-    done = store.stages(spec.key)
+    spec_dict = json.loads(spec.to_json())
+    done = _read_sidecars(runs_root, spec)
     for k in sorted(done):  # the first unusable checkpoint invalidates it and every later stage
-        if not _checkpoint_ok(store, done[k]):
-            store.delete_stages_from(spec.key, k)
-            done = {j: r for j, r in done.items() if j < k}
+        if not _checkpoint_ok(runs_root, done[k][0]):
+            for j in [j for j in done if j >= k]:
+                _sidecar(runs_root, spec, j).unlink()
+                del done[j]
+            if store is not None:
+                store.delete_stages_from(spec.key, k)
             break
-    initial = sum(r.step_end - r.step_start for j, r in done.items() if j < n)
+    if store is not None:
+        store.record_run(spec.key, spec_dict, spec.seed, len(spec.stages), "running",
+                         [done[k] for k in sorted(done)])
+    initial = sum(r.step_end - r.step_start for j, (r, _) in done.items() if j < n)
     total = sum(s.steps for s in spec.stages[:n])
     with tqdm(total=total, initial=min(initial, total), unit="step", disable=not progress, leave=False,
               dynamic_ncols=True) as bar:
         for k in range(n):
             if k in done:
-                if done[k].status == "diverged":
+                if done[k][0].status == "diverged":
                     break
                 continue
-            rec, episodes = _train_stage(spec, k, store, bar, tensorboard)
-            store.write_stage(rec, episodes)
-            done[k] = rec
+            rec, episodes = _train_stage(spec, k, runs_root, done[k - 1][0] if k else None, bar, tensorboard)
+            _write_sidecar(_sidecar(runs_root, spec, k), rec, episodes)
+            done[k] = (rec, episodes)
+            if store is not None:
+                store.write_stage(rec, episodes)
             if rec.status == "diverged":
                 break
-    recs = tuple(done[k] for k in sorted(done) if k < n)
-    if any(r.status == "diverged" for r in recs):
-        store.set_run_status(spec.key, "diverged")
-        return RunResult(spec.key, "diverged", recs, worst_return(spec.stages[0].env))
-    if n == len(spec.stages):
-        store.set_run_status(spec.key, "finished")
-    return RunResult(spec.key, "ok", recs, float(recs[-1].final_return))  # type: ignore[arg-type]
+    kept = [done[k] for k in sorted(done) if k < n]
+    recs, eps = tuple(r for r, _ in kept), tuple(tuple(e) for _, e in kept)
+    diverged = any(r.status == "diverged" for r in recs)
+    status = "diverged" if diverged else "finished" if n == len(spec.stages) else "running"
+    if store is not None:
+        store.set_run_status(spec.key, status)
+    if diverged:
+        return RunResult(spec.key, "diverged", recs, eps, worst_return(spec.stages[0].env))
+    return RunResult(spec.key, "ok", recs, eps, float(recs[-1].final_return))  # type: ignore[arg-type]
+
+
+def record(store: Store, spec: RunSpec, result: RunResult) -> None:
+    """Record a result computed elsewhere (e.g. on a Dask worker) in the driver's store."""
+    status = "diverged" if result.status == "diverged" else (
+        "finished" if len(result.stages) == len(spec.stages) else "running")
+    store.record_run(spec.key, json.loads(spec.to_json()), spec.seed, len(spec.stages), status,
+                     list(zip(result.stages, result.episodes)))

@@ -20,7 +20,7 @@ from stable_baselines3 import PPO
 from growlib.morph import grow_agent
 from growlib.nets import Arch, PPOParams
 from growlib.store import Store
-from growlib.train import Evaluator, EvalSpec, RunSpec, StageSpec, train, worst_return
+from growlib.train import Evaluator, EvalSpec, RunSpec, StageSpec, record, train, worst_return
 
 ROOM = "Room-Random-10x10"
 TINY = PPOParams.for_env(ROOM, n_steps=64, n_envs=2, batch_size=64, n_epochs=2)
@@ -49,13 +49,13 @@ def test_spec_identity_and_validation():
 def test_growth_mid_run_keeps_timesteps_and_returns(tmp_path):
     spec = tiny_spec(n_stages=2, op="deeper")
     store = Store(tmp_path / "r.sqlite")
-    result = train(spec, store, progress=False, tensorboard=False)
+    result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
     s0, s1 = result.stages
     assert result.status == "ok"
     assert s0.step_start == 0 and s1.step_start == s0.step_end  # one continuous timestep axis
     assert s0.arch == (32,) and s1.arch == (32, 32)
     # Right after growth the agent returns exactly what it returned right before growth.
-    model = PPO.load(store.root / s0.checkpoint, device="cpu")
+    model = PPO.load(store.runs_root / s0.checkpoint, device="cpu")
     before = Evaluator(ROOM, "heldout", spec.seed, 0, 3)(model, "final", 0)
     grow_agent(model, "deeper")
     after = Evaluator(ROOM, "heldout", spec.seed, 0, 3)(model, "final", 0)
@@ -67,12 +67,12 @@ def test_growth_mid_run_keeps_timesteps_and_returns(tmp_path):
 def test_finished_runs_are_not_recomputed(tmp_path):
     spec = tiny_spec(n_stages=2)
     store = Store(tmp_path / "r.sqlite")
-    first = train(spec, store, upto=1, progress=False, tensorboard=False)
+    first = train(spec, store.runs_root, upto=1, store=store, progress=False, tensorboard=False)
     assert len(first.stages) == 1 and store.run_status(spec.key) == "running"
-    full = train(spec, store, progress=False, tensorboard=False)
+    full = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
     assert full.stages[0] == first.stages[0]  # stage 0 reused, not retrained
     t0 = time.perf_counter()
-    again = train(spec, store, progress=False, tensorboard=False)
+    again = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
     assert again == full and time.perf_counter() - t0 < 2.0
     assert store.run_status(spec.key) == "finished"
 
@@ -80,7 +80,7 @@ def test_finished_runs_are_not_recomputed(tmp_path):
 def test_curriculum_switches_env_at_stage(tmp_path):
     spec = tiny_spec(n_stages=2, op=None, envs=[ROOM, "Room-Random-15x15"])
     store = Store(tmp_path / "r.sqlite")
-    result = train(spec, store, progress=False, tensorboard=False)
+    result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
     assert [s.env for s in result.stages] == [ROOM, "Room-Random-15x15"]
     assert result.stages[1].step_start == result.stages[0].step_end == 256
     assert result.stages[1].arch == (32,)
@@ -92,15 +92,15 @@ def test_curriculum_switches_env_at_stage(tmp_path):
 def test_corrupt_checkpoint_is_recomputed(tmp_path, caplog):
     spec = tiny_spec(n_stages=2)
     store = Store(tmp_path / "r.sqlite")
-    ref = train(spec, store, progress=False, tensorboard=False)
-    ckpt = store.root / ref.stages[1].checkpoint
+    ref = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    ckpt = store.runs_root / ref.stages[1].checkpoint
     ckpt.write_bytes(b"not a zip")
-    again = train(spec, store, progress=False, tensorboard=False)
+    again = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
     assert "corrupt" in caplog.text and caplog.text.count("recomputing") == 1
     assert again.final_return == ref.final_return  # same deterministic stage recomputed
-    (store.root / ref.stages[0].checkpoint).unlink()
+    (store.runs_root / ref.stages[0].checkpoint).unlink()
     caplog.clear()
-    third = train(spec, store, progress=False, tensorboard=False)
+    third = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
     assert "missing" in caplog.text and third.final_return == ref.final_return
 
 
@@ -122,7 +122,7 @@ def test_divergence_ends_run_with_worst_cost(tmp_path):
 
     train_mod._StageCallback._on_rollout_start = poison
     try:
-        result = train(spec, store, progress=False, tensorboard=False)
+        result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
     finally:
         train_mod._StageCallback._on_rollout_start = original
     assert result.status == "diverged"
@@ -130,7 +130,7 @@ def test_divergence_ends_run_with_worst_cost(tmp_path):
     assert store.run_status(spec.key) == "diverged"
     assert len(result.stages) == 1 and result.stages[0].status == "diverged"
     # asking again returns the same verdict without training
-    assert train(spec, store, progress=False, tensorboard=False).status == "diverged"
+    assert train(spec, store.runs_root, store=store, progress=False, tensorboard=False).status == "diverged"
 
 
 RUNNER = textwrap.dedent(
@@ -141,7 +141,8 @@ RUNNER = textwrap.dedent(
     from tests.test_train import tiny_spec
     from growlib.store import Store
     from growlib.train import train
-    train(tiny_spec(n_stages=3), Store(sys.argv[1]), progress=False, tensorboard=False)
+    store = Store(sys.argv[1])
+    train(tiny_spec(n_stages=3), store.runs_root, store=store, progress=False, tensorboard=False)
     """
 )
 
@@ -194,6 +195,20 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
         assert torch.equal(p, q)
 
 
+def test_driver_records_worker_results(tmp_path):
+    """A worker trains without a store; the driver records the returned result identically."""
+    spec = tiny_spec(n_stages=2)
+    worker = train(spec, tmp_path / "runs", progress=False, tensorboard=False)
+    driver = Store(tmp_path / "driver.sqlite")
+    record(driver, spec, worker)
+    local = Store(tmp_path / "local" / "r.sqlite")
+    train(spec, tmp_path / "runs", store=local, progress=False, tensorboard=False)  # reuses sidecars
+    cols = ["stage", "kind", "timestep", "episode", "return", "length", "status"]
+    assert driver.frame("evaluations")[cols].equals(local.frame("evaluations")[cols])
+    assert driver.run_status(spec.key) == local.run_status(spec.key) == "finished"
+    assert list(driver.stages(spec.key).values()) == list(worker.stages)
+
+
 def test_store_survives_concurrent_readers(tmp_path):
     store = Store(tmp_path / "r.sqlite")
     errors: list[BaseException] = []
@@ -214,7 +229,7 @@ def test_store_survives_concurrent_readers(tmp_path):
     for t in threads:
         t.start()
     try:
-        train(tiny_spec(n_stages=2), store, progress=False, tensorboard=False)
+        train(tiny_spec(n_stages=2), store.runs_root, store=store, progress=False, tensorboard=False)
     finally:
         stop.set()
         for t in threads:
@@ -223,8 +238,10 @@ def test_store_survives_concurrent_readers(tmp_path):
 
 
 def test_determinism_same_seed_same_curve(tmp_path):
-    a = train(tiny_spec(n_stages=1), Store(tmp_path / "a.sqlite"), progress=False, tensorboard=False)
-    b = train(tiny_spec(n_stages=1), Store(tmp_path / "b.sqlite"), progress=False, tensorboard=False)
+    a = train(tiny_spec(n_stages=1), tmp_path / "a", store=Store(tmp_path / "a.sqlite"), progress=False,
+              tensorboard=False)
+    b = train(tiny_spec(n_stages=1), tmp_path / "b", store=Store(tmp_path / "b.sqlite"), progress=False,
+              tensorboard=False)
     ea = Store(tmp_path / "a.sqlite").frame("evaluations").drop(columns="run_key")
     eb = Store(tmp_path / "b.sqlite").frame("evaluations").drop(columns="run_key")
     assert ea.equals(eb) and a.final_return == b.final_return
