@@ -43,7 +43,7 @@ rooms = ["Room-Random-10x10", "Room-Monster-10x10", "Room-Random-15x15"]
 
 # %%
 fig, axes = plt.subplots(1, len(rooms), figsize=(10, 3.6), layout="constrained")
-for ax, name in zip(axes, rooms):
+for ax, name in zip(axes, rooms, strict=True):
     ax.imshow(render_room(name, seed=0))
     ax.set_title(name)
     ax.axis("off")

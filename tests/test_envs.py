@@ -77,7 +77,7 @@ def test_same_stream_and_seed_repeats_levels_and_trajectories(name):
     a, b = make_env(name, "train", 3), make_env(name, "train", 3)
     ta, tb = _trajectory(a, actions), _trajectory(b, actions)
     assert len(ta) == len(tb)
-    for x, y in zip(ta, tb):
+    for x, y in zip(ta, tb, strict=True):
         np.testing.assert_array_equal(x, y)
     assert _layouts(a, 5) == _layouts(b, 5)
     if name == MONSTER:  # the monster is on the map and it moved during the trajectory
@@ -121,7 +121,7 @@ def test_train_eval_heldout_streams_are_disjoint():
     assert not seeds["eval"] & seeds["heldout"]
     lay = {s: _layouts(make_env(ROOM, s, 0), 50) for s in envs}
     for s, t in (("train", "eval"), ("train", "heldout"), ("eval", "heldout")):
-        same = sum(x == y for x, y in zip(lay[s], lay[t]))
+        same = sum(x == y for x, y in zip(lay[s], lay[t], strict=True))
         assert same <= 3, f"{s} and {t} share {same} of 50 layouts position-wise"
 
 
@@ -203,7 +203,7 @@ def test_ant_episode_limit():
     env = make_env("Ant")
     env.reset()
     zero = np.zeros(8, dtype=np.float32)
-    for steps in range(1, 1001):
+    for steps in range(1, 1001):  # noqa: B007 - the count is the result
         _, _, term, trunc, info = env.step(zero)
         if term or trunc:
             break

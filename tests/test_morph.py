@@ -230,7 +230,7 @@ def test_grow_deeper_live_agent(trained, observations, name, depth):
     opt = model.policy.optimizer
     ids = [id(p) for g in opt.param_groups for p in g["params"]]
     assert len(ids) == len(set(ids)) and set(ids) == {id(p) for p in model.policy.parameters()}
-    for pid, p in others.items():  # preprocessing and heads: same tensors, same Adam state tensors
+    for p in others.values():  # preprocessing and heads: same tensors, same Adam state tensors
         assert opt.state[p] is old_opt.state[p]
     grown = extractor_mlp(model)
     for n, p in grown.named_parameters():
