@@ -62,6 +62,25 @@ CREATE TABLE IF NOT EXISTS evaluations (
     PRIMARY KEY (run_key, stage, kind, timestep, episode)
 );
 CREATE INDEX IF NOT EXISTS evaluations_run ON evaluations(run_key);
+CREATE TABLE IF NOT EXISTS trials (
+    experiment  TEXT NOT NULL,
+    approach    TEXT NOT NULL,
+    trial       INTEGER NOT NULL,         -- position in the HPO's trial sequence (SMAC's ask order)
+    config_id   TEXT NOT NULL,
+    config      TEXT NOT NULL,            -- JSON
+    budget      INTEGER NOT NULL,         -- rung 1..m (single-fidelity: 1)
+    bracket     INTEGER NOT NULL,
+    smac_seed   INTEGER NOT NULL,
+    origin      TEXT NOT NULL,            -- SMAC's: initial design or acquisition maximizer
+    surrogate_budget INTEGER,             -- budget SMAC's surrogate was fit on when it was sampled
+    cost        REAL NOT NULL,            -- mean over PPO seeds of -(mean final return)
+    seed_costs  TEXT NOT NULL,            -- JSON list, one per PPO seed
+    env_steps   INTEGER NOT NULL,         -- spent by this trial, summed over seeds
+    wall_s      REAL NOT NULL,
+    status      TEXT NOT NULL,            -- ok | diverged | crashed
+    run_keys    TEXT NOT NULL,            -- JSON list of its runs, one per seed
+    PRIMARY KEY (experiment, approach, trial)
+);
 """
 
 
@@ -118,6 +137,44 @@ class StageRecord:
     """SB3 zip, relative to the runs folder (``<run key>/stage_<k>.zip``)."""
     checkpoint_sha256: str | None
     """Checksum of the checkpoint, verified before reuse."""
+
+
+@dataclass(frozen=True)
+class TrialRow:
+    """One HPO trial: a configuration at one budget, all its PPO seeds (columns of ``trials``)."""
+
+    experiment: str
+    """Experiment name."""
+    approach: str
+    """Approach name."""
+    trial: int
+    """Position in the HPO's trial sequence."""
+    config_id: str
+    """Stable id of the configuration."""
+    config: str
+    """The configuration as JSON."""
+    budget: int
+    """Rung 1..m (single-fidelity: 1)."""
+    bracket: int
+    """Bracket number from 0."""
+    smac_seed: int
+    """SMAC's trial seed."""
+    origin: str
+    """How SMAC sampled the configuration."""
+    surrogate_budget: int | None
+    """Budget of SMAC's last surrogate fit when the configuration was sampled."""
+    cost: float
+    """Mean over seeds of -(mean final return)."""
+    seed_costs: str
+    """JSON list of per-seed costs."""
+    env_steps: int
+    """Env interactions of the trial, summed over seeds."""
+    wall_s: float
+    """Wall time of the trial."""
+    status: str
+    """ok | diverged | crashed."""
+    run_keys: str
+    """JSON list of the trial's runs."""
 
 
 class Store:
@@ -251,6 +308,14 @@ class Store:
         with self._connect() as con:
             rows = con.execute(query + " ORDER BY stage, kind, timestep, episode", args).fetchall()
         return [EpisodeRecord(*r) for r in rows]
+
+    # --- trials -----------------------------------------------------------------------------
+    def write_trial(self, row: TrialRow) -> None:
+        """Record (or replace, on a replayed resume) one HPO trial."""
+        d = asdict(row)
+        with self.transaction() as con:
+            con.execute(f"INSERT OR REPLACE INTO trials ({', '.join(d)}) VALUES ({', '.join('?' * len(d))})",
+                        tuple(d.values()))
 
     # --- pandas -----------------------------------------------------------------------------
     def frame(self, table: str, run_keys: Iterable[str] | None = None) -> pd.DataFrame:

@@ -89,6 +89,8 @@ class RunSpec:
     """Net2WiderNet factor."""
     widen_noise: float = DEFAULT_NOISE
     """Net2WiderNet symmetry-breaking noise."""
+    width: int | None = None
+    """Preprocessing / head width (None: the protocol's, see :func:`growlib.nets.default_width`)."""
 
     def __post_init__(self) -> None:
         if not self.stages:
@@ -321,7 +323,7 @@ def _train_stage(
     evaluate = Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes)
     if k == 0:
         model = build_ppo(stage.env, spec.arch, spec.params, seed=stage_seed(spec.seed, 0), env=venv,
-                          tensorboard_log=tb)
+                          tensorboard_log=tb, width=spec.width)
         episodes += evaluate(model, "periodic", 0)
     else:
         assert prev is not None and prev.checkpoint
@@ -420,6 +422,19 @@ def train(
         store.set_run_status(spec.key, status)
     if diverged:
         return RunResult(spec.key, "diverged", recs, eps, worst_return(spec.stages[0].env))
+    return RunResult(spec.key, "ok", recs, eps, float(recs[-1].final_return))  # type: ignore[arg-type]
+
+
+def load_result(spec: RunSpec, runs_root: str | Path, upto: int | None = None) -> RunResult:
+    """The result of a run trained elsewhere, read from its run folder (raises if unfinished)."""
+    n = len(spec.stages) if upto is None else upto
+    done = _read_sidecars(Path(runs_root), spec)
+    kept = [done[k] for k in range(n) if k in done]
+    recs, eps = tuple(r for r, _ in kept), tuple(tuple(e) for _, e in kept)
+    if any(r.status == "diverged" for r in recs):
+        return RunResult(spec.key, "diverged", recs, eps, worst_return(spec.stages[0].env))
+    if len(kept) < n:
+        raise FileNotFoundError(f"run {spec.key} has {len(kept)} of {n} stages in {run_dir(Path(runs_root), spec)}")
     return RunResult(spec.key, "ok", recs, eps, float(recs[-1].final_return))  # type: ignore[arg-type]
 
 

@@ -1,0 +1,387 @@
+"""The thesis's experiment matrix, by name, with ci / small / full scale profiles.
+
+An :class:`Experiment` is one environment setting with its approaches: grown networks tuned by
+size-as-fidelity successive halving, and static final-size baselines tuned by single-fidelity
+SMAC under the same budget of env interactions per seed. The full profile uses the thesis's
+numbers (../shared/reference/PROTOCOL.md); ``small`` and ``ci`` shrink every axis at once:
+steps per stage, PPO rollout, seeds, configurations per rung, the env-interaction budget,
+evaluation frequency and episodes, bootstrap resamples and the MiniHack network width
+(Ant's network is small already and keeps its width). :func:`run_experiment` runs an
+experiment's HPOs and records every trial and run in the scale's SQLite store.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from growlib import paths
+from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, run_hpo
+from growlib.nets import Arch, PPOParams, default_width
+from growlib.store import Store, TrialRow
+from growlib.train import EvalSpec, RunResult, RunSpec, StageSpec, load_result, record, train
+
+log = logging.getLogger(__name__)
+
+ROOM10, MONSTER10, ROOM15, ANT = "Room-Random-10x10", "Room-Monster-10x10", "Room-Random-15x15", "Ant"
+
+
+@dataclass(frozen=True)
+class Scale:
+    """One scale profile: how much every axis of the protocol shrinks."""
+
+    name: str
+    """``ci``, ``small`` or ``full``."""
+    step_divisor: int
+    """Every stage's env steps are divided by this (then rounded to whole rollouts)."""
+    n_steps: int
+    """PPO rollout length per env."""
+    n_envs: int
+    """Parallel training envs."""
+    seeds: int
+    """PPO seeds per configuration (0..seeds-1)."""
+    n0: int
+    """Configurations in the first rung of a bracket."""
+    min_trials: int
+    """Results on a budget before SMAC's surrogate is fit on it."""
+    budget_per_seed: int
+    """Env interactions per seed for each approach's HPO."""
+    eval_every: int
+    """Periodic evaluation interval (env steps)."""
+    eval_episodes: int
+    """Episodes per periodic evaluation."""
+    final_episodes: int
+    """Episodes of the final (held-out) evaluation of each stage."""
+    width_divisor: int
+    """MiniHack network widths are divided by this."""
+    bootstrap: int
+    """Bootstrap resamples for confidence intervals."""
+    eta: float = 1.3
+    """Successive-halving reduction factor."""
+
+    @property
+    def rollout(self) -> int:
+        """Env steps per PPO update."""
+        return self.n_steps * self.n_envs
+
+    def steps(self, full_steps: int) -> int:
+        """Env steps of a stage that has `full_steps` at full scale: whole rollouts, at least one."""
+        return max(1, round(full_steps / self.step_divisor / self.rollout)) * self.rollout
+
+
+SCALES: dict[str, Scale] = {
+    "full": Scale("full", 1, 2048, 5, 5, 10, 10, 100_000_000, 25_000, 10, 10, 1, 10_000),
+    "small": Scale("small", 64, 256, 4, 2, 4, 4, 128_000, 4096, 5, 5, 4, 2000),
+    "ci": Scale("ci", 1000, 64, 2, 1, 3, 3, 4096, 256, 2, 3, 16, 200),
+}
+"""The scale profiles (see the README for what each reproduces and how long it takes)."""
+
+
+def scale_profile(name: str) -> Scale:
+    """The profile of scale `name` (one clear error for an unknown one)."""
+    return SCALES[paths.check_scale(name)]
+
+
+@dataclass(frozen=True)
+class Approach:
+    """One approach of an experiment, at full scale."""
+
+    name: str
+    """Short name, e.g. ``grown-d4`` or ``static-d4``; also its SMAC folder name."""
+    arch: Arch
+    """Extractor of the first stage (full-scale widths)."""
+    stage_steps: tuple[int, ...]
+    """Full-scale env steps of each stage."""
+    envs: tuple[str, ...]
+    """Environment of each stage."""
+    op: str | None = None
+    """Growth op between stages (None: the network never grows)."""
+    multi_fidelity: bool = False
+    """Tuned by successive halving with stages as budgets (else single-fidelity: all stages per trial)."""
+    facade: str = "blackbox"
+    """SMAC facade of a single-fidelity approach (``blackbox`` as the thesis says, or ``hpo``)."""
+    fixed_config: dict[str, Any] | None = None
+    """No HPO: train this configuration only (an ablation)."""
+
+    @property
+    def grown(self) -> bool:
+        """True if the network grows between stages."""
+        return self.op is not None
+
+    @property
+    def n_stages(self) -> int:
+        """Number of stages (the rungs of a multi-fidelity approach)."""
+        return len(self.stage_steps)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment of the thesis: an environment setting and the approaches compared on it."""
+
+    name: str
+    """Registry name, e.g. ``deeper-room-random``."""
+    family: str
+    """``deeper-room``, ``wider-room``, ``deeper-ant`` or ``curriculum`` (``make`` runs one alone)."""
+    env: str
+    """The environment of the first stage (curricula switch later)."""
+    approaches: tuple[Approach, ...]
+    """Grown approaches first, then static baselines."""
+    thesis_ids: tuple[str, ...] = field(default=())
+    """Figures and tables of the thesis this experiment regenerates."""
+
+    def approach(self, name: str) -> Approach:
+        """The approach called `name` (one clear error listing the valid ones)."""
+        for a in self.approaches:
+            if a.name == name:
+                return a
+        raise ValueError(f"unknown approach {name!r} of {self.name}; valid: {', '.join(a.name for a in self.approaches)}")
+
+
+def _grown(name: str, env: str | tuple[str, ...], arch: Arch, op: str, m: int, steps: int) -> Approach:
+    envs = (env,) * m if isinstance(env, str) else env
+    return Approach(name, arch, (steps,) * m, envs, op, multi_fidelity=True)
+
+
+def _static(name: str, env: str, arch: Arch, stage_steps: tuple[int, ...] = (2_000_000,),
+            envs: tuple[str, ...] | None = None) -> Approach:
+    return Approach(name, arch, stage_steps, envs or (env,) * len(stage_steps))
+
+
+def _deeper_room(name: str, env: str, ids: tuple[str, ...]) -> Experiment:
+    d = Arch.static
+    return Experiment(name, "deeper-room", env, (
+        _grown("grown-d2", env, d(1, 512), "deeper", 2, 500_000),
+        _grown("grown-d4", env, d(1, 512), "deeper", 4, 500_000),
+        _static("static-d1", env, d(1, 512)),
+        _static("static-d2", env, d(2, 512)),
+        _static("static-d4", env, d(4, 512)),
+    ), ids)
+
+
+def _wider_room(name: str, env: str, ids: tuple[str, ...]) -> Experiment:
+    w = lambda width: Arch.static(2, width, out=512)  # noqa: E731 - hidden width, output kept at 512
+    return Experiment(name, "wider-room", env, (
+        _grown("grown-w1024", env, w(512), "wider", 2, 500_000),
+        _grown("grown-w4096", env, w(512), "wider", 4, 500_000),
+        _static("static-w512", env, w(512)),
+        _static("static-w1024", env, w(1024)),
+        _static("static-w4096", env, w(4096)),
+    ), ids)
+
+
+def _deeper_ant() -> Experiment:
+    d = lambda depth: Arch.static(depth, 64)  # noqa: E731
+    return Experiment("deeper-ant", "deeper-ant", ANT, (
+        _grown("grown-d4", ANT, d(1), "deeper", 4, 500_000),
+        _grown("grown-d8", ANT, d(1), "deeper", 8, 250_000),
+        _static("static-d2", ANT, d(2)),
+        _static("static-d4", ANT, d(4)),
+        _static("static-d8", ANT, d(8)),
+    ), ("Fig 5.14", "Fig 5.15", "Fig 5.16", "Fig 5.17", "Fig 5.18", "Fig A.11", "Tab A.7", "Tab A.8", "Tab A.9"))
+
+
+def _curriculum() -> Experiment:
+    d = lambda depth: Arch.static(depth, 512)  # noqa: E731
+    mid, end = (1_000_000, 1_000_000), (1_500_000, 500_000)
+    return Experiment("curriculum", "curriculum", ROOM10, (
+        _grown("grown-d2-mid", (ROOM10, ROOM15), d(1), "deeper", 2, 1_000_000),
+        _grown("grown-d4-mid", (ROOM10, ROOM10, ROOM15, ROOM15), d(1), "deeper", 4, 500_000),
+        _grown("grown-d4-end", (ROOM10, ROOM10, ROOM10, ROOM15), d(1), "deeper", 4, 500_000),
+        _static("static-d1-mid", ROOM10, d(1), mid, (ROOM10, ROOM15)),
+        _static("static-d2-mid", ROOM10, d(2), mid, (ROOM10, ROOM15)),
+        _static("static-d4-mid", ROOM10, d(4), mid, (ROOM10, ROOM15)),
+        _static("static-d4-end", ROOM10, d(4), end, (ROOM10, ROOM15)),
+    ), ("Fig 5.19", "Fig 5.20", "Fig 5.21", "Fig 5.22", "Fig 5.23", "Fig A.12", "Fig A.13",
+        "Tab A.10", "Tab A.11", "Tab A.12", "Tab A.13"))
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        _deeper_room("deeper-room-random", ROOM10, ("Fig 5.1", "Fig 5.3", "Fig 5.4", "Fig 5.6", "Fig A.1", "Fig A.5",
+                                                    "Fig A.6", "Tab A.1", "Tab A.3")),
+        _deeper_room("deeper-room-monster", MONSTER10, ("Fig 5.2", "Fig 5.5", "Fig A.2", "Fig A.7", "Tab A.2",
+                                                        "Tab A.3")),
+        _wider_room("wider-room-random", ROOM10, ("Fig 5.7", "Fig 5.9", "Fig 5.10", "Fig 5.13", "Fig A.3", "Fig A.8",
+                                                  "Fig A.9", "Tab A.4", "Tab A.6")),
+        _wider_room("wider-room-monster", MONSTER10, ("Fig 5.8", "Fig 5.11", "Fig 5.12", "Fig A.4", "Fig A.10",
+                                                      "Tab A.5", "Tab A.6")),
+        _deeper_ant(),
+        _curriculum(),
+    )
+}
+"""Every experiment of the thesis, by name."""
+
+FAMILIES: tuple[str, ...] = ("deeper-room", "wider-room", "deeper-ant", "curriculum")
+"""Experiment families (``make reproduce FAMILY=...`` runs one alone)."""
+
+
+def experiment(name: str) -> Experiment:
+    """The experiment called `name` (one clear error listing the valid ones)."""
+    try:
+        return EXPERIMENTS[name]
+    except KeyError:
+        raise ValueError(f"unknown experiment {name!r}; valid: {', '.join(EXPERIMENTS)}") from None
+
+
+def experiments(family: str | None = None) -> list[Experiment]:
+    """All experiments, or those of one family."""
+    if family is not None and family not in FAMILIES:
+        raise ValueError(f"unknown family {family!r}; valid: {', '.join(FAMILIES)}")
+    return [e for e in EXPERIMENTS.values() if family is None or e.family == family]
+
+
+# --- from an approach at a scale to runs and trials ------------------------------------------
+
+
+def _scaled_arch(arch: Arch, env: str, scale: Scale) -> Arch:
+    if default_width(env) != 512:  # Ant keeps its (small) widths at every scale
+        return arch
+    return Arch(tuple(max(1, s // scale.width_divisor) for s in arch.sizes))
+
+
+def ppo_params(env: str, config: dict[str, Any], scale: Scale) -> PPOParams:
+    """PPO hyperparameters: the protocol's fixed values for `env`, the scale's rollout, `config`'s tuned ones.
+
+    A batch size larger than the scale's rollout is clipped to it (ci only: SB3 needs batch <= rollout).
+    """
+    tuned = {k: config[k] for k in ("learning_rate", "ent_coef", "n_epochs", "batch_size") if k in config}
+    tuned = {**tuned, "n_epochs": int(tuned.get("n_epochs", 10)), "batch_size": int(tuned.get("batch_size", 64))}
+    tuned["batch_size"] = min(tuned["batch_size"], scale.rollout)
+    return PPOParams.for_env(env, n_steps=scale.n_steps, n_envs=scale.n_envs, **tuned)
+
+
+def run_spec(approach: Approach, config: dict[str, Any], seed: int, scale: Scale) -> RunSpec:
+    """The run of one configuration and PPO seed of `approach` at `scale`."""
+    width = default_width(approach.envs[0])
+    width = width // scale.width_divisor if width == 512 else width
+    stages = tuple(
+        StageSpec(env, scale.steps(steps), approach.op if i else None)
+        for i, (env, steps) in enumerate(zip(approach.envs, approach.stage_steps, strict=True))
+    )
+    return RunSpec(
+        arch=_scaled_arch(approach.arch, approach.envs[0], scale),
+        stages=stages,
+        params=ppo_params(approach.envs[0], config, scale),
+        seed=seed,
+        evaluation=EvalSpec(scale.eval_every, scale.eval_episodes, scale.final_episodes),
+        width=width,
+    )
+
+
+@dataclass(frozen=True)
+class TrialFunction:
+    """The HPO's target for one approach: trains a configuration's seeds through `budget` stages.
+
+    A multi-fidelity trial at budget b continues each seed's run from its checkpoint of stage
+    b-1 (grown once by the run's schedule); a single-fidelity trial trains all stages. PPO
+    seeds are 0..seeds-1 for every configuration (SMAC's trial seed is not used), so that
+    configurations are compared on the same seeds. Picklable, for Dask workers; it writes
+    only its run folders, never the store.
+    """
+
+    approach: Approach
+    """What to train."""
+    scale: Scale
+    """At which scale."""
+    runs_root: str
+    """Folder of the run folders (shared by driver and workers)."""
+
+    def runs(self, config: dict[str, Any], budget: int) -> list[tuple[RunSpec, int]]:
+        """(run spec, stages to train) of every seed of a trial."""
+        upto = budget if self.approach.multi_fidelity else self.approach.n_stages
+        return [(run_spec(self.approach, config, s, self.scale), upto) for s in range(self.scale.seeds)]
+
+    def __call__(self, config: dict[str, Any], budget: int, smac_seed: int) -> TrialResult:
+        results = [train(spec, self.runs_root, upto=upto, progress=False) for spec, upto in self.runs(config, budget)]
+        # a multi-fidelity trial spends only its own stage; a single-fidelity one all stages
+        steps = sum(_trial_steps(r, self.approach.multi_fidelity) for r in results)
+        status = "diverged" if any(r.status == "diverged" for r in results) else "ok"
+        costs = tuple(r.cost for r in results)
+        return TrialResult(sum(costs) / len(costs), costs, steps, status)
+
+
+def _trial_steps(result: RunResult, multi_fidelity: bool) -> int:
+    stages = result.stages[-1:] if multi_fidelity else result.stages
+    return sum(s.step_end - s.step_start for s in stages)
+
+
+
+
+def _record_trial(store: Store, exp: Experiment, fn: TrialFunction, rec: TrialRecord) -> None:
+    """Driver side: record a finished trial and its runs (read back from their run folders)."""
+    keys = []
+    for spec, upto in fn.runs(rec.config, rec.budget):
+        record(store, spec, load_result(spec, fn.runs_root, upto))
+        keys.append(spec.key)
+    r = rec.result
+    store.write_trial(TrialRow(
+        exp.name, fn.approach.name, rec.index, rec.config_id, json.dumps(rec.config, sort_keys=True), rec.budget,
+        rec.bracket, rec.seed, rec.origin, rec.surrogate_budget, r.cost, json.dumps(r.seed_costs), r.env_steps,
+        rec.wall_time, r.status, json.dumps(keys),
+    ))
+
+
+def open_store(scale: str) -> Store:
+    """The scale's results store."""
+    return Store(paths.db_path(scale))
+
+
+def rung_schedule(m: int, scale: Scale) -> tuple[int, ...]:
+    """Configurations per rung: floor(n0 / eta**i) for i < m, at least 1 (full scale: the thesis's
+    [10, 7, 5, 4], [10, 7], [10, 7, 5, 4, 3, 2, 2, 1])."""
+    return tuple(max(1, math.floor(scale.n0 / scale.eta**i + 1e-9)) for i in range(m))
+
+
+def hpo_settings(approach: Approach, scale: Scale) -> HPOSettings:
+    """SMAC settings of one approach at `scale`."""
+    return HPOSettings(
+        facade="multi_fidelity" if approach.multi_fidelity else approach.facade,
+        schedule=rung_schedule(approach.n_stages, scale) if approach.multi_fidelity else None,
+        min_trials=scale.min_trials,
+        env_budget_per_seed=scale.budget_per_seed,
+        n_seeds=scale.seeds,
+        seed=0,
+    )
+
+
+def run_approach(
+    exp: Experiment, approach: Approach, scale: str, n_workers: int = 1, dask_client: Any | str | None = None,
+    progress: bool = True,
+) -> HPOResult:
+    """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped)."""
+    prof = scale_profile(scale)
+    store = open_store(scale)
+    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)))
+    return run_hpo(
+        fn, hpo_settings(approach, prof), paths.smac_dir(scale) / exp.name, approach.name,
+        on_trial=lambda rec: _record_trial(store, exp, fn, rec), n_workers=n_workers, dask_client=dask_client,
+        progress=progress,
+    )
+
+
+def run_experiment(
+    name: str, scale: str, n_workers: int = 1, dask_client: Any | str | None = None, progress: bool = True,
+) -> dict[str, HPOResult]:
+    """Tune every approach of experiment `name` at `scale`; returns the HPO result per approach."""
+    exp = experiment(name)
+    return {
+        a.name: run_approach(exp, a, scale, n_workers, dask_client, progress)
+        for a in tqdm(exp.approaches, desc=name, unit="approach", disable=not progress)
+    }
+
+
+def timeline(approach: Approach, scale: Scale) -> dict[str, tuple[int, ...]]:
+    """The approach's growth and env-switch timesteps at `scale` (vertical lines in plots)."""
+    steps = [scale.steps(s) for s in approach.stage_steps]
+    at = [sum(steps[:i]) for i in range(1, len(steps))]
+    grow = tuple(at) if approach.grown else ()
+    switch = tuple(t for i, t in enumerate(at, 1) if approach.envs[i] != approach.envs[i - 1])
+    return {"growth": grow, "switch": switch}
+
+
