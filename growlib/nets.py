@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from growlib.envs import env_spec, is_minihack, make_vec_env
+from growlib.perf import adam_kwargs
 
 N_CHARS = 256  # chars are uint8: one embedding row per possible value
 CHAR_CHANNELS = 2  # the thesis's 1x1 convolution has 2 output channels
@@ -91,6 +92,28 @@ class GrowableMLP(nn.Module):
         return x
 
 
+class _CharsLookup(torch.autograd.Function):
+    """``F.embedding(idx, weight)`` whose weight gradient is a weighted ``bincount`` per channel.
+
+    Same values as ``embedding_dense_backward`` (a float32 sum over positions in index order;
+    ``tests/test_perf.py`` checks equality), ~20x faster on CPU for 256 x 2 weights: it was 21% of a
+    Room minibatch in the profile.
+    """
+
+    @staticmethod
+    def forward(ctx, idx: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(idx)
+        ctx.num_weights = weight.shape[0]
+        return nn.functional.embedding(idx, weight)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[None, torch.Tensor]:
+        (idx,) = ctx.saved_tensors
+        flat, g = idx.reshape(-1), grad.reshape(-1, grad.shape[-1])  # (N,), (N, C)
+        cols = [torch.bincount(flat, weights=g[:, k], minlength=ctx.num_weights) for k in range(g.shape[1])]
+        return None, torch.stack(cols, dim=1).to(grad.dtype)
+
+
 class CharsEncoder(nn.Module):
     """MiniHack preprocessing: one-hot(256) -> 1x1 conv (2 ch) + ReLU -> flatten -> Linear + ReLU.
 
@@ -117,7 +140,7 @@ class CharsEncoder(nn.Module):
         return self.proj.out_features
 
     def forward(self, chars: torch.Tensor) -> torch.Tensor:  # (B, 21, 79) float or int
-        h = torch.relu(self.embed(chars.long()) + self.embed_bias)  # (B, 21, 79, 2)
+        h = torch.relu(_CharsLookup.apply(chars.long(), self.embed.weight) + self.embed_bias)  # (B, 21, 79, 2)
         h = h.permute(0, 3, 1, 2).flatten(1)  # (B, 2*21*79): channel-major like the conv's flatten
         return torch.relu(self.proj(h))  # (B, out)
 
@@ -207,6 +230,11 @@ class PPOParams:
         return kw
 
 
+def default_width(env_name: str) -> int:
+    """The protocol's network width: MiniHack 512, Ant 64 (the original code's)."""
+    return 512 if is_minihack(env_name) else 64
+
+
 @dataclass(frozen=True)
 class NetSpec:
     """The whole policy network of one environment family."""
@@ -219,9 +247,10 @@ class NetSpec:
     """Hidden widths of each of the policy and value heads."""
 
     @classmethod
-    def for_env(cls, env_name: str, arch: Arch) -> NetSpec:
-        """The protocol's network around `arch`: MiniHack 512-wide, Ant 64-wide."""
-        width = 512 if is_minihack(env_name) else 64
+    def for_env(cls, env_name: str, arch: Arch, width: int | None = None) -> NetSpec:
+        """The protocol's network around `arch`: preprocessing output and heads `width` wide
+        (default: MiniHack 512, Ant 64; smaller scale profiles shrink it)."""
+        width = width if width is not None else default_width(env_name)
         return cls(arch=arch, embed_width=width, heads=(width,))
 
     def policy_kwargs(self) -> dict[str, Any]:
@@ -231,6 +260,8 @@ class NetSpec:
             "features_extractor_kwargs": {"sizes": list(self.arch.sizes), "embed_width": self.embed_width},
             "net_arch": {"pi": list(self.heads), "vf": list(self.heads)},
             "share_features_extractor": True,
+            # SB3's default Adam (eps 1e-5), multi-tensor on CPU: bit-identical, faster (growlib.perf)
+            "optimizer_kwargs": adam_kwargs(),
         }
 
 
@@ -242,13 +273,14 @@ def build_ppo(
     env: VecEnv | None = None,
     tensorboard_log: str | None = None,
     verbose: int = 0,
+    width: int | None = None,
 ) -> PPO:
     """A PPO agent for `env_name` with extractor `arch` (protocol defaults for `params`).
 
     `env` defaults to the training vector env of `seed` (``params.n_envs`` envs). `seed` seeds
     torch / numpy / random (network init, sampling); it is NOT passed to SB3 as ``PPO(seed=)``,
     which would also call ``env.seed()`` and replace the envs' own seed streams
-    (:mod:`growlib.envs`).
+    (:mod:`growlib.envs`). `width` sets the preprocessing / head width (:meth:`NetSpec.for_env`).
     """
     env_spec(env_name)
     params = params or PPOParams.for_env(env_name)
@@ -257,7 +289,7 @@ def build_ppo(
     return PPO(
         "MlpPolicy",
         env,
-        policy_kwargs=NetSpec.for_env(env_name, arch).policy_kwargs(),
+        policy_kwargs=NetSpec.for_env(env_name, arch, width).policy_kwargs(),
         device="cpu",
         tensorboard_log=tensorboard_log,
         verbose=verbose,
