@@ -207,8 +207,16 @@ class Evaluator:
         returns, lengths, sq_norm = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n)
         status: list[str | None] = [None] * n
         continuous = not is_minihack(self.env_name)
+        space = self.envs[0].action_space
+        policy = model.policy
+        policy.set_training_mode(False)
         while (active := [i for i in range(n) if status[i] is None]):
-            actions, _ = model.predict(np.stack([obs[i] for i in active]), deterministic=True)
+            # the policy's deterministic action, as SB3's predict() computes it, without its per-call overhead
+            with torch.no_grad():
+                batch, _ = policy.obs_to_tensor(np.stack([obs[i] for i in active]))
+                actions = policy.get_distribution(batch).get_actions(deterministic=True).cpu().numpy()
+            if continuous:
+                actions = np.clip(actions, space.low, space.high)
             for i, a in zip(active, actions):
                 obs[i], r, terminated, truncated, info = self.envs[i].step(a)
                 returns[i] += r

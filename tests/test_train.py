@@ -246,3 +246,37 @@ def test_determinism_same_seed_same_curve(tmp_path):
     eb = Store(tmp_path / "b.sqlite").frame("evaluations").drop(columns="run_key")
     assert ea.equals(eb) and a.final_return == b.final_return
     assert np.isfinite(a.final_return)
+
+
+@pytest.mark.parametrize("env_name", [ROOM, "Ant"])
+def test_evaluator_acts_like_sb3_predict(env_name):
+    """The batched evaluator takes SB3's deterministic predict() actions (discrete: exactly;
+    continuous: up to float32 rounding, as a batch of 2 and a batch of 1 sum differently)."""
+    from growlib.nets import build_ppo
+
+    params = PPOParams.for_env(env_name, n_steps=32, n_envs=1, batch_size=32)
+    model = build_ppo(env_name, Arch.static(2, 16), params, seed=3, width=16)
+    evaluate = Evaluator(env_name, "heldout", 0, 0, 2)
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+    for env in evaluate.envs:  # record every (obs, action) the evaluator takes
+        step = env.step
+
+        def recording_step(a, env=env, step=step):
+            seen.append((env._last_obs, np.asarray(a)))
+            obs, *rest = step(a)
+            env._last_obs = obs
+            return (obs, *rest)
+
+        reset = env.reset
+
+        def recording_reset(*args, env=env, reset=reset, **kw):
+            obs, info = reset(*args, **kw)
+            env._last_obs = obs
+            return obs, info
+
+        env.step, env.reset = recording_step, recording_reset
+    episodes = evaluate(model, "final", 0)
+    assert len(episodes) == 2 and len(seen) == sum(e.length for e in episodes)
+    for obs, action in seen[:50]:
+        expected, _ = model.predict(obs, deterministic=True)
+        np.testing.assert_allclose(action, expected, rtol=1e-5, atol=1e-7)
