@@ -215,10 +215,12 @@ class HPOSettings:
         return self.env_budget_per_seed * self.n_seeds
 
     def fingerprint(self) -> dict[str, Any]:
-        """What must not change when a run is resumed (budgets may grow: a resumed run can be extended)."""
+        """What must not change when a run is resumed; the env budget (and n_workers) may: a run can be extended."""
         keep = ("facade", "min_trials", "n_seeds", "seed", "crash_cost", "retrain_after")
         fp: dict[str, Any] = {k: getattr(self, k) for k in keep}
         fp["rungs"] = list(self.rungs)
+        if not self.multi_fidelity:  # SMAC sizes a static baseline's initial design from n_trials
+            fp["max_trials"] = self.max_trials
         fp["search_space"] = str(search_space(self.seed))
         fp["smac"] = smac.version
         return fp
@@ -562,7 +564,8 @@ def _loop(
     first_seen: dict[str, int | None] = {}  # config_id -> surrogate budget when sampled
     spent = 0  # env interactions, all seeds summed
     index = 0
-    stop_reason = ""
+    stop_reason = ""  # set when the env budget or max_trials is spent: nothing more is told
+    exhausted = False  # SMAC found no new configuration: tell what was asked, then stop
     selector = facade.intensifier.config_selector
     bar = tqdm(total=settings.env_budget_per_seed, unit="step", desc=run_dir.parent.name, disable=not progress)
     inflight: list[_Pending] = []  # submitted, not finished
@@ -575,13 +578,13 @@ def _loop(
             told = 0
             while told < size:
                 # ask while the segment has room and a worker is free (replayed trials need no worker)
-                while not stop_reason and len(segment) < size and len(inflight) < n_workers:
+                while not (stop_reason or exhausted) and len(segment) < size and len(inflight) < n_workers:
                     if sum(not (p.outcome and p.outcome[3]) for p in segment[told:]) >= lookahead:
                         break
                     try:
                         info = facade.ask()
                     except StopIteration:
-                        stop_reason = "search space exhausted"
+                        exhausted = True
                         break
                     p = _ask_to_pending(info, index, bracket, budget, settings, selector, first_seen)
                     index += 1
@@ -619,7 +622,7 @@ def _loop(
                         stop_reason = "max_trials reached"
                 if stop_reason:
                     break
-            if stop_reason:
+            if stop_reason or exhausted:
                 break
     finally:
         bar.close()

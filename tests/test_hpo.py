@@ -201,10 +201,10 @@ SCRIPT = textwrap.dedent(
     def target(cfg, budget, seed):
         with open(calls, "a") as f:
             f.write(json.dumps([config_id(cfg), budget]) + "\\n")
-        time.sleep(0.05)
+        time.sleep(0.03)
         c = (math.log10(cfg["learning_rate"]) + 3) ** 2 + cfg["ent_coef"] + cfg["batch_size"] / 1000 - 0.1 * budget
         return TrialResult(c, (c, c), 2000)
-    s = HPOSettings(schedule=(6, 4, 2), min_trials=5, n_seeds=2, env_budget_per_seed=1000 * 30)
+    s = HPOSettings(schedule=(6, 4, 2), min_trials=5, n_seeds=2, env_budget_per_seed=1000 * 27)
     res = run_hpo(target, s, out, "grown", progress=False)
     rows = [[r.index, r.config_id, r.budget, r.seed, r.result.cost, r.replayed] for r in res.records]
     json.dump(rows, open(dump, "w"))
@@ -227,25 +227,25 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
     victim = _run_script(tmp_path, tmp_path / "killed", "killed")
     journal = tmp_path / "killed" / "grown" / "0" / JOURNAL_NAME
     deadline = time.time() + 40
-    while time.time() < deadline and (not journal.exists() or len(journal.read_text().splitlines()) < 1 + 9):
+    while time.time() < deadline and (not journal.exists() or len(journal.read_text().splitlines()) < 1 + 14):
         time.sleep(0.02)
     victim.send_signal(signal.SIGKILL)
     assert victim.wait() == -signal.SIGKILL
     done_before = [json.loads(line) for line in journal.read_text().splitlines()[1:]]
-    assert 9 <= len(done_before) < 30  # killed mid-run
+    assert 14 <= len(done_before) < 27  # killed mid-run, after BO trials (index >= 12) were journaled
     with open(journal, "a") as f:
         f.write('{"index": 99, "config_id": "trunc')  # a write cut by the kill
     assert _run_script(tmp_path, tmp_path / "killed", "resumed").wait() == 0
     assert ref.wait() == 0
     expected = json.loads((tmp_path / "dump_ref.json").read_text())
     resumed = json.loads((tmp_path / "dump_resumed.json").read_text())
-    assert len(expected) == 30
+    assert len(expected) == 27
     assert [row[:5] for row in resumed] == [row[:5] for row in expected]  # same trials, same results, same order
-    assert [row[5] for row in resumed] == [True] * len(done_before) + [False] * (30 - len(done_before))
+    assert [row[5] for row in resumed] == [True] * len(done_before) + [False] * (27 - len(done_before))
     recomputed = {tuple(json.loads(line)) for line in (tmp_path / "calls_resumed.jsonl").read_text().splitlines()}
     assert not recomputed & {(e["config_id"], e["budget"]) for e in done_before}  # nothing ran twice
     lines = journal.read_text().splitlines()
-    assert len(lines) == 1 + 30 and all(json.loads(line) for line in lines)
+    assert len(lines) == 1 + 27 and all(json.loads(line) for line in lines)
 
 
 def test_resume_with_other_settings_raises(tmp_path):
@@ -287,7 +287,7 @@ def test_two_dask_workers_give_the_same_trials_as_one(tmp_path):
 
     target = uneven_target
     running = _RUNNING
-    s = settings(schedule=(6, 4, 2), min_trials=5, env_budget_per_seed=budget_for(12 + 12 + 3))
+    s = settings(schedule=(6, 4, 2), min_trials=5, env_budget_per_seed=budget_for(12 + 4))
     serial = run_hpo(target, s, tmp_path / "one", "grown", progress=False)
     driver = threading.get_ident()
     callers: set[int] = set()
@@ -308,7 +308,8 @@ def test_two_dask_workers_give_the_same_trials_as_one(tmp_path):
     assert running[1] == 2  # trials really ran side by side
     assert callers == {driver}  # only the driver sees results
     assert [trial_key(r) for r in par.records] == [trial_key(r) for r in serial.records]
-    assert len(par.records) == 27 and par.budget_exhausted
+    assert len(par.records) == 16 and par.budget_exhausted
+    assert any(r.origin.startswith("Acquisition") for r in par.records)  # BO configs too
 
 
 # --------------------------------------------------------------------------------------------- baselines
@@ -322,10 +323,10 @@ def test_static_baselines(tmp_path, facade):
         budgets.append(budget)
         return result(base_cost(cfg))
 
-    s = settings(facade=facade, max_trials=20, env_budget_per_seed=budget_for(9))
+    s = settings(facade=facade, max_trials=20, env_budget_per_seed=budget_for(7))  # 5 initial + 2 BO
     res = run_hpo(target, s, tmp_path, f"static-{facade}", progress=False)
-    assert budgets == [1] * 9 and len(res.records) == 9 and res.budget_exhausted
-    assert len({r.config_id for r in res.records}) == 9  # one evaluation per config (deterministic, 1 call)
+    assert budgets == [1] * 7 and len(res.records) == 7 and res.budget_exhausted
+    assert len({r.config_id for r in res.records}) == 7  # one evaluation per config (deterministic, 1 call)
     origins = [r.origin for r in res.records]
     assert origins[0].startswith("Initial Design") and any(o.startswith("Acquisition") for o in origins)
     best = min(res.records, key=lambda r: r.result.cost)
@@ -378,3 +379,27 @@ def test_bad_run_arguments_raise(tmp_path):
     (foreign / "runhistory.json").write_text("{}")
     with pytest.raises(ValueError, match="not a growlib.hpo run"):
         run_hpo(OrderedTarget(), s, tmp_path, "foreign", progress=False)
+
+
+@pytest.mark.timeout(30)
+def test_exhausted_search_space_stops_cleanly(tmp_path, monkeypatch):
+    import growlib.hpo as hpo
+
+    real = hpo._make_smac
+
+    def few_configs(*args, **kwargs):  # a SMAC whose config selector gives up after 5 asks (mid-rung)
+        facade = real(*args, **kwargs)
+        ask, asked = facade.ask, [0]
+
+        def ask_five():
+            asked[0] += 1
+            if asked[0] > 5:
+                raise StopIteration
+            return ask()
+
+        facade.ask = ask_five
+        return facade
+
+    monkeypatch.setattr(hpo, "_make_smac", few_configs)
+    res = run_hpo(OrderedTarget(), settings(schedule=(6, 3), min_trials=4), tmp_path, "grown", progress=False)
+    assert len(res.records) == 5 and not res.budget_exhausted
