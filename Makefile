@@ -1,5 +1,7 @@
 # growlib: the study as a pipeline. `make help` lists the targets.
 SCALE ?= small
+FAMILY ?=
+WORKERS ?= 2
 export SCALE
 PYTHON_BOOT ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
@@ -12,7 +14,7 @@ LIB := $(wildcard growlib/*.py)
 export OMP_NUM_THREADS ?= 2
 export PYTHONWARNINGS ?= ignore::DeprecationWarning
 
-.PHONY: help setup test test-all reproduce notebooks benchmark clean distclean
+.PHONY: help setup test test-all reproduce hpo benchmark clean clean-runs distclean
 .DEFAULT_GOAL := help
 
 help:  ## list targets
@@ -36,15 +38,28 @@ test-all: $(STAMP)  ## every test, the slow ones included
 define run_notebook
 	@mkdir -p $(EXEC)
 	$(VENV)/bin/jupytext -q --to ipynb --output $(EXEC)/$(1).src.ipynb notebooks/$(1).py
-	$(VENV)/bin/papermill -k python3 --log-level WARNING -p scale $(SCALE) $(EXEC)/$(1).src.ipynb $(EXEC)/$(1).ipynb
+	$(VENV)/bin/papermill -k python3 --log-level WARNING -p scale $(SCALE) $(2) $(EXEC)/$(1).src.ipynb $(EXEC)/$(1).tmp.ipynb
+	@mv $(EXEC)/$(1).tmp.ipynb $(EXEC)/$(1).ipynb
 	@rm -f $(EXEC)/$(1).src.ipynb
 endef
 
-NOTEBOOKS := $(basename $(notdir $(wildcard notebooks/[0-9][0-9]_*.py)))
+NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9][0-9]_*.py))))
 EXECUTED := $(addprefix $(EXEC)/,$(addsuffix .ipynb,$(NOTEBOOKS)))
+HPO := $(EXEC)/02_run_hpo.ipynb
+ANALYSIS := $(filter-out $(EXEC)/00_% $(EXEC)/01_% $(HPO),$(EXECUTED))
+
+# The HPO notebook: a FAMILY runs one experiment family alone; WORKERS trials run in parallel (Dask).
+# Finished trials and runs are cached in data/<scale>/, so rerunning it only adds what is missing.
+$(HPO): notebooks/02_run_hpo.py $(LIB) $(STAMP)
+	$(call run_notebook,02_run_hpo,-p family "$(FAMILY)" -p n_workers $(WORKERS))
+
+# Analysis notebooks read the HPO's results.
+$(ANALYSIS): $(HPO)
 
 $(EXEC)/%.ipynb: notebooks/%.py $(LIB) $(STAMP)
 	$(call run_notebook,$*)
+
+hpo: $(HPO)  ## run the HPO matrix only (FAMILY=deeper-room|wider-room|deeper-ant|curriculum, WORKERS=2)
 
 reproduce: $(STAMP) $(EXECUTED)  ## run every notebook in order at SCALE (default small)
 	@echo "figures and tables of scale=$(SCALE): $$($(PY) -c 'from growlib.paths import figures_dir; print(figures_dir("$(SCALE)"))')"
@@ -54,6 +69,9 @@ benchmark: $(STAMP)  ## throughput benchmark (prints ratios against this machine
 
 clean:  ## remove executed notebooks and figures of SCALE (never finished runs)
 	rm -rf $(EXEC) $(DATA)/figures
+
+clean-runs:  ## DELETE the finished runs, trials and SMAC folders of SCALE (asks nothing: be sure)
+	rm -rf $(DATA)/runs $(DATA)/smac $(DATA)/results.sqlite* $(EXEC)/02_run_hpo.ipynb
 
 distclean: clean  ## also remove .venv (results under data/ are kept)
 	rm -rf $(VENV)

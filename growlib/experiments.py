@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 from growlib import paths
 from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, run_hpo
 from growlib.nets import Arch, PPOParams, default_width
+from growlib.perf import configure_torch
 from growlib.store import Store, TrialRow
 from growlib.train import EvalSpec, RunResult, RunSpec, StageSpec, load_result, record, train
 
@@ -63,6 +64,9 @@ class Scale:
     """Bootstrap resamples for confidence intervals."""
     eta: float = 1.3
     """Successive-halving reduction factor."""
+    static_batch: int = 2
+    """Static baselines: configurations SMAC proposes before it is told their results (they can run in
+    parallel; results depend on this, never on the number of workers)."""
 
     @property
     def rollout(self) -> int:
@@ -77,7 +81,7 @@ class Scale:
 SCALES: dict[str, Scale] = {
     "full": Scale("full", 1, 2048, 5, 5, 10, 10, 100_000_000, 25_000, 10, 10, 1, 10_000),
     "small": Scale("small", 64, 256, 4, 2, 4, 4, 128_000, 4096, 5, 5, 4, 2000),
-    "ci": Scale("ci", 1000, 64, 2, 1, 3, 3, 4096, 256, 2, 3, 16, 200),
+    "ci": Scale("ci", 1000, 64, 2, 1, 3, 3, 4096, 512, 2, 3, 16, 200),
 }
 """The scale profiles (see the README for what each reproduces and how long it takes)."""
 
@@ -291,6 +295,8 @@ class TrialFunction:
     """At which scale."""
     runs_root: str
     """Folder of the run folders (shared by driver and workers)."""
+    threads: int | None = None
+    """Torch threads of the process running the trial (None: leave as is; 1 per Dask worker)."""
 
     def runs(self, config: dict[str, Any], budget: int) -> list[tuple[RunSpec, int]]:
         """(run spec, stages to train) of every seed of a trial."""
@@ -298,6 +304,8 @@ class TrialFunction:
         return [(run_spec(self.approach, config, s, self.scale), upto) for s in range(self.scale.seeds)]
 
     def __call__(self, config: dict[str, Any], budget: int, smac_seed: int) -> TrialResult:
+        if self.threads is not None:
+            configure_torch(self.threads)
         results = [train(spec, self.runs_root, upto=upto, progress=False) for spec, upto in self.runs(config, budget)]
         # a multi-fidelity trial spends only its own stage; a single-fidelity one all stages
         steps = sum(_trial_steps(r, self.approach.multi_fidelity) for r in results)
@@ -347,6 +355,7 @@ def hpo_settings(approach: Approach, scale: Scale) -> HPOSettings:
         env_budget_per_seed=scale.budget_per_seed,
         n_seeds=scale.seeds,
         seed=0,
+        static_batch=scale.static_batch,
     )
 
 
@@ -354,10 +363,15 @@ def run_approach(
     exp: Experiment, approach: Approach, scale: str, n_workers: int = 1, dask_client: Any | str | None = None,
     progress: bool = True,
 ) -> HPOResult:
-    """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped)."""
+    """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped).
+
+    Trials run in this process, or on Dask when `n_workers` > 1 or a client / scheduler address
+    is given (one torch thread per worker). Only this process writes the store.
+    """
     prof = scale_profile(scale)
     store = open_store(scale)
-    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)))
+    parallel = n_workers > 1 or dask_client is not None
+    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)), threads=1 if parallel else None)
     return run_hpo(
         fn, hpo_settings(approach, prof), paths.smac_dir(scale) / exp.name, approach.name,
         on_trial=lambda rec: _record_trial(store, exp, fn, rec), n_workers=n_workers, dask_client=dask_client,
@@ -365,15 +379,43 @@ def run_approach(
     )
 
 
+def run_matrix(
+    names: list[str], scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
+) -> dict[tuple[str, str], HPOResult]:
+    """Tune every approach of the experiments `names` at `scale`.
+
+    Serial in this process when ``n_workers == 1`` and no `scheduler`; otherwise every approach's
+    HPO is driven by its own thread here while all trials share ONE Dask cluster: a LocalCluster
+    of `n_workers` single-thread processes, or the cluster at `scheduler` (e.g. dask-jobqueue's
+    SLURMCluster, see the README). Each approach's trials are the same either way.
+    """
+    jobs = [(e, a) for e in map(experiment, names) for a in e.approaches]
+    if n_workers <= 1 and not scheduler:
+        return {(e.name, a.name): run_approach(e, a, scale, progress=progress) for e, a in jobs}
+    from concurrent.futures import ThreadPoolExecutor
+
+    from distributed import Client, LocalCluster
+
+    cluster = None if scheduler else LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                                  dashboard_address=None)
+    client = Client(scheduler or cluster)
+    workers = max(n_workers, len(client.scheduler_info().get("workers", {})))
+    try:
+        with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+            futures = {(e.name, a.name): pool.submit(run_approach, e, a, scale, workers, client, progress)
+                       for e, a in jobs}
+            return {k: f.result() for k, f in futures.items()}
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 def run_experiment(
-    name: str, scale: str, n_workers: int = 1, dask_client: Any | str | None = None, progress: bool = True,
+    name: str, scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
 ) -> dict[str, HPOResult]:
     """Tune every approach of experiment `name` at `scale`; returns the HPO result per approach."""
-    exp = experiment(name)
-    return {
-        a.name: run_approach(exp, a, scale, n_workers, dask_client, progress)
-        for a in tqdm(exp.approaches, desc=name, unit="approach", disable=not progress)
-    }
+    return {a: r for (_, a), r in run_matrix([name], scale, n_workers, scheduler, progress).items()}
 
 
 def timeline(approach: Approach, scale: Scale) -> dict[str, tuple[int, ...]]:

@@ -1,0 +1,54 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 02 · HPO runs: grown networks (size-as-fidelity successive halving) vs static baselines
+#
+# **Reads:** the experiment matrix of `growlib.experiments` at `scale`; earlier results of the
+# same scale (finished trials are never recomputed; an interrupted HPO continues).
+# **Writes:** `data/<scale>/results.sqlite` (runs, stages, evaluation episodes, trials),
+# `data/<scale>/runs/<run key>/` (checkpoints, TensorBoard logs), `data/<scale>/smac/` (SMAC's own
+# run folders, which DeepCAVE reads), and `tab_incumbents.{csv,tex}` in `figures_dir(scale)`.
+
+# %% tags=["parameters"]
+scale: str = "small"  # ci | small | full
+family: str = ""  # deeper-room | wider-room | deeper-ant | curriculum; empty: all families
+n_workers: int = 1  # trials in parallel on a local Dask cluster; 1: in this process
+scheduler: str = ""  # a Dask scheduler address, e.g. of a dask-jobqueue SLURM cluster; empty: local
+
+# %%
+from growlib import experiments as ex
+from growlib import plots, results
+from growlib.paths import figures_dir
+
+matrix = ex.experiments(family or None)
+profile = ex.scale_profile(scale)
+print(f"scale={scale}: {len(matrix)} experiments, {sum(len(e.approaches) for e in matrix)} HPO runs; {profile}")
+
+# %% [markdown]
+# ## Run every approach of every experiment
+# One progress bar per approach (env interactions spent of its budget). With `n_workers > 1` every
+# approach's HPO runs concurrently and all their trials share one Dask cluster.
+
+# %%
+hpo = ex.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None)
+
+# %% [markdown]
+# ## Incumbents
+# The best configuration of each approach on its highest budget (cost = −mean final return; lower is better).
+
+# %%
+table = results.incumbents(scale)
+table = table[table["experiment"].isin([e.name for e in matrix])]
+plots.table_to_files(table, figures_dir(scale) / "tab_incumbents", caption=f"Incumbents per approach (scale={scale})")
+table
