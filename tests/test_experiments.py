@@ -1,0 +1,119 @@
+"""The experiment matrix and scale profiles; one real tiny HPO (Room 10x10, scale=ci) end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from growlib import experiments as ex
+from growlib import paths
+from growlib.nets import Arch
+from growlib.store import Store
+
+FULL = ex.scale_profile("full")
+
+
+def test_full_scale_is_the_thesis_protocol():
+    assert (FULL.seeds, FULL.n0, FULL.eta, FULL.min_trials) == (5, 10, 1.3, 10)
+    assert FULL.budget_per_seed == 100_000_000 and FULL.eval_every == 25_000
+    assert (FULL.eval_episodes, FULL.final_episodes, FULL.n_steps, FULL.n_envs) == (10, 10, 2048, 5)
+    assert [ex.rung_schedule(m, FULL) for m in (2, 4, 8)] == [(10, 7), (10, 7, 5, 4), (10, 7, 5, 4, 3, 2, 2, 1)]
+    room = ex.experiment("deeper-room-random")
+    g4 = room.approach("grown-d4")
+    assert g4.multi_fidelity and g4.op == "deeper" and g4.arch == Arch((512,)) and g4.stage_steps == (500_000,) * 4
+    s4 = room.approach("static-d4")
+    assert not s4.multi_fidelity and s4.arch == Arch((512,) * 4) and s4.stage_steps == (2_000_000,)
+    assert s4.facade == "blackbox"
+    assert FULL.budget_per_seed // sum(s4.stage_steps) == 50  # 50 static trials of 2M
+    ant = ex.experiment("deeper-ant")
+    assert ant.approach("grown-d8").stage_steps == (250_000,) * 8
+    assert ant.approach("static-d8").arch == Arch((64,) * 8)
+    wide = ex.experiment("wider-room-monster")
+    assert wide.env == "Room-Monster-10x10"
+    assert ex.run_spec(wide.approach("grown-w4096"), {}, 0, FULL).archs[-1] == Arch((4096, 512))
+    assert wide.approach("static-w4096").arch == Arch((4096, 512))
+
+
+def test_curriculum_switches_where_the_protocol_says():
+    cur = ex.experiment("curriculum")
+    line = {a.name: ex.timeline(a, FULL) for a in cur.approaches}
+    r = FULL.steps  # SB3 trains whole rollouts (n_steps * n_envs = 10240 steps at full scale)
+    assert FULL.rollout == 10_240 and r(500_000) == 501_760
+    assert line["grown-d2-mid"] == {"growth": (r(1_000_000),), "switch": (r(1_000_000),)}
+    assert line["grown-d4-mid"] == {"growth": (r(500_000), 2 * r(500_000), 3 * r(500_000)),
+                                    "switch": (2 * r(500_000),)}
+    assert line["grown-d4-end"]["switch"] == (3 * r(500_000),)
+    assert line["static-d4-mid"] == {"growth": (), "switch": (r(1_000_000),)}
+    assert line["static-d4-end"] == {"growth": (), "switch": (r(1_500_000),)}
+    spec = ex.run_spec(cur.approach("static-d4-end"), {}, 0, FULL)
+    assert [s.env for s in spec.stages] == ["Room-Random-10x10", "Room-Random-15x15"]
+
+
+@pytest.mark.parametrize("scale", ["ci", "small"])
+def test_smaller_scales_shrink_every_axis(scale):
+    s = ex.scale_profile(scale)
+    for field in ("seeds", "n0", "min_trials", "budget_per_seed", "eval_every", "eval_episodes", "final_episodes",
+                  "bootstrap", "n_steps"):
+        assert getattr(s, field) < getattr(FULL, field), field
+    assert s.step_divisor > 1 and s.width_divisor > 1
+    for e in ex.experiments():
+        for a in e.approaches:
+            spec = ex.run_spec(a, {"batch_size": 256}, 0, s)
+            assert all(st.steps % s.rollout == 0 for st in spec.stages)
+            assert spec.params.batch_size <= s.rollout
+            if a.multi_fidelity:  # the grown approach and the static baseline compare at equal budgets
+                assert ex.hpo_settings(a, s).env_budget_per_seed == s.budget_per_seed
+    assert ex.run_spec(ex.experiment("deeper-ant").approach("static-d2"), {}, 0, s).arch == Arch((64, 64))
+
+
+def test_every_family_compares_grown_with_static():
+    for family in ex.FAMILIES:
+        for e in ex.experiments(family):
+            assert any(a.grown for a in e.approaches) and any(not a.grown for a in e.approaches), e.name
+
+
+def test_bad_names_raise_one_clear_error():
+    with pytest.raises(ValueError, match="unknown experiment 'deeper-room'.*valid: deeper-room-random"):
+        ex.experiment("deeper-room")
+    with pytest.raises(ValueError, match="unknown approach 'grown-d3'.*grown-d2, grown-d4"):
+        ex.experiment("deeper-room-random").approach("grown-d3")
+    with pytest.raises(ValueError, match="unknown scale 'medium'"):
+        ex.scale_profile("medium")
+    with pytest.raises(ValueError, match="unknown family"):
+        ex.experiments("deepest")
+
+
+def test_tuned_config_reaches_ppo():
+    cfg = {"learning_rate": 0.005, "ent_coef": 0.1, "n_epochs": 7, "batch_size": 128}
+    p = ex.ppo_params("Ant", cfg, FULL)
+    assert (p.learning_rate, p.ent_coef, p.n_epochs, p.batch_size) == (0.005, 0.1, 7, 128)
+    assert p.normalize_advantage and p.vf_coef == 0.001 and p.n_envs == 5
+
+
+def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
+    """Room 10x10 at scale=ci: a grown approach's SH bracket trains, grows, resumes from checkpoints
+    and lands in the store and SMAC's folder; a rerun replays without training."""
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    exp = ex.experiment("deeper-room-random")
+    approach = exp.approach("grown-d2")
+    result = ex.run_approach(exp, approach, "ci", progress=False)
+    ci = ex.scale_profile("ci")
+    schedule = ex.rung_schedule(2, ci)
+    assert [r.budget for r in result.records][: sum(schedule)] == [1] * schedule[0] + [2] * schedule[1]
+    assert result.budget_exhausted and result.incumbent is not None
+    store = Store(paths.db_path("ci"))
+    trials = store.frame("trials")
+    assert len(trials) == len(result.records)
+    # a promoted (budget-2) trial continued its own budget-1 runs: stage 1 starts where stage 0 ended
+    promoted = trials[trials.budget == 2].iloc[0]
+    for key in json.loads(promoted.run_keys):
+        stages = store.stages(key)
+        assert stages[1].step_start == stages[0].step_end and stages[1].arch == (32, 32)
+    assert promoted.env_steps == ci.steps(500_000) * ci.seeds  # only the new stage is spent
+    assert math.isclose(result.incumbent_cost, trials[trials.budget == 2].cost.min())
+    assert (result.run_dir / "runhistory.json").is_file()
+    again = ex.run_approach(exp, approach, "ci", progress=False)
+    assert [r.replayed for r in again.records] == [True] * len(result.records)
+    assert again.incumbent_cost == result.incumbent_cost and len(store.frame("trials")) == len(trials)
