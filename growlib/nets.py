@@ -91,6 +91,14 @@ class GrowableMLP(nn.Module):
             x = self.activation(layer(x))
         return x
 
+    def activations(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The output of every layer (after its activation): ``depth`` tensors of (B, sizes[i])."""
+        out = []
+        for layer in self.layers:
+            x = self.activation(layer(x))
+            out.append(x)
+        return out
+
 
 class _CharsLookup(torch.autograd.Function):
     """``F.embedding(idx, weight)`` whose weight gradient is a weighted ``bincount`` per channel.

@@ -346,3 +346,21 @@ def action_size_vs_return(
     size = size.rename(columns={"mean": "action_size_mean", "lo": "action_size_lo", "hi": "action_size_hi"})
     merged = ret.drop(columns="n_seeds").merge(size, on="timestep", how="outer", validate="one_to_one")
     return merged.sort_values("timestep", ignore_index=True)
+
+
+def dormant_fraction(activations: npt.ArrayLike, tau: float) -> float:
+    """Share of tau-dormant units of one layer (Sokar et al., 2023).
+
+    `activations` is (N samples, H units) of the layer's outputs. Unit i's score is
+    ``mean_x |h_i(x)| / mean_k mean_x |h_k(x)|`` (its mean activation normalised by the layer's
+    mean); the unit is dormant when its score is <= `tau`. A layer whose units are all zero is
+    entirely dormant.
+    """
+    a = np.abs(np.asarray(activations, dtype=np.float64))
+    if a.ndim != 2 or a.shape[0] == 0 or a.shape[1] == 0:
+        raise ValueError(f"activations must be (samples, units) with both > 0, got shape {a.shape}")
+    per_unit = a.mean(axis=0)
+    layer_mean = per_unit.mean()
+    if layer_mean == 0:
+        return 1.0
+    return float(np.mean(per_unit / layer_mean <= tau))

@@ -47,6 +47,7 @@ CREATE TABLE IF NOT EXISTS stages (
     final_return REAL,                    -- mean return on the held-out levels
     checkpoint  TEXT,                     -- path relative to the store's folder
     checkpoint_sha256 TEXT,
+    train_flops REAL,                     -- counted matmul FLOPs of rollouts + updates (no evaluations)
     PRIMARY KEY (run_key, stage)
 );
 CREATE TABLE IF NOT EXISTS evaluations (
@@ -62,6 +63,15 @@ CREATE TABLE IF NOT EXISTS evaluations (
     PRIMARY KEY (run_key, stage, kind, timestep, episode)
 );
 CREATE INDEX IF NOT EXISTS evaluations_run ON evaluations(run_key);
+CREATE TABLE IF NOT EXISTS dormant (
+    run_key   TEXT NOT NULL REFERENCES runs(run_key),
+    stage     INTEGER NOT NULL,
+    timestep  INTEGER NOT NULL,           -- at a periodic evaluation, on its observations
+    layer     INTEGER NOT NULL,           -- extractor layer, 0-based
+    tau       REAL NOT NULL,
+    fraction  REAL NOT NULL,              -- share of tau-dormant units (Sokar et al., 2023)
+    PRIMARY KEY (run_key, stage, timestep, layer, tau)
+);
 CREATE TABLE IF NOT EXISTS trials (
     experiment  TEXT NOT NULL,
     approach    TEXT NOT NULL,
@@ -106,6 +116,20 @@ class EpisodeRecord:
 
 
 @dataclass(frozen=True)
+class DormantRecord:
+    """The share of dormant units of one extractor layer at one evaluation."""
+
+    timestep: int
+    """Agent's num_timesteps."""
+    layer: int
+    """Extractor layer, 0-based."""
+    tau: float
+    """Dormancy threshold on the normalised mean activation."""
+    fraction: float
+    """Share of units with score <= tau."""
+
+
+@dataclass(frozen=True)
 class StageRecord:
     """One finished (or diverged) training stage of a run."""
 
@@ -137,6 +161,8 @@ class StageRecord:
     """SB3 zip, relative to the runs folder (``<run key>/stage_<k>.zip``)."""
     checkpoint_sha256: str | None
     """Checksum of the checkpoint, verified before reuse."""
+    train_flops: float | None = None
+    """Counted matmul FLOPs of the stage's rollouts and updates (evaluations excluded)."""
 
 
 @dataclass(frozen=True)
@@ -185,6 +211,10 @@ class Store:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self._connect() as con:
             con.executescript(SCHEMA)
+            # stores made before a column existed get it (NULL for old rows)
+            have = {r[1] for r in con.execute("PRAGMA table_info(stages)")}
+            if "train_flops" not in have:
+                con.execute("ALTER TABLE stages ADD COLUMN train_flops REAL")
 
     @property
     def root(self) -> Path:
@@ -244,23 +274,31 @@ class Store:
         seed: int,
         n_stages: int,
         status: str,
-        stages: Sequence[tuple[StageRecord, Sequence[EpisodeRecord]]],
+        stages: Sequence[tuple[StageRecord, Sequence[EpisodeRecord], Sequence[DormantRecord]]],
     ) -> None:
-        """Record a run with its stages and episodes, all in one transaction (idempotent)."""
+        """Record a run with its stages, episodes and dormancy, all in one transaction (idempotent)."""
         with self.transaction() as con:
             con.execute(
                 "INSERT OR IGNORE INTO runs VALUES (?, ?, ?, ?, ?, ?)",
                 (run_key, json.dumps(spec, sort_keys=True), seed, n_stages, status, time.time()),
             )
             con.execute("UPDATE runs SET status = ? WHERE run_key = ?", (status, run_key))
-            for record, episodes in stages:
-                self._write_stage(con, record, episodes)
+            for record, episodes, dormant in stages:
+                self._write_stage(con, record, episodes, dormant)
 
     # --- stages -----------------------------------------------------------------------------
     @staticmethod
-    def _write_stage(con: sqlite3.Connection, record: StageRecord, episodes: Sequence[EpisodeRecord]) -> None:
+    def _write_stage(
+        con: sqlite3.Connection, record: StageRecord, episodes: Sequence[EpisodeRecord],
+        dormant: Sequence[DormantRecord] = (),
+    ) -> None:
         row = asdict(record)
         row["arch"] = json.dumps(list(record.arch))
+        con.execute("DELETE FROM dormant WHERE run_key = ? AND stage = ?", (record.run_key, record.stage))
+        con.executemany(
+            "INSERT INTO dormant VALUES (?, ?, ?, ?, ?, ?)",
+            [(record.run_key, record.stage, d.timestep, d.layer, d.tau, d.fraction) for d in dormant],
+        )
         con.execute("DELETE FROM evaluations WHERE run_key = ? AND stage = ?", (record.run_key, record.stage))
         con.execute(
             f"INSERT OR REPLACE INTO stages ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})",
@@ -275,14 +313,17 @@ class Store:
             ],
         )
 
-    def write_stage(self, record: StageRecord, episodes: Sequence[EpisodeRecord]) -> None:
-        """Write a stage and its evaluation episodes in one transaction (replacing a stale row)."""
+    def write_stage(
+        self, record: StageRecord, episodes: Sequence[EpisodeRecord], dormant: Sequence[DormantRecord] = ()
+    ) -> None:
+        """Write a stage, its evaluation episodes and dormancy in one transaction (replacing stale rows)."""
         with self.transaction() as con:
-            self._write_stage(con, record, episodes)
+            self._write_stage(con, record, episodes, dormant)
 
     def delete_stages_from(self, run_key: str, stage: int) -> None:
         """Forget stage `stage` and every later one of a run (their checkpoint is unusable)."""
         with self.transaction() as con:
+            con.execute("DELETE FROM dormant WHERE run_key = ? AND stage >= ?", (run_key, stage))
             con.execute("DELETE FROM evaluations WHERE run_key = ? AND stage >= ?", (run_key, stage))
             con.execute("DELETE FROM stages WHERE run_key = ? AND stage >= ?", (run_key, stage))
             con.execute("UPDATE runs SET status = 'running' WHERE run_key = ?", (run_key,))
@@ -326,7 +367,7 @@ class Store:
             if table not in tables:
                 raise ValueError(f"unknown table {table!r}; tables: {', '.join(sorted(tables))}")
             query = f"SELECT * FROM {table}"
-            if table in ("stages", "evaluations"):
+            if table in ("stages", "evaluations", "dormant"):
                 query = f"SELECT t.*, r.seed FROM {table} t JOIN runs r USING (run_key)"
             df = pd.read_sql_query(query, con)
         if run_keys is not None:

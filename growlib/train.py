@@ -36,15 +36,23 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
 from growlib.envs import HELDOUT_EPISODES, end_status, env_spec, is_minihack, make_env, make_vec_env
 from growlib.morph import DEFAULT_NOISE, GROWTH_OPS, grow_agent
 from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp
-from growlib.store import EpisodeRecord, StageRecord, Store
+from growlib.perf import rollout_flops_per_step, update_flops
+from growlib.stats import dormant_fraction
+from growlib.store import DormantRecord, EpisodeRecord, StageRecord, Store
 
 log = logging.getLogger(__name__)
+
+TAUS: tuple[float, ...] = (0.0, 0.1)
+"""Dormancy thresholds recorded at every periodic evaluation (0: dead ReLU units; 0.1: Sokar et al.)."""
+DORMANT_OBS = 256
+"""Observations of an evaluation on which dormancy is measured."""
 
 
 @dataclass(frozen=True)
@@ -163,6 +171,8 @@ class RunResult:
     """Recorded stages (0..upto-1, or up to the divergence)."""
     episodes: tuple[tuple[EpisodeRecord, ...], ...]
     """Evaluation episodes of each recorded stage."""
+    dormant: tuple[tuple[DormantRecord, ...], ...]
+    """Dormancy of each recorded stage's extractor layers at its periodic evaluations."""
     final_return: float
     """Mean held-out return after the last requested stage (worst return if diverged)."""
 
@@ -200,10 +210,13 @@ class Evaluator:
     def __init__(self, env_name: str, stream: str, seed: int, stage: int, episodes: int) -> None:
         self.env_name = env_name
         self.envs = [make_env(env_name, stream, seed, i, stage) for i in range(episodes)]  # type: ignore[arg-type]
+        self.observations: list[np.ndarray] = []
+        """Observations of the last evaluation (at most DORMANT_OBS), for dormancy."""
 
     def __call__(self, model: PPO, kind: str, timestep: int) -> list[EpisodeRecord]:
         n = len(self.envs)
         obs = [env.reset()[0] for env in self.envs]
+        self.observations = []
         returns, lengths, sq_norm = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n)
         status: list[str | None] = [None] * n
         continuous = not is_minihack(self.env_name)
@@ -217,6 +230,8 @@ class Evaluator:
                 actions = policy.get_distribution(batch).get_actions(deterministic=True).cpu().numpy()
             if continuous:
                 actions = np.clip(actions, space.low, space.high)
+            if len(self.observations) < DORMANT_OBS:
+                self.observations += [obs[i] for i in active][: DORMANT_OBS - len(self.observations)]
             for i, a in zip(active, actions):
                 obs[i], r, terminated, truncated, info = self.envs[i].step(a)
                 returns[i] += r
@@ -236,15 +251,34 @@ class Evaluator:
             env.close()
 
 
+def dormancy(model: PPO, observations: list[np.ndarray], timestep: int) -> list[DormantRecord]:
+    """Share of tau-dormant units of every extractor layer on `observations` (for each of TAUS)."""
+    policy = model.policy
+    with torch.no_grad():
+        batch, _ = policy.obs_to_tensor(np.stack(observations))
+        x = preprocess_obs(batch, policy.observation_space, normalize_images=policy.normalize_images)
+        acts = extractor_mlp(model).activations(policy.features_extractor.pre(x))  # type: ignore[union-attr]
+    return [DormantRecord(timestep, i, tau, dormant_fraction(a.cpu().numpy(), tau)) for i, a in enumerate(acts)
+            for tau in TAUS]
+
+
 class _StageCallback(BaseCallback):
-    """Periodic evaluations, divergence checks and the progress bar of one stage."""
+    """Periodic evaluations (with dormancy), divergence checks and the progress bar of one stage."""
 
     def __init__(self, evaluate: Evaluator, every: int, next_eval: int, bar: tqdm) -> None:
         super().__init__()
         self.evaluate, self.every, self.next_eval, self.bar = evaluate, every, next_eval, bar
         self.episodes: list[EpisodeRecord] = []
+        self.dormant: list[DormantRecord] = []
         self.diverged = False
         self._last = 0
+
+    def evaluate_now(self, model: PPO, t: int) -> list[EpisodeRecord]:
+        """One periodic evaluation at timestep `t`, recorded with the extractor's dormancy."""
+        eps = self.evaluate(model, "periodic", t)
+        self.episodes += eps
+        self.dormant += dormancy(model, self.evaluate.observations, t)
+        return eps
 
     def _on_training_start(self) -> None:
         self._last = self.model.num_timesteps
@@ -259,8 +293,7 @@ class _StageCallback(BaseCallback):
         if self.diverged:
             return False
         if t >= self.next_eval:
-            eps = self.evaluate(self.model, "periodic", t)
-            self.episodes += eps
+            eps = self.evaluate_now(self.model, t)
             self.bar.set_postfix(ret=f"{np.mean([e.ret for e in eps]):.3g}", refresh=False)
             self.next_eval = (t // self.every + 1) * self.every
         return True
@@ -298,15 +331,20 @@ def _sidecar(runs_root: Path, spec: RunSpec, k: int) -> Path:
     return run_dir(runs_root, spec) / f"stage_{k}.json"
 
 
-def _write_sidecar(path: Path, rec: StageRecord, episodes: list[EpisodeRecord]) -> None:
+Finished = tuple[StageRecord, list[EpisodeRecord], list[DormantRecord]]
+
+
+def _write_sidecar(path: Path, done: Finished) -> None:
+    rec, episodes, dormant = done
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"stage": asdict(rec), "episodes": [asdict(e) for e in episodes]}))
+    tmp.write_text(json.dumps({"stage": asdict(rec), "episodes": [asdict(e) for e in episodes],
+                               "dormant": [asdict(d) for d in dormant]}))
     with open(tmp, "rb") as f:
         os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
-def _read_sidecars(runs_root: Path, spec: RunSpec) -> dict[int, tuple[StageRecord, list[EpisodeRecord]]]:
+def _read_sidecars(runs_root: Path, spec: RunSpec) -> dict[int, Finished]:
     out = {}
     for k in range(len(spec.stages)):
         path = _sidecar(runs_root, spec, k)
@@ -314,25 +352,24 @@ def _read_sidecars(runs_root: Path, spec: RunSpec) -> dict[int, tuple[StageRecor
             break
         d = json.loads(path.read_text())
         rec = StageRecord(**{**d["stage"], "arch": tuple(d["stage"]["arch"])})
-        out[k] = (rec, [EpisodeRecord(**e) for e in d["episodes"]])
+        out[k] = (rec, [EpisodeRecord(**e) for e in d["episodes"]], [DormantRecord(**x) for x in d.get("dormant", [])])
     return out
 
 
 def _train_stage(
     spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool
-) -> tuple[StageRecord, list[EpisodeRecord]]:
+) -> Finished:
     stage, folder = spec.stages[k], run_dir(runs_root, spec)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     set_random_seed(stage_seed(spec.seed, k))
     venv = make_vec_env(stage.env, spec.params.n_envs, "train", spec.seed, stage=k)
     tb = str(folder / "tb") if tensorboard else None
-    episodes: list[EpisodeRecord] = []
     evaluate = Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes)
+    every = spec.evaluation.every
     if k == 0:
         model = build_ppo(stage.env, spec.arch, spec.params, seed=stage_seed(spec.seed, 0), env=venv,
                           tensorboard_log=tb, width=spec.width)
-        episodes += evaluate(model, "periodic", 0)
     else:
         assert prev is not None and prev.checkpoint
         model = PPO.load(runs_root / prev.checkpoint, env=venv, device="cpu", tensorboard_log=tb)
@@ -340,8 +377,9 @@ def _train_stage(
             gen = torch.Generator().manual_seed(stage_seed(spec.seed, k))
             grow_agent(model, stage.grow, spec.widen_factor, spec.widen_noise, gen)  # type: ignore[arg-type]
     start = model.num_timesteps
-    every = spec.evaluation.every
     callback = _StageCallback(evaluate, every, (start // every + 1) * every, bar)
+    if k == 0:
+        callback.evaluate_now(model, 0)
     bar.set_description(f"run {spec.key[:8]} stage {k + 1}/{len(spec.stages)}")
     try:
         model.learn(stage.steps, callback=callback, reset_num_timesteps=False, tb_log_name=f"stage_{k}",
@@ -352,7 +390,7 @@ def _train_stage(
         if _params_finite(model):
             raise
         diverged = True
-    episodes += callback.episodes
+    episodes = callback.episodes
     evaluate.close()
     arch, n_params = extractor_mlp(model).arch, sum(p.numel() for p in model.policy.parameters())
     common = dict(run_key=spec.key, stage=k, env=stage.env, grow=stage.grow, arch=arch.sizes, n_params=n_params,
@@ -360,7 +398,11 @@ def _train_stage(
     if diverged:
         wall = time.perf_counter() - t0
         return StageRecord(**common, wall_s=wall, steps_per_s=(model.num_timesteps - start) / wall,  # type: ignore[arg-type]
-                           status="diverged", final_return=None, checkpoint=None, checkpoint_sha256=None), episodes
+                           status="diverged", final_return=None, checkpoint=None, checkpoint_sha256=None), \
+            episodes, callback.dormant
+    steps = model.num_timesteps - start
+    flops = steps // model.n_steps // model.n_envs * update_flops(model) + steps // model.n_envs * \
+        rollout_flops_per_step(model)
     heldout = Evaluator(stage.env, "heldout", spec.seed, k, spec.evaluation.final_episodes)
     final = heldout(model, "final", model.num_timesteps)
     heldout.close()
@@ -372,8 +414,9 @@ def _train_stage(
     wall = time.perf_counter() - t0
     rec = StageRecord(**common, wall_s=wall, steps_per_s=(model.num_timesteps - start) / wall,  # type: ignore[arg-type]
                       status="ok", final_return=float(np.mean([e.ret for e in final])),
-                      checkpoint=str(ckpt.relative_to(runs_root)), checkpoint_sha256=_sha256(ckpt))
-    return rec, episodes + final
+                      checkpoint=str(ckpt.relative_to(runs_root)), checkpoint_sha256=_sha256(ckpt),
+                      train_flops=float(flops))
+    return rec, episodes + final, callback.dormant
 
 
 def train(
@@ -406,7 +449,7 @@ def train(
     if store is not None:
         store.record_run(spec.key, spec_dict, spec.seed, len(spec.stages), "running",
                          [done[k] for k in sorted(done)])
-    initial = sum(r.step_end - r.step_start for j, (r, _) in done.items() if j < n)
+    initial = sum(d[0].step_end - d[0].step_start for j, d in done.items() if j < n)
     total = sum(s.steps for s in spec.stages[:n])
     with tqdm(total=total, initial=min(initial, total), unit="step", disable=not progress, leave=False,
               dynamic_ncols=True) as bar:
@@ -415,40 +458,46 @@ def train(
                 if done[k][0].status == "diverged":
                     break
                 continue
-            rec, episodes = _train_stage(spec, k, runs_root, done[k - 1][0] if k else None, bar, tensorboard)
-            _write_sidecar(_sidecar(runs_root, spec, k), rec, episodes)
-            done[k] = (rec, episodes)
+            finished = _train_stage(spec, k, runs_root, done[k - 1][0] if k else None, bar, tensorboard)
+            _write_sidecar(_sidecar(runs_root, spec, k), finished)
+            done[k] = finished
             if store is not None:
-                store.write_stage(rec, episodes)
-            if rec.status == "diverged":
+                store.write_stage(*finished)
+            if finished[0].status == "diverged":
                 break
-    kept = [done[k] for k in sorted(done) if k < n]
-    recs, eps = tuple(r for r, _ in kept), tuple(tuple(e) for _, e in kept)
-    diverged = any(r.status == "diverged" for r in recs)
-    status = "diverged" if diverged else "finished" if n == len(spec.stages) else "running"
+    result = _result(spec, done, n)
     if store is not None:
-        store.set_run_status(spec.key, status)
-    if diverged:
-        return RunResult(spec.key, "diverged", recs, eps, worst_return(spec.stages[0].env))
-    return RunResult(spec.key, "ok", recs, eps, float(recs[-1].final_return))  # type: ignore[arg-type]
+        store.set_run_status(spec.key, _run_status(spec, result))
+    return result
+
+
+def _result(spec: RunSpec, done: dict[int, Finished], n: int) -> RunResult:
+    kept = [done[k] for k in range(n) if k in done]
+    recs = tuple(r for r, _, _ in kept)
+    eps, dormant = tuple(tuple(e) for _, e, _ in kept), tuple(tuple(d) for _, _, d in kept)
+    if any(r.status == "diverged" for r in recs):
+        return RunResult(spec.key, "diverged", recs, eps, dormant, worst_return(spec.stages[0].env))
+    return RunResult(spec.key, "ok", recs, eps, dormant, float(recs[-1].final_return))  # type: ignore[arg-type]
+
+
+def _run_status(spec: RunSpec, result: RunResult) -> str:
+    if result.status == "diverged":
+        return "diverged"
+    return "finished" if len(result.stages) == len(spec.stages) else "running"
 
 
 def load_result(spec: RunSpec, runs_root: str | Path, upto: int | None = None) -> RunResult:
     """The result of a run trained elsewhere, read from its run folder (raises if unfinished)."""
     n = len(spec.stages) if upto is None else upto
     done = _read_sidecars(Path(runs_root), spec)
-    kept = [done[k] for k in range(n) if k in done]
-    recs, eps = tuple(r for r, _ in kept), tuple(tuple(e) for _, e in kept)
-    if any(r.status == "diverged" for r in recs):
-        return RunResult(spec.key, "diverged", recs, eps, worst_return(spec.stages[0].env))
-    if len(kept) < n:
-        raise FileNotFoundError(f"run {spec.key} has {len(kept)} of {n} stages in {run_dir(Path(runs_root), spec)}")
-    return RunResult(spec.key, "ok", recs, eps, float(recs[-1].final_return))  # type: ignore[arg-type]
+    result = _result(spec, done, n)
+    if result.status != "diverged" and len(result.stages) < n:
+        raise FileNotFoundError(f"run {spec.key} has {len(result.stages)} of {n} stages in "
+                                f"{run_dir(Path(runs_root), spec)}")
+    return result
 
 
 def record(store: Store, spec: RunSpec, result: RunResult) -> None:
     """Record a result computed elsewhere (e.g. on a Dask worker) in the driver's store."""
-    status = "diverged" if result.status == "diverged" else (
-        "finished" if len(result.stages) == len(spec.stages) else "running")
-    store.record_run(spec.key, json.loads(spec.to_json()), spec.seed, len(spec.stages), status,
-                     list(zip(result.stages, result.episodes)))
+    store.record_run(spec.key, json.loads(spec.to_json()), spec.seed, len(spec.stages), _run_status(spec, result),
+                     list(zip(result.stages, result.episodes, result.dormant, strict=True)))

@@ -275,3 +275,15 @@ def test_action_size_vs_return() -> None:
     assert out["return_mean"].tolist() == [0.0, 10.0]
     assert out["action_size_mean"].tolist() == pytest.approx([1.0, 2.0])
     assert out["n_seeds"].tolist() == [3, 3]
+
+
+def test_dormant_fraction_known_answers():
+    from growlib.stats import dormant_fraction
+
+    acts = np.array([[0.0, 1.0, 2.0, 0.05], [0.0, 3.0, 2.0, 0.15]])  # unit means 0, 2, 2, 0.1; layer mean 1.025
+    assert dormant_fraction(acts, 0.0) == 0.25  # the dead unit
+    assert dormant_fraction(acts, 0.1) == 0.5  # 0.1 / 1.025 <= 0.1 too
+    assert dormant_fraction(np.zeros((3, 4)), 0.0) == 1.0
+    assert dormant_fraction(-acts, 0.0) == 0.25  # |h|: the sign does not matter
+    with pytest.raises(ValueError, match="samples, units"):
+        dormant_fraction(np.zeros(3), 0.1)

@@ -280,3 +280,21 @@ def test_evaluator_acts_like_sb3_predict(env_name):
     for obs, action in seen[:50]:
         expected, _ = model.predict(obs, deterministic=True)
         np.testing.assert_allclose(action, expected, rtol=1e-5, atol=1e-7)
+
+
+def test_dormancy_and_flops_are_recorded(tmp_path):
+    spec = tiny_spec(n_stages=2, op="deeper")
+    store = Store(tmp_path / "r.sqlite")
+    result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    dormant = store.frame("dormant")
+    # one row per periodic evaluation x extractor layer x tau; the grown stage has two layers
+    periodic = store.frame("evaluations").query("kind == 'periodic'")[["stage", "timestep"]].drop_duplicates()
+    from growlib.train import TAUS
+
+    expected = sum(len(TAUS) * (1 if st == 0 else 2) for st in periodic.stage)
+    assert len(dormant) == expected
+    assert set(dormant.layer) == {0, 1} and dormant.fraction.between(0, 1).all()
+    assert (dormant.query("tau == 0.0").fraction.values <= dormant.query("tau == 0.1").fraction.values).all()
+    s0, s1 = result.stages
+    assert s0.train_flops > 0 and s1.train_flops > s0.train_flops  # one more layer, same steps
+    assert store.frame("stages").train_flops.tolist() == [s0.train_flops, s1.train_flops]
