@@ -15,13 +15,14 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 from tqdm.auto import tqdm
 
 from growlib import paths
-from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, run_hpo
+from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, config_id, run_hpo
 from growlib.nets import Arch, PPOParams, default_width
 from growlib.perf import configure_torch
 from growlib.store import Store, TrialRow
@@ -109,8 +110,8 @@ class Approach:
     """Tuned by successive halving with stages as budgets (else single-fidelity: all stages per trial)."""
     facade: str = "blackbox"
     """SMAC facade of a single-fidelity approach (``blackbox`` as the thesis says, or ``hpo``)."""
-    fixed_config: dict[str, Any] | None = None
-    """No HPO: train this configuration only (an ablation)."""
+    fixed_from: str | None = None
+    """No HPO: train only the incumbent configuration of the named approach (an ablation)."""
 
     @property
     def grown(self) -> bool:
@@ -156,7 +157,23 @@ def _static(name: str, env: str, arch: Arch, stage_steps: tuple[int, ...] = (2_0
     return Approach(name, arch, stage_steps, envs or (env,) * len(stage_steps))
 
 
-def _deeper_room(name: str, env: str, ids: tuple[str, ...]) -> Experiment:
+def _ablations(env: str, width: int, depth: int, steps: int) -> tuple[Approach, ...]:
+    """Beyond the thesis: separate growth from the multi-fidelity schedule at final depth `depth`.
+
+    ``mf-static-d<depth>``: the same successive-halving schedule, but the final-size static network
+    continues training rung to rung (multi-fidelity without growth). ``grown-d<depth>-fixed``: the
+    same growth schedule with the static baseline's incumbent configuration and no HPO (growth
+    without multi-fidelity).
+    """
+    stages = (steps,) * (2_000_000 // steps)
+    return (
+        Approach(f"mf-static-d{depth}", Arch.static(depth, width), stages, (env,) * len(stages), None, True),
+        Approach(f"grown-d{depth}-fixed", Arch.static(1, width), stages, (env,) * len(stages), "deeper", True,
+                 fixed_from=f"static-d{depth}"),
+    )
+
+
+def _deeper_room(name: str, env: str, ids: tuple[str, ...], ablations: bool = False) -> Experiment:
     d = Arch.static
     return Experiment(name, "deeper-room", env, (
         _grown("grown-d2", env, d(1, 512), "deeper", 2, 500_000),
@@ -164,6 +181,7 @@ def _deeper_room(name: str, env: str, ids: tuple[str, ...]) -> Experiment:
         _static("static-d1", env, d(1, 512)),
         _static("static-d2", env, d(2, 512)),
         _static("static-d4", env, d(4, 512)),
+        *(_ablations(env, 512, 4, 500_000) if ablations else ()),
     ), ids)
 
 
@@ -186,6 +204,8 @@ def _deeper_ant() -> Experiment:
         _static("static-d2", ANT, d(2)),
         _static("static-d4", ANT, d(4)),
         _static("static-d8", ANT, d(8)),
+        *_ablations(ANT, 64, 4, 500_000),
+        *_ablations(ANT, 64, 8, 250_000),
     ), ("Fig 5.14", "Fig 5.15", "Fig 5.16", "Fig 5.17", "Fig 5.18", "Fig A.11", "Tab A.7", "Tab A.8", "Tab A.9"))
 
 
@@ -207,13 +227,13 @@ def _curriculum() -> Experiment:
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
     for e in (
-        _deeper_room("deeper-room-random", ROOM10, ("Fig 5.1", "Fig 5.3", "Fig 5.4", "Fig 5.6", "Fig A.1", "Fig A.5",
-                                                    "Fig A.6", "Tab A.1", "Tab A.3")),
-        _deeper_room("deeper-room-monster", MONSTER10, ("Fig 5.2", "Fig 5.5", "Fig A.2", "Fig A.7", "Tab A.2",
-                                                        "Tab A.3")),
-        _wider_room("wider-room-random", ROOM10, ("Fig 5.7", "Fig 5.9", "Fig 5.10", "Fig 5.13", "Fig A.3", "Fig A.8",
-                                                  "Fig A.9", "Tab A.4", "Tab A.6")),
-        _wider_room("wider-room-monster", MONSTER10, ("Fig 5.8", "Fig 5.11", "Fig 5.12", "Fig A.4", "Fig A.10",
+        _deeper_room("deeper-room-random", ROOM10, ("Fig 5.1", "Fig 5.3", "Fig 5.6", "Fig A.1", "Fig A.5", "Tab A.1",
+                                                    "Tab A.3"), ablations=True),
+        _deeper_room("deeper-room-monster", MONSTER10, ("Fig 5.2", "Fig 5.4", "Fig 5.5", "Fig A.2", "Fig A.6",
+                                                        "Fig A.7", "Tab A.2", "Tab A.3")),
+        _wider_room("wider-room-random", ROOM10, ("Fig 5.7", "Fig 5.9", "Fig 5.10", "Fig 5.13", "Fig A.3", "Fig A.4",
+                                                  "Fig A.8", "Tab A.4", "Tab A.6")),
+        _wider_room("wider-room-monster", MONSTER10, ("Fig 5.8", "Fig 5.11", "Fig 5.12", "Fig A.9", "Fig A.10",
                                                       "Tab A.5", "Tab A.6")),
         _deeper_ant(),
         _curriculum(),
@@ -379,19 +399,55 @@ def run_approach(
     )
 
 
+def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str, Any],
+              progress: bool = True) -> HPOResult:
+    """Train one fixed configuration through every stage of `approach` (no HPO); every stage is
+    recorded as a trial at its budget, so that it plots beside the tuned approaches."""
+    prof = scale_profile(scale)
+    store = open_store(scale)
+    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)))
+    records = []
+    for budget in tqdm(range(1, approach.n_stages + 1), desc=f"{exp.name}/{approach.name}", disable=not progress):
+        t0 = time.time()
+        res = fn(config, budget, 0)
+        rec = TrialRecord(budget - 1, config, config_id(config), budget, 0, res, t0, time.time(), 0,
+                          f"fixed: incumbent of {approach.fixed_from}", None)
+        _record_trial(store, exp, fn, rec)
+        records.append(rec)
+    return HPOResult(tuple(records), config, records[-1].result.cost, sum(r.result.env_steps_per_seed
+                                                                          for r in records), False,
+                     paths.runs_dir(scale))
+
+
 def run_matrix(
     names: list[str], scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
 ) -> dict[tuple[str, str], HPOResult]:
-    """Tune every approach of the experiments `names` at `scale`.
+    """Tune every approach of the experiments `names` at `scale`, then train the fixed-configuration
+    ablations with the incumbents they name.
 
     Serial in this process when ``n_workers == 1`` and no `scheduler`; otherwise every approach's
     HPO is driven by its own thread here while all trials share ONE Dask cluster: a LocalCluster
     of `n_workers` single-thread processes, or the cluster at `scheduler` (e.g. dask-jobqueue's
     SLURMCluster, see the README). Each approach's trials are the same either way.
     """
-    jobs = [(e, a) for e in map(experiment, names) for a in e.approaches]
+    exps = [experiment(n) for n in names]
+    jobs = [(e, a) for e in exps for a in e.approaches if a.fixed_from is None]
     if n_workers <= 1 and not scheduler:
-        return {(e.name, a.name): run_approach(e, a, scale, progress=progress) for e, a in jobs}
+        out = {(e.name, a.name): run_approach(e, a, scale, progress=progress) for e, a in jobs}
+    else:
+        out = _run_parallel(jobs, scale, n_workers, scheduler, progress)
+    for e in exps:
+        for a in e.approaches:
+            if a.fixed_from is not None:
+                incumbent = out[(e.name, a.fixed_from)].incumbent
+                if incumbent is None:
+                    raise RuntimeError(f"{e.name}/{a.fixed_from} has no incumbent to train {a.name} with")
+                out[(e.name, a.name)] = run_fixed(e, a, scale, incumbent, progress)
+    return out
+
+
+def _run_parallel(jobs: list[tuple[Experiment, Approach]], scale: str, n_workers: int, scheduler: str | None,
+                  progress: bool) -> dict[tuple[str, str], HPOResult]:
     from concurrent.futures import ThreadPoolExecutor
 
     from distributed import Client, LocalCluster

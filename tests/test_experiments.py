@@ -117,3 +117,29 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     again = ex.run_approach(exp, approach, "ci", progress=False)
     assert [r.replayed for r in again.records] == [True] * len(result.records)
     assert again.incumbent_cost == result.incumbent_cost and len(store.frame("trials")) == len(trials)
+
+
+def test_ablations_separate_growth_from_the_schedule():
+    for name, depths in (("deeper-room-random", (4,)), ("deeper-ant", (4, 8))):
+        exp = ex.experiment(name)
+        for d in depths:
+            mf, fixed, static = (exp.approach(f"mf-static-d{d}"), exp.approach(f"grown-d{d}-fixed"),
+                                 exp.approach(f"static-d{d}"))
+            grown = exp.approach(f"grown-d{d}")
+            # multi-fidelity without growth: the grown schedule, the static final-size network
+            assert mf.multi_fidelity and not mf.grown and mf.arch == static.arch
+            assert mf.stage_steps == grown.stage_steps
+            # growth without multi-fidelity: the grown schedule, the static incumbent, no HPO
+            assert fixed.op == "deeper" and fixed.arch == grown.arch and fixed.fixed_from == static.name
+            assert fixed.stage_steps == grown.stage_steps
+
+
+def test_fixed_configuration_ablation_trains_every_stage(tmp_path, monkeypatch):
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    exp = ex.experiment("deeper-room-random")
+    config = {"learning_rate": 0.001, "ent_coef": 0.01, "n_epochs": 5, "batch_size": 64}
+    result = ex.run_fixed(exp, exp.approach("grown-d4-fixed"), "ci", config, progress=False)
+    trials = Store(paths.db_path("ci")).frame("trials")
+    assert trials.budget.tolist() == [1, 2, 3, 4] and set(trials.config_id) == {result.records[0].config_id}
+    assert trials.origin.str.startswith("fixed: incumbent of static-d4").all()
+    assert result.incumbent == config and result.incumbent_cost == trials.cost.iloc[-1]
