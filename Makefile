@@ -75,3 +75,40 @@ clean-runs:  ## DELETE the finished runs, trials and SMAC folders of SCALE (asks
 
 distclean: clean  ## also remove .venv (results under data/ are kept)
 	rm -rf $(VENV)
+
+# --- DeepCAVE (issue 6): DeepCAVE 1.4.1 in its own venv, on the study's SMAC run folders.
+# DeepCAVE declares Python < 3.11 and pins old packages, so it gets .venv-deepcave, constrained by
+# requirements.lock minus its own pins. Not part of `reproduce` or `test`. See deepcave/README.md.
+DC_VENV := .venv-deepcave
+DC_PY := $(DC_VENV)/bin/python
+DC_STAMP := $(DC_VENV)/.installed
+DC_PINNED := setuptools|wheel|matplotlib|configspace|dash|dash-extensions|dash-bootstrap-components|rq|plotly|werkzeug|pyarrow|fastparquet
+DC_PIP := $(DC_PY) -m pip install -q --disable-pip-version-check
+DC_OUT := $(DATA)/deepcave
+DC_PORT ?= 8050
+DC_OPEN ?= --open
+
+.PHONY: deepcave-setup deepcave-check deepcave
+
+deepcave-setup: $(DC_STAMP)  ## build DeepCAVE 1.4.1 in .venv-deepcave (idempotent; pyrfr against swig 3.0.12)
+$(DC_STAMP): deepcave/requirements.txt requirements.lock
+	@test -x $(DC_PY) || $(PYTHON_BOOT) -m venv $(DC_VENV)
+	grep -viE '^($(DC_PINNED))==' requirements.lock > $(DC_VENV)/constraints.txt
+	$(DC_PIP) setuptools==68.2.2 "wheel>=0.41.2" swig==3.0.12
+	PATH="$(abspath $(DC_VENV))/bin:$$PATH" $(DC_PIP) --no-build-isolation pyrfr==0.9.0
+	$(DC_PIP) --ignore-requires-python -c $(DC_VENV)/constraints.txt -r deepcave/requirements.txt
+	$(DC_PY) -c "import pyrfr.regression, deepcave.runs.converters.smac3v2, deepcave.plugins.budget.budget_correlation"
+	@touch $@
+
+deepcave-check: $(DC_STAMP) $(STAMP)  ## DeepCAVE's converter + budget-correlation plugin on data/SCALE/smac vs growlib.stats
+	@mkdir -p $(DC_OUT)
+	$(DC_PY) deepcave/check.py --smac $(DATA)/smac --out $(DC_OUT)/deepcave_budget_correlation.json
+	$(PY) deepcave/compare.py --scale $(SCALE) --deepcave $(DC_OUT)/deepcave_budget_correlation.json --out $(DC_OUT)/comparison.csv
+
+deepcave: $(DC_STAMP)  ## DeepCAVE's dashboard on data/SCALE/smac at http://127.0.0.1:DC_PORT (8050; redis on 6379)
+	@command -v redis-server >/dev/null || (apt-get update -qq && apt-get install -y -qq redis-server)
+	@echo "DeepCAVE on $(abspath $(DATA)/smac): http://127.0.0.1:$(DC_PORT) (Ctrl-C stops it and its redis)"
+	@mkdir -p $(DC_OUT)/cache && rm -f $(DC_OUT)/cache/meta.json
+	PATH="$(abspath $(DC_VENV))/bin:$$PATH" PYTHONPATH="$(abspath deepcave)" DEEPCAVE_PORT=$(DC_PORT) \
+		DEEPCAVE_WORKDIR="$(abspath $(DATA)/smac)" DEEPCAVE_CACHE="$(abspath $(DC_OUT)/cache)" \
+		deepcave $(DC_OPEN) --n_workers 1 --config "$(abspath deepcave/dashboard/growlib_config.py)"

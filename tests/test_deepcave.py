@@ -1,0 +1,96 @@
+"""DeepCAVE (its own venv .venv-deepcave, `make deepcave-setup`) reads growlib's SMAC folders and agrees with
+growlib.stats.budget_correlation. Skipped where that venv has not been built."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+DC_PY = REPO / ".venv-deepcave" / "bin" / "python"
+CHECK = REPO / "deepcave" / "check.py"
+
+pytestmark = pytest.mark.skipif(
+    not DC_PY.exists(), reason="DeepCAVE's venv .venv-deepcave is not built (run `make deepcave-setup`, ~3 min)"
+)
+
+
+def _compare_module():
+    spec = importlib.util.spec_from_file_location("growlib_deepcave_compare", REPO / "deepcave" / "compare.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _check(smac_dir: Path, out: Path) -> dict:
+    proc = subprocess.run([str(DC_PY), str(CHECK), "--smac", str(smac_dir), "--out", str(out)],
+                          capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return json.loads(out.read_text())
+
+
+def _noise(cid: str, budget: int) -> float:
+    return int(hashlib.sha256(f"{cid}/{budget}".encode()).hexdigest()[:8], 16) / 2**32 - 0.5
+
+
+def test_deepcave_reads_growlib_hpo_folders_and_agrees(tmp_path):
+    """A real growlib.hpo run (SMAC 2.4.1, journal beside SMAC's files, crashed and diverged trials) on a noisy
+    synthetic target: DeepCAVE loads it and its Budget Correlation plugin equals growlib's on every pair."""
+    from growlib.hpo import HPOSettings, TrialResult, config_id, run_hpo
+
+    def target(cfg: dict, budget: int, seed: int) -> TrialResult:
+        cid = config_id(cfg)
+        if cfg["ent_coef"] > 0.27:
+            return TrialResult(float("nan"), (), 100, "crashed")
+        cost = (math.log10(cfg["learning_rate"]) + 3.0) ** 2 + cfg["ent_coef"] - 0.1 * budget
+        cost += 0.6 * _noise(cid, budget)
+        return TrialResult(cost, (cost,), 100, "diverged" if cfg["n_epochs"] > 18 else "ok")
+
+    out_dir = tmp_path / "smac" / "synthetic"
+    s = HPOSettings(schedule=(10, 6, 4), min_trials=5, n_seeds=1, env_budget_per_seed=100 * 40)
+    res = run_hpo(target, s, out_dir, "grown", progress=False)
+    static = run_hpo(target, HPOSettings(facade="blackbox", n_seeds=1, max_trials=8, env_budget_per_seed=100 * 4),
+                     out_dir, "static", progress=False)
+    rows = [{"experiment": "synthetic", "approach": a, "config_id": r.config_id, "budget": r.budget,
+             "cost": r.result.cost, "status": r.result.status} for a, h in (("grown", res), ("static", static))
+            for r in h.records]
+    trials = pd.DataFrame(rows)
+    assert {"crashed", "diverged", "ok"} <= set(trials["status"])
+    assert (res.run_dir / "growlib_journal.jsonl").exists()
+
+    dc = _check(tmp_path / "smac", tmp_path / "dc.json")
+    assert dc["failed"] == [] and dc["n_folders"] == 2
+    grown = next(r for r in dc["runs"] if r["approach"] == "grown")
+    assert grown["multi_fidelity"] and grown["budgets"] == [1.0, 2.0, 3.0]
+    assert grown["statuses"]["SUCCESS"] == int((trials.query("approach == 'grown'")["status"] != "crashed").sum())
+    assert not next(r for r in dc["runs"] if r["approach"] == "static")["multi_fidelity"]
+
+    pairs, summary, problems = _compare_module().compare(trials, dc)
+    assert problems == []
+    assert len(pairs) == 3 and (pairs["n_common_growlib"] >= 3).all(), pairs  # real correlations, not n<3
+    assert (pairs["result"] == "PASS").all(), pairs.to_string()
+    assert summary["result"].tolist() == ["PASS"]
+    assert pairs["growlib"].notna().all() and (pairs["abs_diff"] <= 0.005 + 1e-9).all()
+
+
+@pytest.mark.slow
+def test_deepcave_check_on_ci_hpo(tmp_path):
+    """`make deepcave-check SCALE=ci`: every SMAC folder of the ci HPO loads, correlations agree."""
+    smac = REPO / "data" / "ci" / "smac"
+    if not (REPO / "data" / "ci" / "executed" / "02_run_hpo.ipynb").exists():
+        pytest.skip("no finished ci HPO (data/ci/executed/02_run_hpo.ipynb): run `make hpo SCALE=ci` first")
+    dc = _check(smac, tmp_path / "dc.json")
+    assert dc["failed"] == [] and dc["n_folders"] > 0
+    proc = subprocess.run([sys.executable, str(REPO / "deepcave" / "compare.py"), "--scale", "ci",
+                           "--deepcave", str(tmp_path / "dc.json")], capture_output=True, text=True, cwd=REPO,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "\nPASS:" in proc.stdout
