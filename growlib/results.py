@@ -1,17 +1,44 @@
-"""Tidy DataFrames of finished HPO runs, read from a scale's SQLite store, for the notebooks."""
+"""Tidy DataFrames of finished HPO runs, read from a scale's SQLite store, for the notebooks.
+
+Every function reads the store of `scale` (``data/<scale>/results.sqlite``) unless a
+:class:`~growlib.store.Store` is passed as ``store=`` (tests use a small synthetic one). The
+incumbent of an approach is its best configuration on its highest budget (see
+:func:`incumbent_trial`); its runs are the trial's runs, one per PPO seed, which hold every stage
+of training (a multi-fidelity survivor continues its own run, so the run at the highest budget
+contains the earlier stages too).
+"""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
+from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
-from growlib.experiments import experiment, open_store, scale_profile
+from growlib import stats
+from growlib.experiments import Approach, experiment, open_store, run_spec, scale_profile, timeline
+from growlib.store import Store
+
+HYPERPARAMETERS: dict[str, str] = {
+    "batch_size": "Batch Size", "ent_coef": "Entropy", "learning_rate": "Learning Rate", "n_epochs": "Epochs",
+}
+"""The tuned PPO hyperparameters and their column names in the thesis's tables (Tab A.3)."""
+
+ENV_SHORT: dict[str, str] = {
+    "Room-Random-10x10": "Room", "Room-Monster-10x10": "Monster", "Room-Random-15x15": "Room 15x15", "Ant": "Ant",
+}
+"""Environment names as the thesis's tables print them."""
 
 
-def trials(scale: str, experiment_name: str | None = None) -> pd.DataFrame:
+def _open(scale: str, store: Store | None) -> Store:
+    return store if store is not None else open_store(scale)
+
+
+def trials(scale: str, experiment_name: str | None = None, *, store: Store | None = None) -> pd.DataFrame:
     """Every recorded trial (optionally of one experiment), in trial order, configs parsed."""
-    df = open_store(scale).frame("trials")
+    df = _open(scale, store).frame("trials")
     if experiment_name is not None:
         df = df[df["experiment"] == experiment(experiment_name).name]
     df = df.sort_values(["experiment", "approach", "trial"]).reset_index(drop=True)
@@ -21,17 +48,218 @@ def trials(scale: str, experiment_name: str | None = None) -> pd.DataFrame:
     return df
 
 
-def incumbents(scale: str, experiment_name: str | None = None) -> pd.DataFrame:
+def tuned(scale: str, *, store: Store | None = None) -> set[tuple[str, str]]:
+    """The (experiment, approach) pairs that have at least one recorded trial."""
+    df = _open(scale, store).frame("trials")
+    return set(zip(df["experiment"], df["approach"], strict=True))
+
+
+def _best(df: pd.DataFrame) -> pd.Series:
+    """The trial with the lowest finite cost on the highest budget of `df` (earliest on ties)."""
+    top = df[df["budget"] == df["budget"].max()]
+    finite = top[np.isfinite(top["cost"].astype(float))]
+    return (finite if len(finite) else top).sort_values(["cost", "trial"], kind="stable").iloc[0]
+
+
+def incumbents(scale: str, experiment_name: str | None = None, *, store: Store | None = None) -> pd.DataFrame:
     """One row per (experiment, approach): the best configuration on the approach's highest budget,
     its cost, the number of trials and the env interactions spent per seed."""
     seeds = scale_profile(scale).seeds
     rows = []
-    for (exp, approach), df in trials(scale, experiment_name).groupby(["experiment", "approach"], sort=False):
-        top = df[df["budget"] == df["budget"].max()]
-        best = top.loc[top["cost"].idxmin()]
+    for (exp, approach), df in trials(scale, experiment_name, store=store).groupby(["experiment", "approach"],
+                                                                                  sort=False):
+        best = _best(df)
         rows.append({
             "experiment": exp, "approach": approach, "cost": best["cost"], "budget": int(best["budget"]),
             "trials": len(df), "env_steps_per_seed": int(df["env_steps"].sum() / seeds),
             **best["config"], "config_id": best["config_id"],
         })
     return pd.DataFrame(rows)
+
+
+def incumbent_trial(scale: str, experiment_name: str, approach: str, *, store: Store | None = None) -> pd.Series:
+    """The incumbent's trial row of one approach: lowest finite cost on the highest budget reached
+    (the earliest such trial on ties), with its ``seed_costs`` and ``run_keys`` parsed."""
+    df = trials(scale, experiment_name, store=store)
+    df = df[df["approach"] == experiment(experiment_name).approach(approach).name]
+    if df.empty:
+        raise LookupError(f"no trials of {experiment_name}/{approach} at scale={scale}")
+    return _best(df)
+
+
+def optimization_trajectories(
+    scale: str, experiment_name: str, approaches: Sequence[str] | None = None, *, store: Store | None = None,
+) -> dict[str, pd.DataFrame]:
+    """The optimization process per approach (Fig 5.1): :func:`growlib.stats.incumbent_trajectory`
+    over the approach's trials in trial order, with ``env_interactions`` counted per PPO seed (the
+    thesis's x-axis; a trial's ``env_steps`` sum over seeds). The incumbent is taken on the
+    approach's own highest budget (its number of stages), so before the first trial reaches it the
+    cost is NaN. Keys are approach names in the experiment's order."""
+    exp, seeds = experiment(experiment_name), scale_profile(scale).seeds
+    df = trials(scale, experiment_name, store=store)
+    out = {}
+    for a in exp.approaches:
+        if approaches is not None and a.name not in approaches:
+            continue
+        mine = df[df["approach"] == a.name]
+        if mine.empty:
+            continue
+        top = a.n_stages if a.multi_fidelity else 1
+        traj = stats.incumbent_trajectory(mine, highest_budget=top)
+        traj["env_interactions"] = traj["env_interactions"] / seeds
+        out[a.name] = traj
+    return out
+
+
+def incumbent_evaluations(
+    scale: str, experiment_name: str, approaches: Sequence[str] | None = None, kind: str = "periodic",
+    *, store: Store | None = None,
+) -> pd.DataFrame:
+    """Evaluation episodes of every seed's run of each approach's incumbent.
+
+    One row per episode, columns ``approach, run_key, seed, stage, kind, timestep, episode,
+    return, length, status, action_size`` (``action_size`` is the mean SQUARED action norm per
+    step, Ant only). `kind` is ``periodic`` (the training curve's evaluation stream), ``final``
+    (held-out levels after each stage) or None for both. Approaches default to all of the experiment.
+    """
+    exp, st = experiment(experiment_name), _open(scale, store)
+    names = [a.name for a in exp.approaches] if approaches is None else [exp.approach(a).name for a in approaches]
+    frames = []
+    evals = st.frame("evaluations")
+    for name in names:
+        try:
+            keys = incumbent_trial(scale, experiment_name, name, store=st)["run_keys"]
+        except LookupError:
+            continue
+        df = evals[evals["run_key"].isin(keys)]
+        if kind is not None:
+            df = df[df["kind"] == kind]
+        frames.append(df.assign(approach=name))
+    columns = ["approach", "run_key", "seed", "stage", "kind", "timestep", "episode", "return", "length", "status",
+               "action_size"]
+    if not frames:
+        return pd.DataFrame(columns=columns)
+    return pd.concat(frames)[columns].sort_values(["approach", "seed", "timestep", "episode"], kind="stable",
+                                                  ignore_index=True)
+
+
+def training_curves(
+    scale: str, experiment_name: str, approaches: Sequence[str], *, store: Store | None = None,
+    rng: np.random.Generator | None = None,
+) -> dict[str, pd.DataFrame]:
+    """The incumbent training process per approach (Fig 5.3): :func:`growlib.stats.training_curve`
+    of the periodic evaluations of each approach's incumbent (per seed the IQM of the episodes,
+    then the mean over seeds with a 95% bootstrap CI of the scale's resamples). Keys in the order
+    of `approaches`; an approach without trials is left out. `rng` defaults to ``default_rng(0)``."""
+    rng = rng if rng is not None else np.random.default_rng(0)
+    n = scale_profile(scale).bootstrap
+    evals = incumbent_evaluations(scale, experiment_name, approaches, store=store)
+    return {a: stats.training_curve(evals[evals["approach"] == a], n, rng=rng)
+            for a in approaches if (evals["approach"] == a).any()}
+
+
+def timelines(experiment_name: str, approaches: Sequence[str], scale: str) -> tuple[dict[str, tuple[int, ...]],
+                                                                                    tuple[int, ...]]:
+    """Growth timesteps per approach and the distinct difficulty-switch timesteps of `approaches`
+    at `scale` (the vertical lines of a training-process figure)."""
+    exp, prof = experiment(experiment_name), scale_profile(scale)
+    lines = {a: timeline(exp.approach(a), prof) for a in approaches}
+    switch = tuple(sorted({t for line in lines.values() for t in line["switch"]}))
+    return {a: line["growth"] for a, line in lines.items()}, switch
+
+
+def budget_labels(approach: Approach, scale: str) -> list[str]:
+    """A label per budget (stage) of `approach` as the thesis's correlation tables name them:
+    ``Depth d`` (Net2DeeperNet), ``Width w`` (Net2WiderNet: hidden width at this scale), with the
+    environment appended where a curriculum switches it (``Budget b (Room 15x15)``)."""
+    spec = run_spec(approach, {}, 0, scale_profile(scale))
+    if len(set(approach.envs)) > 1:
+        return [f"Budget {b} ({ENV_SHORT.get(env, env)})" for b, env in enumerate(approach.envs, 1)]
+    if approach.op == "wider":
+        return [f"Width {arch.sizes[0]}" for arch in spec.archs]
+    return [f"Depth {arch.depth}" for arch in spec.archs]
+
+
+def budget_correlation(
+    scale: str, experiment_name: str, approach: str, min_common: int = 3, *, store: Store | None = None,
+) -> pd.DataFrame:
+    """Spearman rank correlation of the costs of configurations seen on both budgets, for every
+    pair of budgets of a multi-fidelity approach (Tab A.1; :func:`growlib.stats.budget_correlation`),
+    indexed and columned by :func:`budget_labels`. NaN where fewer than `min_common` configurations
+    reached both budgets (as at ci scale, where later rungs hold 1-2 configurations)."""
+    a = experiment(experiment_name).approach(approach)
+    df = trials(scale, experiment_name, store=store)
+    df = df[df["approach"] == a.name]
+    labels = budget_labels(a, scale)
+    matrix = stats.budget_correlation(df, min_common) if len(df) else pd.DataFrame()
+    matrix = matrix.reindex(index=range(1, a.n_stages + 1), columns=range(1, a.n_stages + 1))
+    for b in range(1, a.n_stages + 1):
+        matrix.loc[b, b] = 1.0
+    matrix.index = pd.Index(labels, name="budget")
+    matrix.columns = pd.Index(labels, name="budget")
+    return matrix
+
+
+def incumbent_hyperparameters(
+    scale: str, experiment_names: Sequence[str], *, store: Store | None = None,
+) -> pd.DataFrame:
+    """The incumbents' tuned hyperparameters (Tab A.3): one row per (experiment, approach) with the
+    columns ``Environment, Experiment`` and the thesis's names of :data:`HYPERPARAMETERS`, plus the
+    incumbent's ``Cost``, ``Budget`` and ``Trials``; indexed from 0 in experiment / approach order."""
+    rows = []
+    for name in experiment_names:
+        exp = experiment(name)
+        inc = incumbents(scale, name, store=store)
+        for a in exp.approaches:
+            row = inc[inc["approach"] == a.name]
+            if row.empty:
+                continue
+            r = row.iloc[0]
+            rows.append({"Environment": ENV_SHORT.get(exp.env, exp.env), "Experiment": a.name,
+                         **{label: r.get(key) for key, label in HYPERPARAMETERS.items()},
+                         "Cost": r["cost"], "Budget": int(r["budget"]), "Trials": int(r["trials"])})
+    df = pd.DataFrame(rows)
+    if len(df):
+        df["Batch Size"] = df["Batch Size"].astype(int)
+        df["Epochs"] = df["Epochs"].astype(int)
+    return df
+
+
+def incumbent_checkpoint(
+    scale: str, experiment_name: str, approach: str, seed: int = 0, *, store: Store | None = None,
+) -> Path:
+    """The final (last-stage) SB3 checkpoint of the incumbent's run with PPO seed `seed` (the
+    thesis shows its "first worker"), resolved against the store's runs folder."""
+    st = _open(scale, store)
+    keys = incumbent_trial(scale, experiment_name, approach, store=st)["run_keys"]
+    runs = st.frame("runs", keys)
+    match = runs[runs["seed"] == seed]
+    if match.empty:
+        raise LookupError(f"the incumbent of {experiment_name}/{approach} has no run with seed {seed}")
+    stages = st.stages(match["run_key"].iloc[0])
+    done = [s for s in stages.values() if s.checkpoint]
+    if not done:
+        raise LookupError(f"run {match['run_key'].iloc[0]} has no checkpoint")
+    return st.runs_root / max(done, key=lambda s: s.stage).checkpoint
+
+
+def extractor_weights(checkpoint: str | Path) -> list[np.ndarray]:
+    """Weight matrices ``(out_features, in_features)`` of every layer of the growable extractor of
+    an SB3 PPO checkpoint, first layer first (loaded on the CPU)."""
+    from stable_baselines3 import PPO
+
+    from growlib.nets import extractor_mlp
+
+    model = PPO.load(str(checkpoint), device="cpu")
+    return [layer.weight.detach().cpu().numpy().copy() for layer in extractor_mlp(model).layers]
+
+
+def seed_cost_estimate(
+    scale: str, experiment_name: str, approach: str, *, store: Store | None = None,
+    rng: np.random.Generator | None = None,
+) -> stats.Estimate:
+    """The incumbent's cost: mean over PPO seeds of the per-seed costs with a 95% percentile
+    bootstrap CI over seeds (the scale's resamples; one seed gives a zero-width interval)."""
+    rng = rng if rng is not None else np.random.default_rng(0)
+    costs = np.asarray(incumbent_trial(scale, experiment_name, approach, store=store)["seed_costs"], dtype=float)
+    return stats.bootstrap_ci(costs, np.mean, scale_profile(scale).bootstrap, rng=rng)

@@ -1,0 +1,150 @@
+"""growlib.results on a tiny synthetic store with known answers (no RL, except one tiny saved agent)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from growlib import results
+from growlib.store import EpisodeRecord, StageRecord, Store, TrialRow
+
+EXP = "deeper-room-random"
+SCALE = "small"  # 2 seeds per configuration (the profile's), so per-seed interactions are env_steps / 2
+CONFIGS = {c: {"batch_size": b, "ent_coef": e, "learning_rate": lr, "n_epochs": n}
+           for c, b, e, lr, n in [("A", 32, 0.01, 1e-3, 5), ("B", 64, 0.02, 2e-3, 6), ("C", 128, 0.03, 3e-3, 7),
+                                  ("D", 256, 0.04, 4e-3, 8), ("E", 64, 0.05, 5e-3, 9), ("F", 32, 0.06, 6e-3, 10)]}
+
+
+def _trial(store: Store, approach: str, trial: int, config: str, budget: int, seed_costs: list[float]) -> None:
+    keys = [f"{config.lower()}{approach[-1]}{s}" for s in range(2)]
+    store.write_trial(TrialRow(EXP, approach, trial, config, json.dumps(CONFIGS[config]), budget, 0, 0, "random",
+                               None, float(np.mean(seed_costs)), json.dumps(seed_costs), 200, 1.0, "ok",
+                               json.dumps(keys)))
+
+
+def _run(store: Store, key: str, seed: int, returns: dict[int, list[float]], statuses: str = "timeout") -> None:
+    store.register_run(key, {"seed": seed}, seed, 2)
+    for k in range(2):
+        rec = StageRecord(key, k, "Room-Random-10x10", "deeper" if k else None, (8,) * (k + 1), 100, 512 * k,
+                          512 * (k + 1), 1.0, 512.0, "ok", 0.0, f"{key}/stage_{k}.zip", "sha")
+        eps = [EpisodeRecord("periodic", t, i, r, 10, statuses, None)
+               for t, rs in returns.items() if 512 * k <= t < 512 * (k + 1) for i, r in enumerate(rs)]
+        eps.append(EpisodeRecord("final", 512 * (k + 1), 0, 100.0, 10, "success", None))
+        store.write_stage(rec, eps)
+    store.set_run_status(key, "finished")
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Store:
+    """grown-d2: A, B, C on budget 1 then all three on budget 2 (A wins); static-d2: D, E (E wins);
+    static-d1: F. Only the incumbents' runs carry evaluation episodes."""
+    st = Store(tmp_path / "results.sqlite")
+    for i, (c, b, cost) in enumerate([("A", 1, -0.1), ("B", 1, -0.5), ("C", 1, 0.2), ("B", 2, -0.7), ("A", 2, -0.8),
+                                      ("C", 2, -0.1)]):
+        _trial(st, "grown-d2", i, c, b, [cost - 0.1, cost + 0.1])
+    _trial(st, "static-d2", 0, "D", 1, [0.4, 0.6])
+    _trial(st, "static-d2", 1, "E", 1, [0.2, 0.4])
+    _trial(st, "static-d1", 0, "F", 1, [-1.0, -1.0])
+    _run(st, "a20", 0, {0: [0, 1, 2, 3], 512: [1, 1, 1, 1]})
+    _run(st, "a21", 1, {0: [2, 2, 2, 2], 512: [3, 3, 3, 3]}, statuses="death")
+    return st
+
+
+def test_trials_and_incumbents(store):
+    df = results.trials(SCALE, EXP, store=store)
+    assert len(df) == 9 and df["config"].iloc[0] == CONFIGS["A"]
+    inc = results.incumbents(SCALE, EXP, store=store).set_index("approach")
+    assert inc.loc["grown-d2", "config_id"] == "A" and inc.loc["grown-d2", "budget"] == 2
+    assert inc.loc["grown-d2", "cost"] == pytest.approx(-0.8)
+    assert inc.loc["grown-d2", "env_steps_per_seed"] == 600  # 6 trials x 200 steps / 2 seeds
+    assert inc.loc["static-d2", "config_id"] == "E"
+    assert results.incumbent_trial(SCALE, EXP, "grown-d2", store=store)["run_keys"] == ["a20", "a21"]
+    assert results.tuned(SCALE, store=store) == {(EXP, "grown-d2"), (EXP, "static-d2"), (EXP, "static-d1")}
+    with pytest.raises(LookupError):
+        results.incumbent_trial(SCALE, EXP, "static-d4", store=store)
+
+
+def test_optimization_trajectories_per_seed_on_highest_budget(store):
+    traj = results.optimization_trajectories(SCALE, EXP, store=store)
+    assert list(traj) == ["grown-d2", "static-d1", "static-d2"]  # the experiment's order, untuned ones left out
+    g = traj["grown-d2"]
+    np.testing.assert_array_equal(g["env_interactions"], [100, 200, 300, 400, 500, 600])
+    np.testing.assert_allclose(g["incumbent_cost"], [np.nan, np.nan, np.nan, -0.7, -0.8, -0.8])
+    np.testing.assert_allclose(traj["static-d2"]["incumbent_cost"], [0.5, 0.3])
+
+
+def test_incumbent_evaluations_and_training_curve(store):
+    evals = results.incumbent_evaluations(SCALE, EXP, ["grown-d2", "static-d4"], store=store)
+    assert set(evals["kind"]) == {"periodic"} and set(evals["approach"]) == {"grown-d2"}
+    assert len(evals) == 16 and list(evals.columns[:3]) == ["approach", "run_key", "seed"]
+    both = results.incumbent_evaluations(SCALE, EXP, ["grown-d2"], kind=None, store=store)
+    assert len(both) == 16 + 4  # one final episode per stage and seed
+    curves = results.training_curves(SCALE, EXP, ["grown-d2", "static-d2"], store=store)
+    assert list(curves) == ["grown-d2"]  # static-d2's incumbent has no recorded runs
+    c = curves["grown-d2"]
+    # seed 0: IQM(0, 1, 2, 3) = 1.5, IQM(1, 1, 1, 1) = 1; seed 1: 2 and 3 -> means 1.75 and 2
+    np.testing.assert_allclose(c["mean"], [1.75, 2.0])
+    np.testing.assert_allclose(c[["lo", "hi"]].to_numpy(), [[1.5, 2.0], [1.0, 3.0]])
+
+
+def test_budget_correlation_known_rho(store):
+    m = results.budget_correlation(SCALE, EXP, "grown-d2", store=store)
+    # ranks on budget 1: B A C, on budget 2: A B C -> rho = 1 - 6 * 2 / (3 * 8) = 0.5
+    assert list(m.index) == ["Depth 1", "Depth 2"] and list(m.columns) == ["Depth 1", "Depth 2"]
+    np.testing.assert_allclose(m.to_numpy(), [[1.0, 0.5], [0.5, 1.0]])
+    empty = results.budget_correlation(SCALE, EXP, "grown-d4", store=store)
+    assert empty.shape == (4, 4) and np.isnan(empty.iloc[0, 1]) and (np.diag(empty) == 1).all()
+
+
+def test_budget_labels():
+    from growlib.experiments import experiment
+
+    assert results.budget_labels(experiment("wider-room-random").approach("grown-w4096"), "small") == [
+        "Width 128", "Width 256", "Width 512", "Width 1024"]  # hidden width at small scale (width / 4)
+    assert results.budget_labels(experiment("curriculum").approach("grown-d2-mid"), "ci") == [
+        "Budget 1 (Room)", "Budget 2 (Room 15x15)"]
+    assert results.budget_labels(experiment("deeper-ant").approach("grown-d8"), "full")[-1] == "Depth 8"
+
+
+def test_timelines():
+    growth, switch = results.timelines("curriculum", ["grown-d4-mid", "static-d4-mid"], "ci")
+    assert growth == {"grown-d4-mid": (512, 1024, 1536), "static-d4-mid": ()} and switch == (1024,)
+    growth, switch = results.timelines("deeper-ant", ["grown-d4", "static-d4"], "full")
+    assert growth["grown-d4"] == (501_760, 1_003_520, 1_505_280) and switch == ()  # 49 whole rollouts of 10240
+
+
+def test_incumbent_hyperparameters(store):
+    table = results.incumbent_hyperparameters(SCALE, [EXP], store=store)
+    assert list(table["Experiment"]) == ["grown-d2", "static-d1", "static-d2"]
+    assert list(table.columns) == ["Environment", "Experiment", "Batch Size", "Entropy", "Learning Rate", "Epochs",
+                                   "Cost", "Budget", "Trials"]
+    first = table.iloc[0]
+    assert (first["Environment"], first["Batch Size"], first["Epochs"], first["Budget"], first["Trials"]) == (
+        "Room", 32, 5, 2, 6)
+    assert first["Learning Rate"] == pytest.approx(1e-3) and table.iloc[2]["Entropy"] == pytest.approx(0.05)
+
+
+def test_incumbent_checkpoint_and_seed_costs(store):
+    assert results.incumbent_checkpoint(SCALE, EXP, "grown-d2", seed=1, store=store) == (
+        store.runs_root / "a21" / "stage_1.zip")
+    with pytest.raises(LookupError):
+        results.incumbent_checkpoint(SCALE, EXP, "grown-d2", seed=3, store=store)
+    est = results.seed_cost_estimate(SCALE, EXP, "grown-d2", store=store)
+    assert est.point == pytest.approx(-0.8) and est.lo == pytest.approx(-0.9) and est.hi == pytest.approx(-0.7)
+
+
+def test_extractor_weights_of_a_saved_agent(tmp_path):
+    from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp
+
+    room = "Room-Random-10x10"
+    model = build_ppo(room, Arch((8, 4)), PPOParams.for_env(room, n_envs=1, n_steps=16, batch_size=16), width=16)
+    model.save(tmp_path / "agent.zip")
+    weights = results.extractor_weights(tmp_path / "agent.zip")
+    assert [w.shape for w in weights] == [(8, 16), (4, 8)]
+    for w, layer in zip(weights, extractor_mlp(model).layers, strict=True):
+        np.testing.assert_array_equal(w, layer.weight.detach().numpy())
+    assert isinstance(pd.DataFrame(weights[0]), pd.DataFrame)
