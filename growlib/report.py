@@ -65,8 +65,9 @@ class Artifact:
     """A key of :data:`NOTEBOOKS`."""
     experiments: tuple[str, ...]
     """Experiments it reads (several only for the hyperparameter tables)."""
-    approaches: tuple[str, ...] = ()
-    """Approaches it shows, the grown one first (empty: all of the experiment)."""
+    approaches: tuple[str, ...]
+    """Approaches it shows (the grown one first); optimization and hyperparameter artifacts: all
+    those the thesis compares (:data:`THESIS_APPROACHES`, not the matrix's ablations)."""
     part: str = ""
     """Sub-table / sub-figure letter of the thesis (``a``, ``b``), empty if none."""
     note: str = ""
@@ -87,13 +88,13 @@ class Artifact:
         """File name without suffix, e.g. ``fig_5_3_training_deeper-room-random_grown-d2``."""
         first = re.sub(r"[ .]", "_", self.ids[0].lower()) + self.part
         what = "+".join(self.experiments) if self.kind == "hyperparameters" else self.experiment
-        focus = f"_{self.approaches[0]}" if self.approaches and self.kind != "optimization" else ""
+        focus = f"_{self.approaches[0]}" if self.kind not in ("optimization", "hyperparameters") else ""
         return f"{first}_{self.kind}_{what}{focus}"
 
     @property
     def title(self) -> str:
         """Figure title: the thesis ids, what is shown, of which experiment and approaches."""
-        shown = f" ({', '.join(self.approaches)})" if self.approaches else ""
+        shown = "" if self.kind in ("optimization", "hyperparameters") else f" ({', '.join(self.approaches)})"
         part = f" ({self.part})" if self.part else ""
         return f"{' = '.join(self.ids)}{part}: {KIND_TITLES[self.kind]}\n{', '.join(self.experiments)}{shown}"
 
@@ -103,7 +104,7 @@ class Artifact:
         return [base.with_name(base.name + s) for s in SUFFIXES[self.kind]]
 
 
-def _a(ids: str | tuple[str, ...], kind: str, exp: str | tuple[str, ...], approaches: tuple[str, ...] = (),
+def _a(ids: str | tuple[str, ...], kind: str, exp: str | tuple[str, ...], approaches: tuple[str, ...],
        part: str = "", note: str = "") -> Artifact:
     return Artifact((ids,) if isinstance(ids, str) else ids, kind, (exp,) if isinstance(exp, str) else exp,
                     approaches, part, note)
@@ -111,14 +112,24 @@ def _a(ids: str | tuple[str, ...], kind: str, exp: str | tuple[str, ...], approa
 
 DR, DM, WR, WM, ANT, CUR = ("deeper-room-random", "deeper-room-monster", "wider-room-random",
                             "wider-room-monster", "deeper-ant", "curriculum")
+_DEEPER = ("grown-d2", "grown-d4", "static-d1", "static-d2", "static-d4")
+_WIDER = ("grown-w1024", "grown-w4096", "static-w512", "static-w1024", "static-w4096")
+THESIS_APPROACHES: dict[str, tuple[str, ...]] = {
+    DR: _DEEPER, DM: _DEEPER, WR: _WIDER, WM: _WIDER,
+    ANT: ("grown-d4", "grown-d8", "static-d2", "static-d4", "static-d8"),
+    CUR: ("grown-d2-mid", "grown-d4-mid", "grown-d4-end", "static-d1-mid", "static-d2-mid", "static-d4-mid",
+          "static-d4-end"),
+}
+"""The approaches the thesis compares per experiment (the matrix may hold more, e.g. ablations)."""
 ARTIFACTS: tuple[Artifact, ...] = (
     # optimization process: every approach of the experiment in one plot
-    _a("Fig 5.1", "optimization", DR, note="caption says Monster; the text says Room Random"),
-    _a("Fig 5.2", "optimization", DM),
-    _a("Fig 5.7", "optimization", WR),
-    _a("Fig 5.8", "optimization", WM),
-    _a("Fig 5.14", "optimization", ANT, note="caption says Net2WiderNet; the Ant experiment is Net2DeeperNet"),
-    _a("Fig 5.19", "optimization", CUR),
+    _a("Fig 5.1", "optimization", DR, THESIS_APPROACHES[DR], note="caption says Monster; the text says Room Random"),
+    _a("Fig 5.2", "optimization", DM, THESIS_APPROACHES[DM]),
+    _a("Fig 5.7", "optimization", WR, THESIS_APPROACHES[WR]),
+    _a("Fig 5.8", "optimization", WM, THESIS_APPROACHES[WM]),
+    _a("Fig 5.14", "optimization", ANT, THESIS_APPROACHES[ANT],
+       note="caption says Net2WiderNet; the Ant experiment is Net2DeeperNet"),
+    _a("Fig 5.19", "optimization", CUR, THESIS_APPROACHES[CUR]),
     # incumbent training process: the grown incumbent against static baselines, as each caption lists
     _a("Fig 5.3", "training", DR, ("grown-d2", "static-d1", "static-d2")),
     _a("Fig A.1", "training", DR, ("grown-d4", "static-d1", "static-d4")),
@@ -154,10 +165,10 @@ ARTIFACTS: tuple[Artifact, ...] = (
     _a("Tab A.11", "correlation", CUR, ("grown-d4-mid",)),
     _a("Tab A.12", "correlation", CUR, ("grown-d4-end",)),
     # incumbent hyperparameters
-    _a("Tab A.3", "hyperparameters", (DR, DM)),
-    _a("Tab A.6", "hyperparameters", (WR, WM)),
-    _a("Tab A.9", "hyperparameters", ANT),
-    _a("Tab A.13", "hyperparameters", CUR),
+    _a("Tab A.3", "hyperparameters", (DR, DM), _DEEPER),
+    _a("Tab A.6", "hyperparameters", (WR, WM), _WIDER),
+    _a("Tab A.9", "hyperparameters", ANT, THESIS_APPROACHES[ANT]),
+    _a("Tab A.13", "hyperparameters", CUR, THESIS_APPROACHES[CUR]),
     # weights of the incumbent's final checkpoint, PPO seed 0 (the thesis's "first worker")
     _a("Fig 5.6", "weights", DR, ("grown-d4",)),
     _a("Fig A.5", "weights", DR, ("grown-d2",)),
@@ -192,7 +203,7 @@ def available(items: Sequence[Artifact], scale: str, *, store: Store | None = No
     done = results.tuned(scale, store=store)
     tuned_exps = {e for e, _ in done}
     return [a for a in items if (a.kind in ("optimization", "hyperparameters") and set(a.experiments) & tuned_exps)
-            or (a.approaches and (a.experiment, a.approaches[0]) in done)]
+            or (a.experiment, a.approaches[0]) in done]
 
 
 # --- the inventory and its index ------------------------------------------------------------

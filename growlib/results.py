@@ -201,16 +201,20 @@ def budget_correlation(
 
 
 def incumbent_hyperparameters(
-    scale: str, experiment_names: Sequence[str], *, store: Store | None = None,
+    scale: str, experiment_names: Sequence[str], approaches: Sequence[str] | None = None, *,
+    store: Store | None = None,
 ) -> pd.DataFrame:
     """The incumbents' tuned hyperparameters (Tab A.3): one row per (experiment, approach) with the
     columns ``Environment, Experiment`` and the thesis's names of :data:`HYPERPARAMETERS`, plus the
-    incumbent's ``Cost``, ``Budget`` and ``Trials``; indexed from 0 in experiment / approach order."""
+    incumbent's ``Cost``, ``Budget`` and ``Trials``; indexed from 0 in experiment / approach order.
+    `approaches` restricts the rows (default: every approach of each experiment)."""
     rows = []
     for name in experiment_names:
         exp = experiment(name)
         inc = incumbents(scale, name, store=store)
         for a in exp.approaches:
+            if approaches is not None and a.name not in approaches:
+                continue
             row = inc[inc["approach"] == a.name]
             if row.empty:
                 continue

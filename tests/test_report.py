@@ -68,6 +68,9 @@ def test_captions_read_as_the_thesis_says():
     assert by_id[("Fig A.6", "")].experiment == "deeper-room-monster"
     assert by_id[("Tab A.1", "a")].approaches == ("grown-d4",) and by_id[("Tab A.1", "b")].approaches == ("grown-d2",)
     assert by_id[("Fig 5.15", "")].approaches == ("grown-d4", "static-d4")
+    # the optimization process compares the thesis's approaches only, never the matrix's ablations
+    assert by_id[("Fig 5.14", "")].approaches == ("grown-d4", "grown-d8", "static-d2", "static-d4", "static-d8")
+    assert by_id[("Tab A.3", "")].approaches == ("grown-d2", "grown-d4", "static-d1", "static-d2", "static-d4")
 
 
 def test_index_frame_and_markdown(tmp_path, monkeypatch):

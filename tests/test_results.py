@@ -126,6 +126,8 @@ def test_incumbent_hyperparameters(store):
     assert (first["Environment"], first["Batch Size"], first["Epochs"], first["Budget"], first["Trials"]) == (
         "Room", 32, 5, 2, 6)
     assert first["Learning Rate"] == pytest.approx(1e-3) and table.iloc[2]["Entropy"] == pytest.approx(0.05)
+    only = results.incumbent_hyperparameters(SCALE, [EXP], ["static-d2", "grown-d2"], store=store)
+    assert list(only["Experiment"]) == ["grown-d2", "static-d2"]  # the experiment's order
 
 
 def test_incumbent_checkpoint_and_seed_costs(store):
