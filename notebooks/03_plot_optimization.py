@@ -1,0 +1,50 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 03 · Optimization process: incumbent cost vs env interactions (Fig 5.1, 5.2, 5.7, 5.8, 5.14, 5.19)
+#
+# **Reads:** the trials of every approach in `data/<scale>/results.sqlite` (written by notebook 02).
+# **Writes** to `growlib.paths.figures_dir(scale)`: one `fig_5_<n>_optimization_<experiment>.{png,pdf}` per
+# experiment (the stems are `growlib.report.artifacts("optimization")`).
+#
+# The incumbent is the best configuration on the approach's highest budget so far (cost = −mean final
+# return over the PPO seeds; lower is better); env interactions are counted per PPO seed, as in the thesis.
+
+# %% tags=["parameters"]
+scale: str = "small"  # ci | small | full
+
+# %%
+import matplotlib.pyplot as plt
+
+from growlib import plots, report, results
+from growlib.paths import figures_dir
+
+items = report.available(report.artifacts("optimization"), scale)
+report.artifact_frame(items, scale)
+
+# %%
+for item in items:
+    curves = results.optimization_trajectories(scale, item.experiment, item.approaches)
+    ax = plots.optimization_process(curves)
+    ax.set_xlabel("Environment interactions per seed")
+    ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title(item.title, fontsize=9)
+    plots.save(ax, figures_dir(scale) / item.stem, scale)
+plt.show()
+
+# %% [markdown]
+# ## The final incumbent of every approach
+
+# %%
+results.incumbents(scale)

@@ -1,0 +1,48 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 05 · Budget rank correlations of the multi-fidelity runs (Tab A.1, A.2, A.4, A.5, A.7, A.8, A.10-A.12)
+#
+# **Reads:** the trials of every grown (multi-fidelity) approach in `data/<scale>/results.sqlite` (notebook 02).
+# **Writes** to `growlib.paths.figures_dir(scale)`: per thesis table (and sub-table a / b)
+# `tab_a_<n>[a|b]_correlation_<experiment>_<approach>.{csv,tex}` and the same matrix as a heatmap `.{png,pdf}`.
+#
+# Spearman rank correlation of the costs of the configurations evaluated on both budgets (DeepCAVE's
+# definition). A cell is blank (NaN) where fewer than 3 configurations reached both budgets, as happens
+# at ci scale, where the later rungs hold one or two configurations.
+
+# %% tags=["parameters"]
+scale: str = "small"  # ci | small | full
+
+# %%
+import matplotlib.pyplot as plt
+
+from growlib import plots, report, results
+from growlib.paths import figures_dir
+
+matrices = {}
+for item in report.available(report.artifacts("correlation"), scale):
+    matrix = results.budget_correlation(scale, item.experiment, item.approaches[0])
+    caption = item.title.replace("\n", " ") + f" (scale={scale})"
+    plots.table_to_files(matrix, figures_dir(scale) / item.stem, caption=caption)
+    ax = plots.correlation_matrix(matrix)
+    ax.set_title(item.title + "\nblank: fewer than 3 configurations on both budgets", fontsize=8)
+    plots.save(ax, figures_dir(scale) / item.stem, scale)
+    matrices[item.stem] = matrix
+plt.show()
+
+# %%
+for stem, matrix in matrices.items():
+    print(stem)
+    print(matrix.round(2).to_string(), end="\n\n")

@@ -1,0 +1,52 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 08 · Index of the regenerated figures and tables, and the comparison with the thesis
+#
+# **Reads:** the files written by notebooks 03-07 in `growlib.paths.figures_dir(scale)` (it only checks they
+# exist) and the incumbents' per-seed costs and budget correlations in `data/<scale>/results.sqlite`.
+# **Writes** to `figures_dir(scale)`: `index.csv` (`thesis_id, files, notebook, experiment, scale, exists`: every
+# figure / table id of the inventory and the files that regenerate it), `INDEX.md` (the same, readable), and
+# `comparison.{csv,tex}`: each headline result of the thesis beside this study's at `scale`, with 95% CIs
+# over seeds and whether they agree. Runs last: it indexes the other notebooks' outputs.
+
+# %% tags=["parameters"]
+scale: str = "small"  # ci | small | full
+
+# %%
+import pandas as pd
+
+from growlib import plots, report
+from growlib.paths import figures_dir
+
+pd.set_option("display.max_colwidth", 80)
+index = report.index_frame(scale)
+index.drop(columns="exists").to_csv(figures_dir(scale) / "index.csv", index=False)
+(figures_dir(scale) / "INDEX.md").write_text(report.index_markdown(index))
+missing = index[~index["exists"]]
+print(f"{len(index)} thesis ids, {len(missing)} with missing files: {', '.join(missing['thesis_id']) or 'none'}")
+index
+
+# %% [markdown]
+# ## The thesis's headline results beside this study's
+# The thesis column holds REFERENCE values (`growlib.report.THESIS_REFERENCE`, quoted from PROTOCOL.md).
+# Below full scale the runs are far shorter than the thesis's 100M interactions per seed, so most costs
+# cannot agree; the orderings are the meaningful check there, and with one seed (ci) CIs have zero width.
+
+# %%
+table = report.comparison(scale)
+plots.table_to_files(table.set_index("quantity"), figures_dir(scale) / "comparison",
+                     caption=f"Thesis headline results vs this study (scale={scale})")
+print(report.summary_line(table))
+table
