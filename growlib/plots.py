@@ -60,10 +60,10 @@ def _require(df: pd.DataFrame, columns: Sequence[str], what: str) -> None:
         raise ValueError(f"{what} needs columns {list(columns)}; missing {missing} (has {list(df.columns)})")
 
 
-def _band(ax: Axes, df: pd.DataFrame, prefix: str, color: object, label: str | None) -> None:
-    """Mean line plus a CI band from columns ``{prefix}mean, {prefix}lo, {prefix}hi`` over ``timestep``."""
-    ax.fill_between(df["timestep"], df[f"{prefix}lo"], df[f"{prefix}hi"], color=color, alpha=BAND_ALPHA, linewidth=0)
-    ax.plot(df["timestep"], df[f"{prefix}mean"], color=color, label=label, linewidth=1.6)
+def _band(ax: Axes, df: pd.DataFrame, prefix: str, color: object, label: str | None, x: str = "timestep") -> None:
+    """Mean line plus a CI band from columns ``{prefix}mean, {prefix}lo, {prefix}hi`` over column `x`."""
+    ax.fill_between(df[x], df[f"{prefix}lo"], df[f"{prefix}hi"], color=color, alpha=BAND_ALPHA, linewidth=0)
+    ax.plot(df[x], df[f"{prefix}mean"], color=color, label=label, linewidth=1.6)
 
 
 def optimization_process(curves: Mapping[str, pd.DataFrame], ax: Axes | None = None) -> Axes:
@@ -93,8 +93,10 @@ def training_process(
     growth_steps: Mapping[str, Sequence[int]] | Sequence[int] = (),
     switch_steps: Sequence[int] = (),
     ax: Axes | None = None,
+    ylabel: str = "Return (mean over seeds of IQM)",
 ) -> Axes:
-    """Incumbent training process: mean return with its 95% CI band per approach (Fig 5.3).
+    """Incumbent training process: mean return with its 95% CI band per approach (Fig 5.3); with
+    another `ylabel`, any per-timestep curve of that shape (e.g. the share of dormant units).
 
     `curves` maps an approach's label to :func:`growlib.stats.training_curve` output (columns
     ``timestep, mean, lo, hi``). A black vertical line marks each growth, a red dashed one each
@@ -112,7 +114,22 @@ def training_process(
     )
     _vlines(ax, list(growth), GROWTH_COLOR, "growth", "-")
     _vlines(ax, list(switch_steps), SWITCH_COLOR, "difficulty switch", "--")
-    _style(ax, "Environment interactions (timesteps)", "Return (mean over seeds of IQM)")
+    _style(ax, "Environment interactions (timesteps)", ylabel)
+    ax.legend(frameon=False)
+    return ax
+
+
+def return_vs_flops(curves: Mapping[str, pd.DataFrame], ax: Axes | None = None) -> Axes:
+    """Return against cumulative training FLOPs, mean with its 95% CI band per approach.
+
+    `curves` maps an approach's label to :func:`growlib.ablations.flops_curves` output (columns
+    ``flops, mean, lo, hi``). Artists: per approach one Line2D and one band.
+    """
+    ax = _axes(ax)
+    for (name, df), color in zip(curves.items(), palette(len(curves)), strict=True):
+        _require(df, ["flops", "mean", "lo", "hi"], "return_vs_flops")
+        _band(ax, df, "", color, name, x="flops")
+    _style(ax, "Training FLOPs (counted matmuls, rollouts + updates)", "Return (mean over seeds of IQM)")
     ax.legend(frameon=False)
     return ax
 

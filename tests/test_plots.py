@@ -179,3 +179,17 @@ def test_table_to_files(tmp_path: Path) -> None:
     assert r"\begin{tabular}" in latex
     fallback = plots._latex_tabular(m, "cap", ".2f")
     assert r"\begin{tabular}{lrr}" in fallback and "1 Layer & 1.00 & 0.72" in fallback
+
+
+def test_return_vs_flops_and_dormancy_labels():
+    from growlib import plots
+
+    curve = pd.DataFrame({"flops": [0.0, 1e9, 2e9], "mean": [0.0, 0.5, 1.0], "lo": [0.0, 0.4, 0.9],
+                          "hi": [0.0, 0.6, 1.0]})
+    ax = plots.return_vs_flops({"grown": curve, "static": curve.assign(mean=curve["mean"] / 2)})
+    assert len(ax.lines) == 2 and len(ax.collections) == 2 and "FLOPs" in ax.get_xlabel()
+    dorm = curve.rename(columns={"flops": "timestep"})
+    ax = plots.training_process({"grown": dorm}, growth_steps=[1e9], ylabel="Dormant units (share)")
+    assert ax.get_ylabel() == "Dormant units (share)" and len(ax.lines) == 2
+    with pytest.raises(ValueError, match="needs columns"):
+        plots.return_vs_flops({"x": dorm})

@@ -1,0 +1,250 @@
+"""Beyond the thesis: how much of the gain is growth and how much the schedule, dormant units,
+and the compute growing saves — tidy frames from a scale's store for notebook 09.
+
+The approaches compared at equal final size (see :func:`growlib.experiments._ablations`):
+
+- ``grown-dN``: grown, tuned by size-as-fidelity successive halving (the thesis's method);
+- ``mf-static-dN``: the same schedule with the final-size static network (no growth);
+- ``grown-dN-fixed``: the same growth with the static baseline's incumbent configuration (no HPO);
+- ``static-dN``: the final-size static network tuned by single-fidelity SMAC (the baseline).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from growlib import stats
+from growlib.experiments import experiment, scale_profile
+from growlib.results import incumbent_trial
+from growlib.store import Store
+
+
+def _store(scale: str, store: Store | None) -> Store:
+    from growlib.experiments import open_store
+
+    return store if store is not None else open_store(scale)
+
+
+def _incumbent_keys(scale: str, experiment_name: str, approach: str, store: Store) -> list[str]:
+    return list(incumbent_trial(scale, experiment_name, approach, store=store)["run_keys"])
+
+
+def _present(scale: str, experiment_name: str, approaches: Sequence[str], store: Store) -> list[str]:
+    """The approaches of `approaches` that have trials in the store."""
+    names = set(store.frame("trials").query("experiment == @experiment_name")["approach"])
+    return [experiment(experiment_name).approach(a).name for a in approaches if a in names]
+
+
+def _mean_ci_over_seeds(df: pd.DataFrame, x: str, y: str, n_resamples: int, rng: np.random.Generator) -> pd.DataFrame:
+    """Per `x`, the mean of `y` over seeds with a 95% bootstrap CI (columns x, mean, lo, hi, n_seeds)."""
+    rows = []
+    for value, g in df.groupby(x, sort=True):
+        est = stats.bootstrap_ci(g[y].to_numpy(float), np.mean, n_resamples, rng=rng)
+        rows.append({x: value, "mean": est.point, "lo": est.lo, "hi": est.hi, "n_seeds": g["seed"].nunique()})
+    return pd.DataFrame(rows, columns=[x, "mean", "lo", "hi", "n_seeds"])
+
+
+def dormancy_curves(
+    scale: str, experiment_name: str, approaches: Sequence[str], tau: float = 0.1, *, store: Store | None = None,
+    rng: np.random.Generator | None = None,
+) -> dict[str, pd.DataFrame]:
+    """Share of tau-dormant extractor units of each approach's incumbent over training: per seed and
+    evaluation the mean over layers, then the mean over seeds with a 95% bootstrap CI (columns
+    ``timestep, mean, lo, hi, n_seeds``)."""
+    st, rng = _store(scale, store), rng if rng is not None else np.random.default_rng(0)
+    dormant = st.frame("dormant")
+    dormant = dormant[np.isclose(dormant["tau"], tau)]
+    out = {}
+    for a in _present(scale, experiment_name, approaches, st):
+        mine = dormant[dormant["run_key"].isin(_incumbent_keys(scale, experiment_name, a, st))]
+        per_seed = mine.groupby(["seed", "timestep"], as_index=False)["fraction"].mean()
+        out[a] = _mean_ci_over_seeds(per_seed, "timestep", "fraction", scale_profile(scale).bootstrap, rng)
+    return out
+
+
+def cumulative_flops(stages: pd.DataFrame, timesteps: pd.Series) -> np.ndarray:
+    """Training FLOPs spent by one run up to each of `timesteps` (FLOPs per step are constant
+    within a stage: linear inside it). `stages` holds the run's rows of the ``stages`` table."""
+    s = stages.sort_values("stage")
+    start, end, flops = (s[c].to_numpy(float) for c in ("step_start", "step_end", "train_flops"))
+    before = np.concatenate([[0.0], np.cumsum(flops)[:-1]])
+    t = np.asarray(timesteps, dtype=float)
+    k = np.clip(np.searchsorted(end, t, side="left"), 0, len(s) - 1)
+    frac = np.clip((t - start[k]) / np.maximum(end[k] - start[k], 1.0), 0.0, 1.0)
+    return before[k] + frac * flops[k]
+
+
+def flops_curves(
+    scale: str, experiment_name: str, approaches: Sequence[str], *, store: Store | None = None,
+    rng: np.random.Generator | None = None,
+) -> dict[str, pd.DataFrame]:
+    """Return against cumulative training FLOPs for each approach's incumbent: per seed and
+    evaluation the IQM of the episodes, placed at that run's FLOPs so far; then the mean over seeds
+    with a 95% bootstrap CI (columns ``flops, mean, lo, hi, n_seeds``)."""
+    st, rng = _store(scale, store), rng if rng is not None else np.random.default_rng(0)
+    evals = st.frame("evaluations").query("kind == 'periodic'")
+    stages = st.frame("stages")
+    out = {}
+    for a in _present(scale, experiment_name, approaches, st):
+        rows = []
+        for key in _incumbent_keys(scale, experiment_name, a, st):
+            e = evals[evals["run_key"] == key]
+            per_eval = e.groupby(["seed", "timestep"], as_index=False)["return"].agg(stats.iqm)
+            per_eval["flops"] = cumulative_flops(stages[stages["run_key"] == key], per_eval["timestep"])
+            rows.append(per_eval)
+        df = pd.concat(rows)
+        # seeds share the architecture schedule, so their FLOPs at one timestep agree
+        df["flops"] = df.groupby("timestep")["flops"].transform("mean")
+        out[a] = _mean_ci_over_seeds(df, "flops", "return", scale_profile(scale).bootstrap, rng)
+    return out
+
+
+def compute_table(
+    scale: str, experiment_name: str, approaches: Sequence[str], *, store: Store | None = None,
+) -> pd.DataFrame:
+    """Compute accounting per approach: counted training FLOPs and wall time of one incumbent run
+    (mean over seeds), and of the whole HPO (every stage of every run of its trials, each counted
+    once), with the env steps behind them."""
+    st = _store(scale, store)
+    trials = st.frame("trials").query("experiment == @experiment_name")
+    stages = st.frame("stages")
+    rows = []
+    for a in _present(scale, experiment_name, approaches, st):
+        keys = _incumbent_keys(scale, experiment_name, a, st)
+        inc = stages[stages["run_key"].isin(keys)].groupby("run_key")[["train_flops", "wall_s"]].sum()
+        all_keys = {k for ks in trials.query("approach == @a")["run_keys"] for k in json.loads(ks)}
+        hpo = stages[stages["run_key"].isin(all_keys)]
+        rows.append({
+            "approach": a,
+            "run_flops": inc["train_flops"].mean(), "run_wall_s": inc["wall_s"].mean(),
+            "hpo_flops": hpo["train_flops"].sum(), "hpo_wall_s": hpo["wall_s"].sum(),
+            "hpo_env_steps": int((hpo["step_end"] - hpo["step_start"]).sum()),
+        })
+    return pd.DataFrame(rows)
+
+
+def final_returns(scale: str, experiment_name: str, approach: str, *, store: Store | None = None) -> np.ndarray:
+    """(seeds, episodes) held-out returns after the incumbent's last stage, one row per PPO seed."""
+    st = _store(scale, store)
+    keys = _incumbent_keys(scale, experiment_name, approach, st)
+    ev = st.frame("evaluations").query("kind == 'final'")
+    rows = []
+    for key in keys:
+        e = ev[ev["run_key"] == key]
+        rows.append(e[e["stage"] == e["stage"].max()].sort_values("episode")["return"].to_numpy(float))
+    return np.stack(rows)
+
+
+def grown_vs_static(
+    scale: str, pairs: Sequence[tuple[str, str, str]], *, store: Store | None = None,
+    rng: np.random.Generator | None = None,
+) -> pd.DataFrame:
+    """For each (experiment, grown approach, other approach): the IQM of held-out returns of both
+    incumbents with stratified-bootstrap 95% CIs (seeds resampled, episodes pooled as in rliable's
+    ``aggregate_iqm``), and the probability of improvement P(grown > other) across seeds with its CI."""
+    st, rng = _store(scale, store), rng if rng is not None else np.random.default_rng(0)
+    n = scale_profile(scale).bootstrap
+    rows = []
+    for exp, grown, other in pairs:
+        present = _present(scale, exp, (grown, other), st)
+        if len(present) < 2:
+            continue
+        g, o = final_returns(scale, exp, grown, store=st), final_returns(scale, exp, other, store=st)
+        iqm_g = stats.stratified_bootstrap_ci(g, n_resamples=n, rng=rng)
+        iqm_o = stats.stratified_bootstrap_ci(o, n_resamples=n, rng=rng)
+        poi = stats.probability_of_improvement(g.mean(axis=1), o.mean(axis=1), n_resamples=n, rng=rng)
+        rows.append({
+            "experiment": exp, "grown": grown, "other": other,
+            "iqm_grown": iqm_g.point, "iqm_grown_lo": iqm_g.lo, "iqm_grown_hi": iqm_g.hi,
+            "iqm_other": iqm_o.point, "iqm_other_lo": iqm_o.lo, "iqm_other_hi": iqm_o.hi,
+            "p_improvement": poi.point, "p_improvement_lo": poi.lo, "p_improvement_hi": poi.hi,
+            "seeds": len(g),
+        })
+    return pd.DataFrame(rows)
+
+
+ABLATION_SETS: tuple[tuple[str, int], ...] = (("deeper-room-random", 4), ("deeper-ant", 4), ("deeper-ant", 8))
+"""(experiment, final depth) of every ablation set."""
+
+
+def ablation_set(depth: int) -> list[str]:
+    """The four approaches compared at final depth `depth`: grown + SH, SH without growth,
+    growth without HPO, the static baseline."""
+    return [f"grown-d{depth}", f"mf-static-d{depth}", f"grown-d{depth}-fixed", f"static-d{depth}"]
+
+
+def equal_size_pairs() -> list[tuple[str, str, str]]:
+    """(experiment, grown approach, static approach of the same final size) across the matrix,
+    and, in the ablation sets, the grown approach against both ablations."""
+    from growlib.experiments import experiments
+
+    pairs = []
+    for e in experiments():
+        names = {a.name for a in e.approaches}
+        for a in e.approaches:
+            if a.grown and a.fixed_from is None:
+                static = a.name.replace("grown-", "static-")
+                if static in names:
+                    pairs.append((e.name, a.name, static))
+    for exp, depth in ABLATION_SETS:
+        grown, mf, fixed, _ = ablation_set(depth)
+        pairs += [(exp, grown, mf), (exp, grown, fixed)]
+    return pairs
+
+
+def saving(table: pd.DataFrame, grown: str, static: str, column: str = "run_flops") -> float:
+    """The share of `column` (FLOPs or wall time) that growing saves against the static network:
+    ``1 - grown / static`` (positive: growing is cheaper)."""
+    t = table.set_index("approach")
+    return float(1.0 - t.loc[grown, column] / t.loc[static, column])
+
+
+def _verdict(lo: float, hi: float, better: str, worse: str) -> str:
+    if lo > 0.5:
+        return better
+    if hi < 0.5:
+        return worse
+    return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
+
+
+def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: Store | None = None,
+            rng: np.random.Generator | None = None) -> pd.DataFrame:
+    """The three questions, per ablation set, answered from `versus` (:func:`grown_vs_static`) and
+    `compute` (:func:`compute_table` rows with ``experiment`` and ``run_flops_saving`` columns):
+    how much of the gain is growth / the schedule (probability of improvement across seeds with
+    its 95% CI), do grown networks have fewer dormant units at the end (mean share, tau = 0.1, with
+    CIs over seeds), and how much compute growing saves (share of counted training FLOPs)."""
+    rows = []
+    v = versus.set_index(["experiment", "grown", "other"])
+    for exp, depth in ABLATION_SETS:
+        grown, mf, fixed, static = ablation_set(depth)
+        for other, question, better, worse in (
+            (static, "gain over the static baseline", "grown beats static", "static beats grown"),
+            (mf, "growth (same schedule, grown vs not)", "growth helps", "growth hurts"),
+            (fixed, "multi-fidelity schedule (same growth, HPO vs fixed config)", "the schedule helps",
+             "the schedule hurts"),
+        ):
+            if (exp, grown, other) not in v.index:
+                continue
+            r = v.loc[(exp, grown, other)]
+            rows.append({"experiment": exp, "depth": depth, "question": question, "measure": f"P({grown} > {other})",
+                         "value": r.p_improvement, "lo": r.p_improvement_lo, "hi": r.p_improvement_hi,
+                         "answer": _verdict(r.p_improvement_lo, r.p_improvement_hi, better, worse)})
+        dorm = dormancy_curves(scale, exp, [grown, static], store=store, rng=rng)
+        if len(dorm) == 2:
+            g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]
+            fewer = "grown has fewer" if g.hi < s.lo else "grown has more" if g.lo > s.hi else "no clear difference"
+            rows.append({"experiment": exp, "depth": depth, "question": "dormant units at the end (tau 0.1)",
+                         "measure": f"{grown} [{static}: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]",
+                         "value": g["mean"], "lo": g.lo, "hi": g.hi, "answer": fewer})
+        c = compute[(compute["experiment"] == exp) & (compute["approach"] == grown)]
+        if len(c):
+            rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (one run)",
+                         "measure": f"1 - FLOPs({grown}) / FLOPs({static})", "value": c.run_flops_saving.iloc[0],
+                         "lo": np.nan, "hi": np.nan,
+                         "answer": f"{100 * c.run_flops_saving.iloc[0]:.0f}% of the training FLOPs"})
+    return pd.DataFrame(rows, columns=["experiment", "depth", "question", "measure", "value", "lo", "hi", "answer"])

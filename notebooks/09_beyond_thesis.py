@@ -1,0 +1,96 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 09 · Beyond the thesis: growth vs schedule, dormant units, compute
+#
+# The thesis cannot tell how much of its result comes from growing and how much from the
+# multi-fidelity schedule. At equal final size (Room 10x10 depth 4; Ant depth 4 and 8) four
+# approaches are compared: **grown-dN** (the method), **mf-static-dN** (the same successive-halving
+# schedule, static final-size network: multi-fidelity without growth), **grown-dN-fixed** (the same
+# growth with the static baseline's incumbent configuration, no HPO: growth without multi-fidelity)
+# and **static-dN** (the baseline).
+#
+# **Reads:** `data/<scale>/results.sqlite` (trials, stages with counted FLOPs, evaluations, dormancy)
+# written by notebook 02. **Writes** to `figures_dir(scale)`: `beyond_optimization_*`,
+# `beyond_training_*`, `beyond_dormant_*`, `beyond_flops_*` (PNG + PDF), `tab_beyond_compute.{csv,tex}`,
+# `tab_beyond_grown_vs_static.{csv,tex}` (IQM with stratified-bootstrap 95% CIs, probability of
+# improvement across seeds) and `tab_beyond_answers.{csv,tex}`.
+
+# %% tags=["parameters"]
+scale: str = "small"  # ci | small | full
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from growlib import ablations as ab
+from growlib import plots, results
+from growlib.paths import figures_dir
+
+out, rng = figures_dir(scale), np.random.default_rng(0)
+
+# %% [markdown]
+# ## Optimization and training process of the four approaches (black lines: growth)
+
+# %%
+for exp, depth in ab.ABLATION_SETS:
+    names = ab.ablation_set(depth)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 3.8), layout="constrained")
+    plots.optimization_process(results.optimization_trajectories(scale, exp, names), ax=left)
+    growth, switch = results.timelines(exp, names, scale)
+    plots.training_process(results.training_curves(scale, exp, names, rng=rng), growth, switch, ax=right)
+    fig.suptitle(f"{exp}, final depth {depth}")
+    plots.save(fig, out / f"beyond_optimization_training_{exp}_d{depth}", scale)
+
+# %% [markdown]
+# ## Dormant units (Sokar et al., 2023; tau = 0.1) across growth events, grown vs static
+
+# %%
+for exp, depth in ab.ABLATION_SETS:
+    names = ab.ablation_set(depth)
+    growth, _ = results.timelines(exp, names, scale)
+    ax = plots.training_process(ab.dormancy_curves(scale, exp, names, rng=rng), growth,
+                                ylabel="Dormant extractor units (share, τ=0.1)")
+    ax.set_title(f"{exp}, final depth {depth}")
+    plots.save(ax, out / f"beyond_dormant_{exp}_d{depth}", scale)
+
+# %% [markdown]
+# ## Compute: return against counted training FLOPs, and what growing saves
+
+# %%
+tables = []
+for exp, depth in ab.ABLATION_SETS:
+    names = ab.ablation_set(depth)
+    ax = plots.return_vs_flops(ab.flops_curves(scale, exp, names, rng=rng))
+    ax.set_title(f"{exp}, final depth {depth}")
+    plots.save(ax, out / f"beyond_flops_{exp}_d{depth}", scale)
+    table = ab.compute_table(scale, exp, names)
+    tables.append(table.assign(experiment=exp, run_flops_saving=ab.saving(table, names[0], names[-1]),
+                               hpo_flops_saving=ab.saving(table, names[0], names[-1], "hpo_flops")))
+compute = pd.concat(tables, ignore_index=True)
+plots.table_to_files(compute, out / "tab_beyond_compute", caption=f"Training FLOPs and wall time (scale={scale})",
+                     float_format=".3g")
+compute
+
+# %% [markdown]
+# ## Grown vs static at equal final size, and the two ablations: IQM (95% CI) and P(grown > other)
+
+# %%
+versus = ab.grown_vs_static(scale, ab.equal_size_pairs(), rng=rng)
+plots.table_to_files(versus, out / "tab_beyond_grown_vs_static",
+                     caption=f"IQM of held-out returns and probability of improvement (scale={scale})")
+answers = ab.answers(scale, versus, compute, rng=rng)
+plots.table_to_files(answers, out / "tab_beyond_answers", caption=f"Answers (scale={scale})", float_format=".3g")
+answers

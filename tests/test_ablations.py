@@ -1,0 +1,81 @@
+"""Beyond-the-thesis frames (dormancy, FLOPs, grown vs static statistics) on a real tiny HPO."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from growlib import ablations as ab
+from growlib import experiments as ex
+from growlib import paths
+
+
+@pytest.fixture(scope="module")
+def tiny_study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(paths, "ROOT", root)
+    exp = ex.experiment("deeper-room-random")
+    for name in ("grown-d2", "static-d2"):
+        ex.run_approach(exp, exp.approach(name), "ci", progress=False)
+    yield exp.name
+    mp.undo()
+
+
+def test_cumulative_flops_is_linear_within_stages():
+    stages = pd.DataFrame({"stage": [0, 1], "step_start": [0, 100], "step_end": [100, 200],
+                           "train_flops": [10.0, 30.0]})
+    got = ab.cumulative_flops(stages, pd.Series([0, 50, 100, 150, 200]))
+    np.testing.assert_allclose(got, [0, 5, 10, 25, 40])
+
+
+def test_dormancy_and_flops_curves(tiny_study):
+    dorm = ab.dormancy_curves("ci", tiny_study, ["grown-d2", "static-d2"])
+    assert set(dorm) == {"grown-d2", "static-d2"}
+    for df in dorm.values():
+        assert list(df.columns) == ["timestep", "mean", "lo", "hi", "n_seeds"]
+        assert df["mean"].between(0, 1).all() and (df["lo"] <= df["mean"]).all()
+    flops = ab.flops_curves("ci", tiny_study, ["grown-d2", "static-d2"])
+    for df in flops.values():
+        assert df["flops"].is_monotonic_increasing and df["flops"].iloc[0] == 0
+
+
+def test_compute_table_and_saving(tiny_study):
+    table = ab.compute_table("ci", tiny_study, ["grown-d2", "static-d2"])
+    assert list(table.approach) == ["grown-d2", "static-d2"]
+    assert (table.hpo_flops >= table.run_flops).all() and (table.run_flops > 0).all()
+    # the grown run trains a depth-1 network first, then depth 2 (half of the static run's steps):
+    # it must cost fewer FLOPs than the static depth-2 network trained for 2M-equivalent steps
+    s = ab.saving(table, "grown-d2", "static-d2")
+    assert 0 < s < 1 and s == pytest.approx(1 - table.run_flops[0] / table.run_flops[1])
+
+
+def test_grown_vs_static_statistics(tiny_study):
+    df = ab.grown_vs_static("ci", [(tiny_study, "grown-d2", "static-d2"), (tiny_study, "grown-d4", "static-d4")])
+    assert len(df) == 1  # the second pair has no trials here
+    row = df.iloc[0]
+    assert row.iqm_grown_lo <= row.iqm_grown <= row.iqm_grown_hi and 0 <= row.p_improvement <= 1
+    returns = ab.final_returns("ci", tiny_study, "grown-d2")
+    assert returns.shape == (ex.scale_profile("ci").seeds, ex.scale_profile("ci").final_episodes)
+
+
+def test_answers_cover_the_three_questions():
+    versus = pd.DataFrame([
+        {"experiment": "deeper-room-random", "grown": "grown-d4", "other": o, "p_improvement": p,
+         "p_improvement_lo": lo, "p_improvement_hi": hi}
+        for o, p, lo, hi in (("static-d4", 0.9, 0.7, 1.0), ("mf-static-d4", 0.5, 0.2, 0.8),
+                             ("grown-d4-fixed", 0.1, 0.0, 0.3))
+    ])
+    compute = pd.DataFrame([{"experiment": "deeper-room-random", "approach": "grown-d4", "run_flops_saving": 0.4}])
+    got = ab.answers("ci", versus, compute, store=_empty_store())
+    assert got.answer.tolist() == ["grown beats static", "no clear difference (the 95% CI of P(improvement) "
+                                   "contains 0.5)", "the schedule hurts", "40% of the training FLOPs"]
+
+
+def _empty_store():
+    import tempfile
+
+    from growlib.store import Store
+
+    return Store(tempfile.mkdtemp() + "/empty.sqlite")
