@@ -217,6 +217,7 @@ def _curriculum() -> Experiment:
         _grown("grown-d4-mid", (ROOM10, ROOM10, ROOM15, ROOM15), d(1), "deeper", 4, 500_000),
         _grown("grown-d4-end", (ROOM10, ROOM10, ROOM10, ROOM15), d(1), "deeper", 4, 500_000),
         _static("static-d1-mid", ROOM10, d(1), mid, (ROOM10, ROOM15)),
+        _static("static-d1-end", ROOM10, d(1), end, (ROOM10, ROOM15)),
         _static("static-d2-mid", ROOM10, d(2), mid, (ROOM10, ROOM15)),
         _static("static-d4-mid", ROOM10, d(4), mid, (ROOM10, ROOM15)),
         _static("static-d4-end", ROOM10, d(4), end, (ROOM10, ROOM15)),

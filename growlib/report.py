@@ -117,8 +117,8 @@ _WIDER = ("grown-w1024", "grown-w4096", "static-w512", "static-w1024", "static-w
 THESIS_APPROACHES: dict[str, tuple[str, ...]] = {
     DR: _DEEPER, DM: _DEEPER, WR: _WIDER, WM: _WIDER,
     ANT: ("grown-d4", "grown-d8", "static-d2", "static-d4", "static-d8"),
-    CUR: ("grown-d2-mid", "grown-d4-mid", "grown-d4-end", "static-d1-mid", "static-d2-mid", "static-d4-mid",
-          "static-d4-end"),
+    CUR: ("grown-d2-mid", "grown-d4-mid", "grown-d4-end", "static-d1-mid", "static-d1-end", "static-d2-mid",
+          "static-d4-mid", "static-d4-end"),
 }
 """The approaches the thesis compares per experiment (the matrix may hold more, e.g. ablations)."""
 ARTIFACTS: tuple[Artifact, ...] = (
@@ -145,8 +145,7 @@ ARTIFACTS: tuple[Artifact, ...] = (
     _a("Fig 5.16", "training", ANT, ("grown-d8", "static-d8")),
     _a("Fig 5.20", "training", CUR, ("grown-d2-mid", "static-d1-mid", "static-d2-mid")),
     _a("Fig 5.21", "training", CUR, ("grown-d4-mid", "static-d1-mid", "static-d4-mid")),
-    _a("Fig 5.22", "training", CUR, ("grown-d4-end", "static-d4-end"),
-       note="the thesis also shows a depth-1 baseline switching at 3/4, which the matrix does not run"),
+    _a("Fig 5.22", "training", CUR, ("grown-d4-end", "static-d1-end", "static-d4-end")),
     _a("Fig 5.17", "action_size", ANT, ("grown-d8",)),
     _a("Fig A.2", "death_share", DM, ("static-d2",), part="a"),
     _a("Fig A.2", "death_share", DM, ("static-d4",), part="b"),
