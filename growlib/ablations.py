@@ -198,7 +198,9 @@ def equal_size_pairs() -> list[tuple[str, str, str]]:
 
 def saving(table: pd.DataFrame, grown: str, static: str, column: str = "run_flops") -> float:
     """The share of `column` (FLOPs or wall time) that growing saves against the static network:
-    ``1 - grown / static`` (positive: growing is cheaper)."""
+    ``1 - grown / static`` (positive: growing is cheaper); NaN if either has no row."""
+    if table.empty or not {grown, static} <= set(table["approach"]):
+        return float("nan")
     t = table.set_index("approach")
     return float(1.0 - t.loc[grown, column] / t.loc[static, column])
 
@@ -214,10 +216,12 @@ def _verdict(lo: float, hi: float, better: str, worse: str) -> str:
 def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: Store | None = None,
             rng: np.random.Generator | None = None) -> pd.DataFrame:
     """The three questions, per ablation set, answered from `versus` (:func:`grown_vs_static`) and
-    `compute` (:func:`compute_table` rows with ``experiment`` and ``run_flops_saving`` columns):
+    `compute` (:func:`compute_table` rows with an ``experiment`` column):
     how much of the gain is growth / the schedule (probability of improvement across seeds with
     its 95% CI), do grown networks have fewer dormant units at the end (mean share, tau = 0.1, with
-    CIs over seeds), and how much compute growing saves (share of counted training FLOPs)."""
+    CIs over seeds), and how much compute growing saves: for one run with the same configuration
+    (``grown-dN-fixed`` vs ``static-dN``: FLOPs also scale with the tuned n_epochs, so incumbents
+    with different configurations are not comparable) and for the whole HPO at equal env steps."""
     rows = []
     v = versus.set_index(["experiment", "grown", "other"])
     for exp, depth in ABLATION_SETS:
@@ -231,20 +235,27 @@ def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: S
             if (exp, grown, other) not in v.index:
                 continue
             r = v.loc[(exp, grown, other)]
+            verdict = _verdict(r.p_improvement_lo, r.p_improvement_hi, better, worse)
             rows.append({"experiment": exp, "depth": depth, "question": question, "measure": f"P({grown} > {other})",
                          "value": r.p_improvement, "lo": r.p_improvement_lo, "hi": r.p_improvement_hi,
-                         "answer": _verdict(r.p_improvement_lo, r.p_improvement_hi, better, worse)})
+                         "answer": verdict if r.get("seeds", 2) >= 2 else f"{verdict} (1 seed: no CI)"})
         dorm = dormancy_curves(scale, exp, [grown, static], store=store, rng=rng)
         if len(dorm) == 2:
             g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]
             fewer = "grown has fewer" if g.hi < s.lo else "grown has more" if g.lo > s.hi else "no clear difference"
+            fewer = fewer if min(g.n_seeds, s.n_seeds) >= 2 else f"{fewer} (1 seed: no CI)"
             rows.append({"experiment": exp, "depth": depth, "question": "dormant units at the end (tau 0.1)",
                          "measure": f"{grown} [{static}: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]",
                          "value": g["mean"], "lo": g.lo, "hi": g.hi, "answer": fewer})
-        c = compute[(compute["experiment"] == exp) & (compute["approach"] == grown)]
-        if len(c):
-            rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (one run)",
-                         "measure": f"1 - FLOPs({grown}) / FLOPs({static})", "value": c.run_flops_saving.iloc[0],
-                         "lo": np.nan, "hi": np.nan,
-                         "answer": f"{100 * c.run_flops_saving.iloc[0]:.0f}% of the training FLOPs"})
+        c = compute[compute["experiment"] == exp]
+        one_run = saving(c, fixed, static)  # same configuration (the static incumbent's): growth alone
+        if not np.isnan(one_run):
+            rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (one run, same config)",
+                         "measure": f"1 - FLOPs({fixed}) / FLOPs({static})", "value": one_run, "lo": np.nan,
+                         "hi": np.nan, "answer": f"{100 * one_run:.0f}% of the training FLOPs"})
+        whole = saving(c, grown, static, "hpo_flops")
+        if not np.isnan(whole):
+            rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (whole HPO)",
+                         "measure": f"1 - FLOPs(HPO {grown}) / FLOPs(HPO {static})", "value": whole, "lo": np.nan,
+                         "hi": np.nan, "answer": f"{100 * whole:.0f}% of the HPO's training FLOPs"})
     return pd.DataFrame(rows, columns=["experiment", "depth", "question", "measure", "value", "lo", "hi", "answer"])

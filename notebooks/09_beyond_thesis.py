@@ -77,8 +77,7 @@ for exp, depth in ab.ABLATION_SETS:
     ax.set_title(f"{exp}, final depth {depth}")
     plots.save(ax, out / f"beyond_flops_{exp}_d{depth}", scale)
     table = ab.compute_table(scale, exp, names)
-    tables.append(table.assign(experiment=exp, run_flops_saving=ab.saving(table, names[0], names[-1]),
-                               hpo_flops_saving=ab.saving(table, names[0], names[-1], "hpo_flops")))
+    tables.append(table.assign(experiment=exp))
 compute = pd.concat(tables, ignore_index=True)
 plots.table_to_files(compute, out / "tab_beyond_compute", caption=f"Training FLOPs and wall time (scale={scale})",
                      float_format=".3g")

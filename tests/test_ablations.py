@@ -67,10 +67,13 @@ def test_answers_cover_the_three_questions():
         for o, p, lo, hi in (("static-d4", 0.9, 0.7, 1.0), ("mf-static-d4", 0.5, 0.2, 0.8),
                              ("grown-d4-fixed", 0.1, 0.0, 0.3))
     ])
-    compute = pd.DataFrame([{"experiment": "deeper-room-random", "approach": "grown-d4", "run_flops_saving": 0.4}])
+    compute = pd.DataFrame([{"experiment": "deeper-room-random", "approach": a, "run_flops": r, "hpo_flops": h}
+                            for a, r, h in (("grown-d4", 9.0, 50.0), ("grown-d4-fixed", 6.0, 6.0),
+                                            ("static-d4", 10.0, 100.0))])
     got = ab.answers("ci", versus, compute, store=_empty_store())
     assert got.answer.tolist() == ["grown beats static", "no clear difference (the 95% CI of P(improvement) "
-                                   "contains 0.5)", "the schedule hurts", "40% of the training FLOPs"]
+                                   "contains 0.5)", "the schedule hurts", "40% of the training FLOPs",
+                                   "50% of the HPO's training FLOPs"]
 
 
 def _empty_store():

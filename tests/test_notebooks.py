@@ -22,7 +22,7 @@ import pytest
 from growlib.paths import ROOT
 
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
-SMOKE_NOTEBOOKS: tuple[str, ...] = ("00", "01", "03", "04", "05", "06", "07", "08")
+SMOKE_NOTEBOOKS: tuple[str, ...] = ("00", "01", "03", "04", "05", "06", "07", "08", "09")
 """Notebook numbers smoke-tested here. 02 (the whole HPO matrix, minutes at ci) is not: the analysis
 notebooks run on :data:`HPO_SUBSET`, tuned by the same library functions 02 calls."""
 ANALYSIS = "03"
