@@ -70,7 +70,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for (env, sizes), uses in sorted(shapes(scale).items()):
             rate = measure(env, sizes, max(args.steps, scale.rollout), scale, Path(tmp))
-            for exp, approach, steps in uses:
+            for exp, _approach, steps in uses:
                 seconds = steps * scale.seeds / rate
                 per_family[ex.experiment(exp).family] += seconds
             rows.append((env, sizes, rate, sum(u[2] for u in uses) * scale.seeds))

@@ -39,15 +39,6 @@ def _present(scale: str, experiment_name: str, approaches: Sequence[str], store:
     return [experiment(experiment_name).approach(a).name for a in approaches if a in names]
 
 
-def _mean_ci_over_seeds(df: pd.DataFrame, x: str, y: str, n_resamples: int, rng: np.random.Generator) -> pd.DataFrame:
-    """Per `x`, the mean of `y` over seeds with a 95% bootstrap CI (columns x, mean, lo, hi, n_seeds)."""
-    rows = []
-    for value, g in df.groupby(x, sort=True):
-        est = stats.bootstrap_ci(g[y].to_numpy(float), np.mean, n_resamples, rng=rng)
-        rows.append({x: value, "mean": est.point, "lo": est.lo, "hi": est.hi, "n_seeds": g["seed"].nunique()})
-    return pd.DataFrame(rows, columns=[x, "mean", "lo", "hi", "n_seeds"])
-
-
 def dormancy_curves(
     scale: str, experiment_name: str, approaches: Sequence[str], tau: float = 0.1, *, store: Store | None = None,
     rng: np.random.Generator | None = None,
@@ -62,7 +53,7 @@ def dormancy_curves(
     for a in _present(scale, experiment_name, approaches, st):
         mine = dormant[dormant["run_key"].isin(_incumbent_keys(scale, experiment_name, a, st))]
         per_seed = mine.groupby(["seed", "timestep"], as_index=False)["fraction"].mean()
-        out[a] = _mean_ci_over_seeds(per_seed, "timestep", "fraction", scale_profile(scale).bootstrap, rng)
+        out[a] = stats.mean_ci_over_seeds(per_seed, ["timestep"], "fraction", scale_profile(scale).bootstrap, 0.95, rng)
     return out
 
 
@@ -99,7 +90,7 @@ def flops_curves(
         df = pd.concat(rows)
         # seeds share the architecture schedule, so their FLOPs at one timestep agree
         df["flops"] = df.groupby("timestep")["flops"].transform("mean")
-        out[a] = _mean_ci_over_seeds(df, "flops", "return", scale_profile(scale).bootstrap, rng)
+        out[a] = stats.mean_ci_over_seeds(df, ["flops"], "return", scale_profile(scale).bootstrap, 0.95, rng)
     return out
 
 
@@ -250,7 +241,8 @@ def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: S
         c = compute[compute["experiment"] == exp]
         one_run = saving(c, fixed, static)  # same configuration (the static incumbent's): growth alone
         if not np.isnan(one_run):
-            rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (one run, same config)",
+            rows.append({"experiment": exp, "depth": depth,
+                         "question": "compute saved by growing (one run, same config)",
                          "measure": f"1 - FLOPs({fixed}) / FLOPs({static})", "value": one_run, "lo": np.nan,
                          "hi": np.nan, "answer": f"{100 * one_run:.0f}% of the training FLOPs"})
         whole = saving(c, grown, static, "hpo_flops")

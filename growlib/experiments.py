@@ -144,7 +144,8 @@ class Experiment:
         for a in self.approaches:
             if a.name == name:
                 return a
-        raise ValueError(f"unknown approach {name!r} of {self.name}; valid: {', '.join(a.name for a in self.approaches)}")
+        valid = ", ".join(a.name for a in self.approaches)
+        raise ValueError(f"unknown approach {name!r} of {self.name}; valid: {valid}")
 
 
 def _grown(name: str, env: str | tuple[str, ...], arch: Arch, op: str, m: int, steps: int) -> Approach:

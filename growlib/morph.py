@@ -133,7 +133,7 @@ def net2wider(
     grown = GrowableMLP(mlp.in_features, mlp.arch.wider(factor).sizes).to(mlp.layers[0].weight.dtype)
     grown.activation = copy.deepcopy(mlp.activation)  # replication preserves any elementwise activation
     one = lambda m: torch.ones_like(m.scale)  # noqa: E731 - copy without scaling
-    for i, (old, new) in enumerate(zip(mlp.layers, grown.layers)):
+    for i, (old, new) in enumerate(zip(mlp.layers, grown.layers, strict=True)):
         rows, cols = _layer_maps(maps, i)
         with torch.no_grad():
             w = _remap(old.weight.detach(), rows, cols, one, lambda m: m.scale)

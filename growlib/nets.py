@@ -73,7 +73,7 @@ class GrowableMLP(nn.Module):
     def __init__(self, in_features: int, sizes: Sequence[int]) -> None:
         super().__init__()
         widths = [in_features, *sizes]
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
         self.activation = nn.ReLU()
 
     @property

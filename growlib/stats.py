@@ -200,7 +200,7 @@ def probability_of_improvement(
     return Estimate(point, lo, hi)
 
 
-def _mean_ci_over_seeds(
+def mean_ci_over_seeds(
     per_seed: pd.DataFrame, keys: list[str], value: str, n_resamples: int, confidence: float, rng: np.random.Generator
 ) -> pd.DataFrame:
     """Per group of `keys`: the mean of `value` over the seeds (rows) with a bootstrap CI over seeds.
@@ -231,7 +231,7 @@ def training_curve(
     """
     _require(evals, ["seed", "timestep", "episode", "return"], "training_curve")
     per_seed = evals.groupby(["seed", "timestep"], sort=True)["return"].agg(iqm).rename("iqm").reset_index()
-    return _mean_ci_over_seeds(per_seed, ["timestep"], "iqm", n_resamples, confidence, rng)
+    return mean_ci_over_seeds(per_seed, ["timestep"], "iqm", n_resamples, confidence, rng)
 
 
 def incumbent_trajectory(trials: pd.DataFrame, highest_budget: float | None = None) -> pd.DataFrame:
@@ -319,7 +319,7 @@ def share_by_status(
     _require(episodes, ["approach", "seed", "timestep", "episode", "status"], "share_by_status")
     hit = (episodes["status"] == status).astype(float).rename("share")
     per_seed = hit.groupby([episodes["approach"], episodes["seed"], episodes["timestep"]], sort=True).mean()
-    return _mean_ci_over_seeds(per_seed.reset_index(), ["approach", "timestep"], "share", n_resamples, confidence, rng)
+    return mean_ci_over_seeds(per_seed.reset_index(), ["approach", "timestep"], "share", n_resamples, confidence, rng)
 
 
 def action_size_vs_return(
@@ -341,7 +341,7 @@ def action_size_vs_return(
     _require(evals, ["seed", "timestep", "episode", "return", "action_size"], "action_size_vs_return")
     ret = training_curve(evals, n_resamples, confidence, rng=rng)
     per_seed = evals.groupby(["seed", "timestep"], sort=True)["action_size"].mean().reset_index()
-    size = _mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, confidence, rng)
+    size = mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, confidence, rng)
     ret = ret.rename(columns={"mean": "return_mean", "lo": "return_lo", "hi": "return_hi"})
     size = size.rename(columns={"mean": "action_size_mean", "lo": "action_size_lo", "hi": "action_size_hi"})
     merged = ret.drop(columns="n_seeds").merge(size, on="timestep", how="outer", validate="one_to_one")

@@ -113,7 +113,7 @@ class RunSpec:
                 raise ValueError(f"stage {i}: unknown growth op {s.grow!r}; valid: {', '.join(GROWTH_OPS)}")
         if self.stages[0].grow is not None:
             raise ValueError("the first stage cannot grow (there is nothing trained to grow yet)")
-        self.archs  # validates that every growth is possible
+        _ = self.archs  # validates that every growth is possible
 
     @property
     def archs(self) -> tuple[Arch, ...]:
@@ -232,7 +232,7 @@ class Evaluator:
                 actions = np.clip(actions, space.low, space.high)
             if len(self.observations) < DORMANT_OBS:
                 self.observations += [obs[i] for i in active][: DORMANT_OBS - len(self.observations)]
-            for i, a in zip(active, actions):
+            for i, a in zip(active, actions, strict=True):
                 obs[i], r, terminated, truncated, info = self.envs[i].step(a)
                 returns[i] += r
                 lengths[i] += 1

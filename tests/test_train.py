@@ -20,7 +20,7 @@ from stable_baselines3 import PPO
 from growlib.morph import grow_agent
 from growlib.nets import Arch, PPOParams
 from growlib.store import Store
-from growlib.train import Evaluator, EvalSpec, RunSpec, StageSpec, record, train, worst_return
+from growlib.train import EvalSpec, Evaluator, RunSpec, StageSpec, record, train, worst_return
 
 ROOM = "Room-Random-10x10"
 TINY = PPOParams.for_env(ROOM, n_steps=64, n_envs=2, batch_size=64, n_epochs=2)
