@@ -332,7 +332,7 @@ def action_size_vs_return(
     """Training curve and mean action size side by side (thesis Fig 5.17, Ant).
 
     `evals` has one row per evaluation episode, columns ``seed, timestep, episode, return,
-    action_size`` (the episode's mean Euclidean norm of the actions, as the producer records it).
+    action_size`` (the episode's mean squared action norm per step, as growlib.train records it).
     The return is aggregated as :func:`training_curve` (IQM over episodes, mean over seeds); the
     action size as the mean over episodes, then the mean over seeds; both with bootstrap CIs over
     seeds. Returns columns ``timestep, return_mean, return_lo, return_hi, action_size_mean,
