@@ -22,6 +22,7 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from growlib import paths
+from growlib.envs import is_minihack
 from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, config_id, run_hpo
 from growlib.nets import Arch, PPOParams, default_width
 from growlib.perf import configure_torch
@@ -265,10 +266,9 @@ def experiments(family: str | None = None) -> list[Experiment]:
 # --- from an approach at a scale to runs and trials ------------------------------------------
 
 
-def _scaled_arch(arch: Arch, env: str, scale: Scale) -> Arch:
-    if default_width(env) != 512:  # Ant keeps its (small) widths at every scale
-        return arch
-    return Arch(tuple(max(1, s // scale.width_divisor) for s in arch.sizes))
+def _scaled_width(width: int, env: str, scale: Scale) -> int:
+    """A full-scale network width at `scale`: MiniHack widths shrink, Ant keeps its (small) ones."""
+    return max(1, width // scale.width_divisor) if is_minihack(env) else width
 
 
 def ppo_params(env: str, config: dict[str, Any], scale: Scale) -> PPOParams:
@@ -284,19 +284,18 @@ def ppo_params(env: str, config: dict[str, Any], scale: Scale) -> PPOParams:
 
 def run_spec(approach: Approach, config: dict[str, Any], seed: int, scale: Scale) -> RunSpec:
     """The run of one configuration and PPO seed of `approach` at `scale`."""
-    width = default_width(approach.envs[0])
-    width = width // scale.width_divisor if width == 512 else width
+    env = approach.envs[0]
     stages = tuple(
-        StageSpec(env, scale.steps(steps), approach.op if i else None)
-        for i, (env, steps) in enumerate(zip(approach.envs, approach.stage_steps, strict=True))
+        StageSpec(name, scale.steps(steps), approach.op if i else None)
+        for i, (name, steps) in enumerate(zip(approach.envs, approach.stage_steps, strict=True))
     )
     return RunSpec(
-        arch=_scaled_arch(approach.arch, approach.envs[0], scale),
+        arch=Arch(tuple(_scaled_width(w, env, scale) for w in approach.arch.sizes)),
         stages=stages,
-        params=ppo_params(approach.envs[0], config, scale),
+        params=ppo_params(env, config, scale),
         seed=seed,
         evaluation=EvalSpec(scale.eval_every, scale.eval_episodes, scale.final_episodes),
-        width=width,
+        width=_scaled_width(default_width(env), env, scale),
     )
 
 
