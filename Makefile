@@ -14,7 +14,7 @@ LIB := $(wildcard growlib/*.py)
 export OMP_NUM_THREADS ?= 2
 export PYTHONWARNINGS ?= ignore::DeprecationWarning
 
-.PHONY: help setup test test-all reproduce hpo benchmark clean clean-runs distclean
+.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean
 .DEFAULT_GOAL := help
 
 help:  ## list targets
@@ -35,12 +35,14 @@ test-all: $(STAMP)  ## every test, the slow ones included
 	$(PY) -m pytest -q
 
 # --- notebooks: jupytext py:percent -> ipynb -> papermill, executed copies under data/<scale>/executed
+# $(1): notebook, $(2): papermill parameters, $(3): name of the executed copy (default $(1)).
 define run_notebook
 	@mkdir -p $(EXEC)
-	$(VENV)/bin/jupytext -q --to ipynb --output $(EXEC)/$(1).src.ipynb notebooks/$(1).py
-	$(VENV)/bin/papermill -k python3 --log-level WARNING -p scale $(SCALE) $(2) $(EXEC)/$(1).src.ipynb $(EXEC)/$(1).tmp.ipynb
-	@mv $(EXEC)/$(1).tmp.ipynb $(EXEC)/$(1).ipynb
-	@rm -f $(EXEC)/$(1).src.ipynb
+	$(VENV)/bin/jupytext -q --to ipynb --output $(EXEC)/$(or $(3),$(1)).src.ipynb notebooks/$(1).py
+	$(VENV)/bin/papermill -k python3 --log-level WARNING -p scale $(SCALE) $(2) \
+	  $(EXEC)/$(or $(3),$(1)).src.ipynb $(EXEC)/$(or $(3),$(1)).tmp.ipynb
+	@mv $(EXEC)/$(or $(3),$(1)).tmp.ipynb $(EXEC)/$(or $(3),$(1)).ipynb
+	@rm -f $(EXEC)/$(or $(3),$(1)).src.ipynb
 endef
 
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9][0-9]_*.py))))
@@ -48,10 +50,15 @@ EXECUTED := $(addprefix $(EXEC)/,$(addsuffix .ipynb,$(NOTEBOOKS)))
 HPO := $(EXEC)/02_run_hpo.ipynb
 ANALYSIS := $(filter-out $(EXEC)/00_% $(EXEC)/01_% $(HPO),$(EXECUTED))
 
-# The HPO notebook: a FAMILY runs one experiment family alone; WORKERS trials run in parallel (Dask).
-# Finished trials and runs are cached in data/<scale>/, so rerunning it only adds what is missing.
+# The HPO notebook over every family; WORKERS trials run in parallel (Dask). Finished trials and
+# runs are cached in data/<scale>/, so rerunning it only adds what is missing.
 $(HPO): notebooks/02_run_hpo.py $(LIB) $(STAMP)
-	$(call run_notebook,02_run_hpo,-p family "$(FAMILY)" -p n_workers $(WORKERS))
+	$(call run_notebook,02_run_hpo,-p n_workers $(WORKERS))
+
+# One family alone (`make hpo FAMILY=...`): its own executed copy, so it never marks the whole
+# matrix as done.
+$(EXEC)/02_run_hpo-%.ipynb: notebooks/02_run_hpo.py $(LIB) $(STAMP)
+	$(call run_notebook,02_run_hpo,-p family "$*" -p n_workers $(WORKERS),02_run_hpo-$*)
 
 # Analysis notebooks read the HPO's results.
 $(ANALYSIS): $(HPO)
@@ -59,7 +66,11 @@ $(ANALYSIS): $(HPO)
 $(EXEC)/%.ipynb: notebooks/%.py $(LIB) $(STAMP)
 	$(call run_notebook,$*)
 
-hpo: $(HPO)  ## run the HPO matrix only (FAMILY=deeper-room|wider-room|deeper-ant|curriculum, WORKERS=2)
+hpo: $(if $(FAMILY),$(EXEC)/02_run_hpo-$(FAMILY).ipynb,$(HPO))  ## run the HPO only (FAMILY=deeper-room|wider-room|deeper-ant|curriculum, WORKERS=2)
+
+notebook: $(STAMP)  ## rerun one notebook on the runs already under data/<scale> (NB=09_beyond_thesis)
+	@test -n "$(NB)" && test -f notebooks/$(NB).py || { echo "NB must be one of: $(NOTEBOOKS)" >&2; exit 2; }
+	$(call run_notebook,$(NB),$(if $(filter 02_run_hpo,$(NB)),-p family "$(FAMILY)" -p n_workers $(WORKERS)))
 
 reproduce: $(STAMP) $(EXECUTED)  ## run every notebook in order at SCALE (default small)
 	@echo "figures and tables of scale=$(SCALE): $$($(PY) -c 'from growlib.paths import figures_dir; print(figures_dir("$(SCALE)"))')"
@@ -71,7 +82,7 @@ clean:  ## remove executed notebooks and figures of SCALE (never finished runs)
 	rm -rf $(EXEC) $(DATA)/figures
 
 clean-runs:  ## DELETE the finished runs, trials and SMAC folders of SCALE (asks nothing: be sure)
-	rm -rf $(DATA)/runs $(DATA)/smac $(DATA)/results.sqlite* $(EXEC)/02_run_hpo.ipynb
+	rm -rf $(DATA)/runs $(DATA)/smac $(DATA)/results.sqlite* $(EXEC)/02_run_hpo*.ipynb
 
 distclean: clean  ## also remove .venv (results under data/ are kept)
 	rm -rf $(VENV)

@@ -147,13 +147,14 @@ def grown_vs_static(
         g, o = final_returns(scale, exp, grown, store=st), final_returns(scale, exp, other, store=st)
         iqm_g = stats.stratified_bootstrap_ci(g, n_resamples=n, rng=rng)
         iqm_o = stats.stratified_bootstrap_ci(o, n_resamples=n, rng=rng)
-        poi = stats.probability_of_improvement(g.mean(axis=1), o.mean(axis=1), n_resamples=n, rng=rng)
+        per_seed_g, per_seed_o = g.mean(axis=1), o.mean(axis=1)
+        poi = stats.probability_of_improvement(per_seed_g, per_seed_o, n_resamples=n, rng=rng)
         rows.append({
             "experiment": exp, "grown": grown, "other": other,
             "iqm_grown": iqm_g.point, "iqm_grown_lo": iqm_g.lo, "iqm_grown_hi": iqm_g.hi,
             "iqm_other": iqm_o.point, "iqm_other_lo": iqm_o.lo, "iqm_other_hi": iqm_o.hi,
             "p_improvement": poi.point, "p_improvement_lo": poi.lo, "p_improvement_hi": poi.hi,
-            "seeds": len(g),
+            "rank_test_p": stats.rank_test_p(per_seed_g, per_seed_o), "seeds": len(g),
         })
     return pd.DataFrame(rows)
 
@@ -196,12 +197,20 @@ def saving(table: pd.DataFrame, grown: str, static: str, column: str = "run_flop
     return float(1.0 - t.loc[grown, column] / t.loc[static, column])
 
 
-def _verdict(lo: float, hi: float, better: str, worse: str) -> str:
-    if lo > 0.5:
-        return better
-    if hi < 0.5:
-        return worse
-    return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
+def _verdict(r: pd.Series, better: str, worse: str) -> str:
+    """A difference is claimed only when the bootstrap CI of P(improvement) excludes 0.5 and the
+    rank test across seeds agrees (p < 0.05): with 2 seeds the bootstrap CI collapses to [1, 1] on
+    a clean sweep, which the exact test (p = 1/3) does not support."""
+    seeds = int(r["seeds"])
+    if seeds < 2:
+        return "1 seed: no CI"
+    lo, hi, p = r.p_improvement_lo, r.p_improvement_hi, r.rank_test_p
+    if lo <= 0.5 <= hi:
+        return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
+    side = better if lo > 0.5 else worse
+    if p < 0.05:
+        return side
+    return f"{side} on every seed pair, but not significant ({seeds} seeds: rank test p = {p:.2f})"
 
 
 def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: Store | None = None,
@@ -226,10 +235,9 @@ def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: S
             if (exp, grown, other) not in v.index:
                 continue
             r = v.loc[(exp, grown, other)]
-            verdict = _verdict(r.p_improvement_lo, r.p_improvement_hi, better, worse)
             rows.append({"experiment": exp, "depth": depth, "question": question, "measure": f"P({grown} > {other})",
                          "value": r.p_improvement, "lo": r.p_improvement_lo, "hi": r.p_improvement_hi,
-                         "answer": verdict if r.get("seeds", 2) >= 2 else f"{verdict} (1 seed: no CI)"})
+                         "answer": _verdict(r, better, worse)})
         dorm = dormancy_curves(scale, exp, [grown, static], store=store, rng=rng)
         if len(dorm) == 2:
             g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]

@@ -200,6 +200,20 @@ def probability_of_improvement(
     return Estimate(point, lo, hi)
 
 
+def rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
+    """Two-sided Mann-Whitney U p-value of per-run scores `x` against `y` (1-D; exact without ties).
+
+    The companion of :func:`probability_of_improvement` for few seeds: a bootstrap over 2 runs per
+    side gives the CI [1, 1] whenever one side wins every pair, yet 2 against 2 can never reach
+    p < 0.05 (the exact p of a complete separation is 1/3; 5 against 5 gives 2/252 = 0.0079).
+    One run on either side gives 1.0 (nothing to test).
+    """
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if len(xa) < 2 or len(ya) < 2:
+        return 1.0
+    return float(scipy.stats.mannwhitneyu(xa, ya, alternative="two-sided", method="auto").pvalue)
+
+
 def mean_ci_over_seeds(
     per_seed: pd.DataFrame, keys: list[str], value: str, n_resamples: int, confidence: float, rng: np.random.Generator
 ) -> pd.DataFrame:

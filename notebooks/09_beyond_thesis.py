@@ -85,6 +85,10 @@ compute
 
 # %% [markdown]
 # ## Grown vs static at equal final size, and the two ablations: IQM (95% CI) and P(grown > other)
+# A difference is claimed only when the bootstrap CI of P(improvement) excludes 0.5 *and* the
+# Mann-Whitney rank test across seeds gives p < 0.05. With 2 seeds (scale=small) a clean sweep
+# has a bootstrap CI of [1, 1] but an exact p of 1/3, so small-scale answers say "on every seed
+# pair, but not significant": they show a direction, not evidence.
 
 # %%
 versus = ab.grown_vs_static(scale, ab.equal_size_pairs(), rng=rng)

@@ -63,16 +63,18 @@ def test_grown_vs_static_statistics(tiny_study):
 def test_answers_cover_the_three_questions():
     versus = pd.DataFrame([
         {"experiment": "deeper-room-random", "grown": "grown-d4", "other": o, "p_improvement": p,
-         "p_improvement_lo": lo, "p_improvement_hi": hi}
-        for o, p, lo, hi in (("static-d4", 0.9, 0.7, 1.0), ("mf-static-d4", 0.5, 0.2, 0.8),
-                             ("grown-d4-fixed", 0.1, 0.0, 0.3))
+         "p_improvement_lo": lo, "p_improvement_hi": hi, "rank_test_p": rank_p, "seeds": seeds}
+        for o, p, lo, hi, rank_p, seeds in (("static-d4", 0.9, 0.7, 1.0, 0.008, 5),
+                                            ("mf-static-d4", 0.5, 0.2, 0.8, 0.9, 5),
+                                            ("grown-d4-fixed", 0.0, 0.0, 0.0, 1 / 3, 2))
     ])
     compute = pd.DataFrame([{"experiment": "deeper-room-random", "approach": a, "run_flops": r, "hpo_flops": h}
                             for a, r, h in (("grown-d4", 9.0, 50.0), ("grown-d4-fixed", 6.0, 6.0),
                                             ("static-d4", 10.0, 100.0))])
     got = ab.answers("ci", versus, compute, store=_empty_store())
     assert got.answer.tolist() == ["grown beats static", "no clear difference (the 95% CI of P(improvement) "
-                                   "contains 0.5)", "the schedule hurts", "40% of the training FLOPs",
+                                   "contains 0.5)", "the schedule hurts on every seed pair, but not significant "
+                                   "(2 seeds: rank test p = 0.33)", "40% of the training FLOPs",
                                    "50% of the HPO's training FLOPs"]
 
 

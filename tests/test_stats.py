@@ -287,3 +287,11 @@ def test_dormant_fraction_known_answers():
     assert dormant_fraction(-acts, 0.0) == 0.25  # |h|: the sign does not matter
     with pytest.raises(ValueError, match="samples, units"):
         dormant_fraction(np.zeros(3), 0.1)
+
+
+def test_rank_test_p_known_answers() -> None:
+    # exact two-sided Mann-Whitney p of a complete separation: 2 / C(n_x + n_y, n_x)
+    assert stats.rank_test_p([3.0, 4.0], [1.0, 2.0]) == pytest.approx(1 / 3)
+    assert stats.rank_test_p(np.arange(5.0) + 10, np.arange(5.0)) == pytest.approx(2 / 252)
+    assert stats.rank_test_p([1.0, 2.0, 3.0], [1.5, 2.5]) > 0.5
+    assert stats.rank_test_p([1.0], [0.0, 2.0]) == 1.0  # one run: nothing to test
