@@ -349,9 +349,11 @@ def _record_trial(store: Store, exp: Experiment, fn: TrialFunction, rec: TrialRe
         record(store, spec, load_result(spec, fn.runs_root, upto))
         keys.append(spec.key)
     r = rec.result
+    # a crashed trial's cost (NaN) is stored as the crash cost SMAC was told; its status says crashed
+    cost = r.cost if math.isfinite(r.cost) else hpo_settings(fn.approach, fn.scale).crash_cost
     store.write_trial(TrialRow(
         exp.name, fn.approach.name, rec.index, rec.config_id, json.dumps(rec.config, sort_keys=True), rec.budget,
-        rec.bracket, rec.seed, rec.origin, rec.surrogate_budget, r.cost, json.dumps(r.seed_costs), r.env_steps,
+        rec.bracket, rec.seed, rec.origin, rec.surrogate_budget, cost, json.dumps(r.seed_costs), r.env_steps,
         rec.wall_time, r.status, json.dumps(keys),
     ))
 

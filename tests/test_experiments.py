@@ -143,3 +143,19 @@ def test_fixed_configuration_ablation_trains_every_stage(tmp_path, monkeypatch):
     assert trials.budget.tolist() == [1, 2, 3, 4] and set(trials.config_id) == {result.records[0].config_id}
     assert trials.origin.str.startswith("fixed: incumbent of static-d4").all()
     assert result.incumbent == config and result.incumbent_cost == trials.cost.iloc[-1]
+
+
+def test_a_crashed_trial_is_recorded_with_the_crash_cost_smac_saw(tmp_path, monkeypatch):
+    from growlib.hpo import TrialRecord, TrialResult
+
+    monkeypatch.setattr(ex, "record", lambda *a, **k: None)  # no run folders: only the trial row matters
+    monkeypatch.setattr(ex, "load_result", lambda *a, **k: None)
+    exp = ex.experiment("deeper-room-random")
+    fn = ex.TrialFunction(exp.approach("grown-d2"), ex.scale_profile("ci"), str(tmp_path / "runs"))
+    result = TrialResult(math.nan, (math.nan,), 0, "crashed")
+    rec = TrialRecord(0, {"learning_rate": 1e-3}, "c0", 1, 0, result, 0.0, 1.0, 0, "Initial Design", None)
+    store = Store(tmp_path / "s.sqlite")
+    ex._record_trial(store, exp, fn, rec)
+    row = store.frame("trials").iloc[0]
+    assert row.status == "crashed"
+    assert row.cost == ex.hpo_settings(fn.approach, fn.scale).crash_cost
