@@ -203,18 +203,48 @@ class TrialRow:
     """JSON list of the trial's runs."""
 
 
+_BUSY_TIMEOUT_S = 60.0
+"""How long a connection waits for another's write lock."""
+
+
 class Store:
     """Results of runs in one SQLite file (created with its schema on first use)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._use_wal()
         with self._connect() as con:
             con.executescript(SCHEMA)
+        with self.transaction() as con:  # check and add in one write: concurrent openers agree
             # stores made before a column existed get it (NULL for old rows)
             have = {r[1] for r in con.execute("PRAGMA table_info(stages)")}
             if "train_flops" not in have:
                 con.execute("ALTER TABLE stages ADD COLUMN train_flops REAL")
+
+    def _use_wal(self) -> None:
+        """Put the file in WAL mode (persistent: once per file, not per connection).
+
+        Switching needs an exclusive lock, and two connections that both read the file first get
+        SQLITE_BUSY at once (SQLite's deadlock avoidance: the busy timeout does not apply), which
+        happened when many threads opened a fresh store together; so the switch is retried.
+        """
+        deadline = time.monotonic() + _BUSY_TIMEOUT_S
+        while True:
+            con = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S)
+            try:
+                if con.execute("PRAGMA journal_mode").fetchone()[0] == "wal":
+                    return
+                if con.execute("PRAGMA journal_mode=WAL").fetchone()[0] == "wal":
+                    return
+            except sqlite3.OperationalError as e:
+                if "locked" not in str(e) or time.monotonic() > deadline:
+                    raise
+            finally:
+                con.close()
+            if time.monotonic() > deadline:
+                raise sqlite3.OperationalError(f"could not put {self.path} in WAL mode within {_BUSY_TIMEOUT_S:.0f} s")
+            time.sleep(0.01)
 
     @property
     def root(self) -> Path:
@@ -228,9 +258,8 @@ class Store:
 
     @contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:
-        con = sqlite3.connect(self.path, timeout=60)
+        con = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S)
         try:
-            con.execute("PRAGMA journal_mode=WAL")
             con.execute("PRAGMA foreign_keys=ON")
             yield con
             con.commit()

@@ -298,3 +298,28 @@ def test_dormancy_and_flops_are_recorded(tmp_path):
     s0, s1 = result.stages
     assert s0.train_flops > 0 and s1.train_flops > s0.train_flops  # one more layer, same steps
     assert store.frame("stages").train_flops.tolist() == [s0.train_flops, s1.train_flops]
+
+
+
+def test_many_threads_open_a_fresh_store_at_once(tmp_path):
+    # run_matrix opens the store from one thread per approach. On a fresh file the switch to WAL
+    # needs an exclusive lock, and two connections that both read first get SQLITE_BUSY with no
+    # wait: CI once failed "database is locked" there (reproduced here 1 round in 60 before the fix)
+    for i in range(40):
+        path, errors = tmp_path / f"fresh{i}.sqlite", []
+        gate = threading.Barrier(32)
+
+        def open_it(path=path, errors=errors, gate=gate):
+            gate.wait()
+            try:
+                Store(path)
+            except Exception as e:  # noqa: BLE001 - collected and reported below
+                errors.append(repr(e))
+
+        threads = [threading.Thread(target=open_it) for _ in range(32)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        assert sqlite3.connect(path).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
