@@ -16,7 +16,10 @@ Static baselines (the final-size network) are tuned by single-fidelity SMAC (``B
 called with budget 1 always.
 
 Everything stops when the experiment's budget of env interactions is spent, checked after each trial, also
-in the middle of a bracket. Finished trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning
+in the middle of a bracket: after the trial that brings the spend nearest the budget, i.e. when less than
+half of that trial's size is left. (Stopping only once the budget is crossed overshoots by up to one
+trial; a static trial is 4-8 growth steps long, so at scale=small, budget 128,000 and static trials of
+31,744, the static baselines got 5 trials, 124% of the budget, against 102% for the grown ones.) Finished trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning
 the same HPO replays the journal into a fresh, identically seeded SMAC (which asks the same trials again) and
 continues: nothing is lost, nothing runs twice, and SMAC never sees an old folder (so it cannot ``input()``).
 
@@ -158,7 +161,8 @@ class HPOSettings:
     min_trials: int = 10
     """Results a budget needs before SMAC's surrogate is fit on it (ConfigSelector's min_trials)."""
     env_budget_per_seed: int = 100_000_000
-    """Env interactions per PPO seed for the whole experiment; the HPO stops after the trial that spends it."""
+    """Env interactions per PPO seed for the whole experiment; the HPO stops after the trial that brings its
+    spend nearest to it (when less than half of that trial's size is left)."""
     n_seeds: int = 5
     """PPO seeds each trial runs (converts the summed TrialResult.env_steps to per-seed interactions)."""
     max_trials: int = 10_000
@@ -616,7 +620,7 @@ def _loop(
                     bar.update(rec.result.env_steps / settings.n_seeds)
                     if on_trial is not None:
                         on_trial(rec)
-                    if spent >= settings.env_budget_total:
+                    if 2 * (settings.env_budget_total - spent) < rec.result.env_steps:
                         stop_reason = "env budget spent"
                     elif len(records) >= settings.max_trials:
                         stop_reason = "max_trials reached"

@@ -166,13 +166,17 @@ def test_smac_output_folder_has_real_times(mf_run, tmp_path):
         assert (res.run_dir / name).exists()
 
 
-def test_stop_mid_bracket_after_the_trial_that_spends_the_budget(tmp_path):
-    s = settings(n_rungs=4, env_budget_per_seed=budget_for(12) + 1)  # 13th trial crosses the budget
+def test_stop_mid_bracket_after_the_trial_nearest_the_budget(tmp_path):
+    s = settings(n_rungs=4, env_budget_per_seed=budget_for(12) + STEPS // 2 + 1)  # the 13th lands nearer
     res = run_hpo(OrderedTarget(), s, tmp_path, "grown", progress=False)
     assert len(res.records) == 13 and res.budget_exhausted
     assert [r.budget for r in res.records] == [1] * 10 + [2] * 3
     assert res.env_steps_per_seed == 13 * STEPS
     assert res.incumbent is None  # no trial reached budget m
+    # just short of the budget by less than half a trial: stop at 12 rather than overshoot
+    s = settings(n_rungs=4, env_budget_per_seed=budget_for(12) + STEPS // 2 - 1)
+    res = run_hpo(OrderedTarget(), s, tmp_path / "short", "grown", progress=False)
+    assert len(res.records) == 12 and res.budget_exhausted
 
 
 def test_crashed_trials_are_told_and_demoted(tmp_path):
