@@ -66,11 +66,14 @@ $(ANALYSIS): $(HPO)
 $(EXEC)/%.ipynb: notebooks/%.py $(LIB) $(STAMP)
 	$(call run_notebook,$*)
 
-hpo: $(if $(FAMILY),$(EXEC)/02_run_hpo-$(FAMILY).ipynb,$(HPO))  ## run the HPO only (FAMILY=deeper-room|wider-room|deeper-ant|curriculum, WORKERS=2)
+# Some approaches only (`make hpo APPROACHES=grown-d4,mf-static-d4 [FAMILY=...]`): always runs (finished
+# trials are cached), into a copy that marks neither the family nor the matrix as done.
+hpo: $(if $(APPROACHES),$(STAMP),$(if $(FAMILY),$(EXEC)/02_run_hpo-$(FAMILY).ipynb,$(HPO)))  ## run the HPO only (FAMILY=deeper-room|wider-room|deeper-ant|curriculum, APPROACHES=a,b, WORKERS=2)
+	$(if $(APPROACHES),$(call run_notebook,02_run_hpo,-p family "$(FAMILY)" -p approaches "$(APPROACHES)" -p n_workers $(WORKERS),02_run_hpo-some))
 
 notebook: $(STAMP)  ## rerun one notebook on the runs already under data/<scale> (NB=09_beyond_thesis)
 	@test -n "$(NB)" && test -f notebooks/$(NB).py || { echo "NB must be one of: $(NOTEBOOKS)" >&2; exit 2; }
-	$(call run_notebook,$(NB),$(if $(filter 02_run_hpo,$(NB)),-p family "$(FAMILY)" -p n_workers $(WORKERS)))
+	$(call run_notebook,$(NB),$(if $(filter 02_run_hpo,$(NB)),-p family "$(FAMILY)" -p n_workers $(WORKERS)),$(NB)$(if $(filter 02_run_hpo,$(NB)),$(if $(FAMILY),-$(FAMILY))))
 
 reproduce: $(STAMP) $(EXECUTED)  ## run every notebook in order at SCALE (default small)
 	@echo "figures and tables of scale=$(SCALE): $$($(PY) -c 'from growlib.paths import figures_dir; print(figures_dir("$(SCALE)"))')"

@@ -17,6 +17,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from collections.abc import Collection
 from typing import Any
 
 from tqdm.auto import tqdm
@@ -422,11 +423,30 @@ def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str,
                      paths.runs_dir(scale))
 
 
+def _selected(exps: list[Experiment], approaches: Collection[str] | None) -> dict[str, list[Approach]]:
+    """Per experiment, its approaches named in `approaches` (all when None), plus the static
+    baselines whose incumbents the selected fixed-configuration ablations train with."""
+    if approaches is None:
+        return {e.name: list(e.approaches) for e in exps}
+    known = {a.name for e in exps for a in e.approaches}
+    unknown = sorted(set(approaches) - known)
+    if unknown:
+        raise ValueError(f"no experiment of {[e.name for e in exps]} has the approaches {unknown}")
+    out = {}
+    for e in exps:
+        named = [a for a in e.approaches if a.name in approaches]
+        wanted = {a.name for a in named} | {a.fixed_from for a in named if a.fixed_from}
+        out[e.name] = [a for a in e.approaches if a.name in wanted]
+    return out
+
+
 def run_matrix(
     names: list[str], scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
+    approaches: Collection[str] | None = None,
 ) -> dict[tuple[str, str], HPOResult]:
-    """Tune every approach of the experiments `names` at `scale`, then train the fixed-configuration
-    ablations with the incumbents they name.
+    """Tune every approach of the experiments `names` at `scale` (or only those named in
+    `approaches`, e.g. to answer one question at a larger scale first), then train the
+    fixed-configuration ablations with the incumbents they name.
 
     Serial in this process when ``n_workers == 1`` and no `scheduler`; otherwise every approach's
     HPO is driven by its own thread here while all trials share ONE Dask cluster: a LocalCluster
@@ -434,13 +454,14 @@ def run_matrix(
     SLURMCluster, see the README). Each approach's trials are the same either way.
     """
     exps = [experiment(n) for n in names]
-    jobs = [(e, a) for e in exps for a in e.approaches if a.fixed_from is None]
+    chosen = _selected(exps, approaches)
+    jobs = [(e, a) for e in exps for a in chosen[e.name] if a.fixed_from is None]
     if n_workers <= 1 and not scheduler:
         out = {(e.name, a.name): run_approach(e, a, scale, progress=progress) for e, a in jobs}
     else:
         out = _run_parallel(jobs, scale, n_workers, scheduler, progress)
     for e in exps:
-        for a in e.approaches:
+        for a in chosen[e.name]:
             if a.fixed_from is not None:
                 incumbent = out[(e.name, a.fixed_from)].incumbent
                 if incumbent is None:

@@ -25,6 +25,7 @@ scale: str = "small"  # ci | small | full
 family: str = ""  # deeper-room | wider-room | deeper-ant | curriculum; empty: all families
 n_workers: int = 1  # trials in parallel on a local Dask cluster; 1: in this process
 scheduler: str = ""  # a Dask scheduler address, e.g. of a dask-jobqueue SLURM cluster; empty: local
+approaches: str = ""  # comma-separated approach names (e.g. grown-d4,mf-static-d4); empty: all
 
 # %%
 from growlib import experiments as ex
@@ -32,8 +33,10 @@ from growlib import plots, results
 from growlib.paths import figures_dir
 
 matrix = ex.experiments(family or None)
+only = [a.strip() for a in approaches.split(",") if a.strip()] or None
 profile = ex.scale_profile(scale)
-print(f"scale={scale}: {len(matrix)} experiments, {sum(len(e.approaches) for e in matrix)} HPO runs; {profile}")
+n_runs = sum(len(e.approaches) for e in matrix) if only is None else f"only {', '.join(only)} (and the baselines they need)"
+print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}")
 
 # %% [markdown]
 # ## Run every approach of every experiment
@@ -41,7 +44,8 @@ print(f"scale={scale}: {len(matrix)} experiments, {sum(len(e.approaches) for e i
 # approach's HPO runs concurrently and all their trials share one Dask cluster.
 
 # %%
-hpo = ex.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None)
+hpo = ex.run_matrix([e.name for e in matrix if only is None or any(a.name in only for a in e.approaches)], scale,
+                    n_workers=n_workers, scheduler=scheduler or None, approaches=only)
 
 # %% [markdown]
 # ## Incumbents

@@ -159,3 +159,18 @@ def test_a_crashed_trial_is_recorded_with_the_crash_cost_smac_saw(tmp_path, monk
     row = store.frame("trials").iloc[0]
     assert row.status == "crashed"
     assert row.cost == ex.hpo_settings(fn.approach, fn.scale).crash_cost
+
+
+def test_run_matrix_can_run_only_some_approaches(monkeypatch):
+    # a fixed-configuration ablation pulls in the baseline whose incumbent it trains with; the
+    # other approaches of the experiments are left alone
+    calls = []
+    monkeypatch.setattr(ex, "run_approach", lambda e, a, *args, **kw: calls.append((e.name, a.name)) or
+                        type("R", (), {"incumbent": {"lr": 1e-3}})())
+    monkeypatch.setattr(ex, "run_fixed", lambda e, a, scale, config, progress: calls.append((e.name, a.name, config)))
+    ex.run_matrix(["deeper-room-random", "deeper-ant"], "ci", approaches=["grown-d8", "grown-d4-fixed"])
+    assert calls == [("deeper-room-random", "static-d4"), ("deeper-ant", "grown-d8"), ("deeper-ant", "static-d4"),
+                     ("deeper-room-random", "grown-d4-fixed", {"lr": 1e-3}),
+                     ("deeper-ant", "grown-d4-fixed", {"lr": 1e-3})]
+    with pytest.raises(ValueError, match=r"approaches \['grown-d16'\]"):
+        ex.run_matrix(["deeper-ant"], "ci", approaches=["grown-d16"])
