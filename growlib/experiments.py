@@ -16,8 +16,8 @@ import json
 import logging
 import math
 import time
-from dataclasses import dataclass, field
 from collections.abc import Collection
+from dataclasses import dataclass, field
 from typing import Any
 
 from tqdm.auto import tqdm

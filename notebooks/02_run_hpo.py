@@ -35,7 +35,8 @@ from growlib.paths import figures_dir
 matrix = ex.experiments(family or None)
 only = [a.strip() for a in approaches.split(",") if a.strip()] or None
 profile = ex.scale_profile(scale)
-n_runs = sum(len(e.approaches) for e in matrix) if only is None else f"only {', '.join(only)} (and the baselines they need)"
+n_runs = (sum(len(e.approaches) for e in matrix) if only is None
+          else f"only {', '.join(only)} (and the baselines they need)")
 print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}")
 
 # %% [markdown]
@@ -44,8 +45,7 @@ print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}"
 # approach's HPO runs concurrently and all their trials share one Dask cluster.
 
 # %%
-hpo = ex.run_matrix([e.name for e in matrix if only is None or any(a.name in only for a in e.approaches)], scale,
-                    n_workers=n_workers, scheduler=scheduler or None, approaches=only)
+hpo = ex.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None, approaches=only)
 
 # %% [markdown]
 # ## Incumbents
