@@ -1,9 +1,25 @@
 """The study's environments: MiniHack rooms (10x10, 15x15; Random / Monster) and MuJoCo Ant.
 
-Seeding: NLE ignores ``reset(seed=...)``. Every env here is wrapped in :class:`SeedStream`,
-which draws a fresh per-episode seed from its own generator before EVERY reset (NetHack's core,
-disp and lgen RNGs for MiniHack; gymnasium's ``reset(seed=...)`` for Ant). The generator is
-built from a :class:`numpy.random.SeedSequence` keyed by ``(stream, ppo_seed, env_index)``, so
+Importing :mod:`growlib` registers every env of :data:`ENVS` with gymnasium as
+``growlib/<name>-v0`` (:attr:`EnvSpec.gym_id`); ``gym.make`` of such an id gives
+
+- a MiniHack room: the 21x79 ``chars`` observation, 8 compass actions, gymnasium's seeding
+  contract (:class:`NetHackSeeding`), and an episode limit of size*20 steps;
+- Ant: Ant-v5 with the thesis's 27-dim observation (no contact forces) and reward (Eq. 4.1:
+  healthy + forward - control cost, no contact cost), and an episode limit of 1000 steps.
+
+Time limits are gymnasium's ``TimeLimit`` for both, so a timeout is ``truncated=True,
+terminated=False`` and SB3's PPO bootstraps from the last state (``terminal_observation``).
+NLE's own limit (size*20) is switched off: NLE reports it as ``terminated=True`` (end status
+ABORTED), and it quits the game inside that step, so the observation it returns is the screen
+after quitting, not the last state.
+
+Seeding: NLE ignores ``reset(seed=...)``, so :class:`NetHackSeeding` seeds NetHack's core, disp
+and lgen RNGs (and the env's ``np_random``) from the seed of ``reset(seed=s)``, and every later
+``reset()`` from a generator seeded by ``s``. The study's envs (:func:`make_env`) are wrapped in
+:class:`SeedStream`, which passes a fresh per-episode seed to EVERY reset, drawn from its own
+generator. The generator is built from a :class:`numpy.random.SeedSequence` keyed by
+``(stream, ppo_seed, env_index)``, so
 
 - one PPO seed always sees the same level sequence;
 - different PPO seeds (and different envs of one vector env) see different level streams;
@@ -18,17 +34,25 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from gymnasium.utils import RecordConstructorArgs
+
+if TYPE_CHECKING:  # stable-baselines3 (torch) is imported only when a vector env is made
+    from stable_baselines3.common.vec_env import VecEnv
 
 Stream = Literal["train", "eval", "heldout"]
 
 _STREAM_CODES: dict[str, int] = {"train": 0, "eval": 1, "heldout": 2}
 _ENTROPY = 0x6752_4F57  # fixed project entropy ("gROW"): seeds are stable across machines
 HELDOUT_EPISODES = 10  # fixed held-out levels for the final evaluation after each stage
+_NLE_NO_LIMIT = 2**62  # NLE's own step limit, never reached: the limit is gymnasium's TimeLimit
+_ANT_KWARGS: dict[str, Any] = {
+    "include_cfrc_ext_in_observation": False,  # 27-dim observation (Ant-v5 adds 78 contact forces)
+    "contact_cost_weight": 0.0,  # the thesis's Eq. 4.1 has no contact cost
+}
 
 
 @dataclass(frozen=True)
@@ -40,7 +64,7 @@ class EnvSpec:
     kind: Literal["minihack", "mujoco"]
     """Which simulator backs it."""
     max_episode_steps: int
-    """Episode limit (MiniHack: size*20, enforced by NLE; Ant: 1000)."""
+    """Episode limit, gymnasium's ``TimeLimit`` (MiniHack: size*20, as NLE's own; Ant: 1000)."""
     size: int = 0
     """MiniHack room side length (0 for Ant)."""
     n_monster: int = 0
@@ -92,7 +116,6 @@ class SeedStream(gym.Wrapper):
         super().__init__(env)
         self._seeds = seeds
         self._rng = np.random.default_rng(seeds)
-        self._nethack = hasattr(env.unwrapped, "nethack")
         self.episode_seed: int = -1
         """The seed of the current episode (for logging and tests)."""
 
@@ -105,22 +128,49 @@ class SeedStream(gym.Wrapper):
             key = (*self._seeds.spawn_key, int(seed))
             self._rng = np.random.default_rng(np.random.SeedSequence(self._seeds.entropy, spawn_key=key))
         self.episode_seed = int(self._rng.integers(0, 2**62))
-        if self._nethack:
-            core, disp, lgen = np.random.default_rng(self.episode_seed).integers(0, 2**62, size=3)
-            self.env.unwrapped.seed(int(core), int(disp), reseed=False, lgen=int(lgen))
-            return self.env.reset(options=options)
+        # MiniHack: NetHackSeeding seeds NetHack from it; Ant: gymnasium's own reset seeding.
         return self.env.reset(seed=self.episode_seed, options=options)
 
 
-class Chars(gym.ObservationWrapper):
-    """MiniHack dict observation -> the full 21x79 ``chars`` array (uint8)."""
+class NetHackSeeding(gym.Wrapper, RecordConstructorArgs):
+    """gymnasium's seeding contract for an NLE env, which ignores ``reset(seed=...)``.
+
+    ``reset(seed=s)`` seeds NetHack's core, disp and level-generator RNGs (no anti-TAS
+    reseeding) with three draws of ``default_rng(s)``, and the env's ``np_random`` with `s`;
+    every later ``reset()`` takes the next three draws (NLE re-randomises after each reset).
+    Before any seed is given, NLE picks its own random seeds.
+    """
 
     def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        self._rng: np.random.Generator | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        if self._rng is not None:
+            core, disp, lgen = self._rng.integers(0, 2**62, size=3)
+            self.env.unwrapped.seed(int(core), int(disp), reseed=False, lgen=int(lgen))
+        if options is not None:
+            # NLE 1.3.0 hands `options` to NetHack, which reads options["wizkit_items"] unguarded
+            # (a plain ``options={}`` raised KeyError); None there means "no wizard kit".
+            options = {"wizkit_items": None, **options}
+        return self.env.reset(seed=seed, options=options)  # NLE seeds np_random with `seed`
+
+
+class Chars(gym.ObservationWrapper, RecordConstructorArgs):
+    """MiniHack dict observation -> the full 21x79 ``chars`` array (uint8), a copy: NLE returns
+    views of buffers that its next step / reset overwrites (SB3's ``terminal_observation``, the
+    state PPO bootstraps from at a truncation, would silently be the next episode's first one)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        RecordConstructorArgs.__init__(self)
+        gym.ObservationWrapper.__init__(self, env)
         self.observation_space = env.observation_space["chars"]
 
     def observation(self, observation: dict[str, np.ndarray]) -> np.ndarray:
-        return observation["chars"]
+        return observation["chars"].copy()
 
 
 def _make_room(size: int, n_monster: int, pixels: bool = False, **kwargs: Any) -> gym.Env:
@@ -128,17 +178,20 @@ def _make_room(size: int, n_monster: int, pixels: bool = False, **kwargs: Any) -
         warnings.simplefilter("ignore")
         from minihack.envs.room import MiniHackRoom
     keys = ("chars", "pixel") if pixels else ("chars",)
-    # max_episode_steps goes to NLE itself (size*20); NLE returns terminated=True at the limit.
-    env = MiniHackRoom(size=size, random=True, n_monster=n_monster, observation_keys=keys, **kwargs)
-    return env if pixels else Chars(env)
+    # NLE's own limit is off: gym.make adds the TimeLimit (a truncation; see the module docstring)
+    env = MiniHackRoom(
+        size=size, random=True, n_monster=n_monster, observation_keys=keys, max_episode_steps=_NLE_NO_LIMIT, **kwargs
+    )
+    env = NetHackSeeding(env)
+    env = env if pixels else Chars(env)
+    # NLE 1.3.0's "full" render mode fails under NumPy 2 (uint8 colours & ~8 overflow): not offered.
+    env.metadata = {**env.metadata, "render_modes": [m for m in env.metadata["render_modes"] if m != "full"]}
+    return env
 
 
-def _make_ant(**kwargs: Any) -> gym.Env:
-    # 27-dim observation as in the thesis (Ant-v5 adds 78 contact forces by default).
-    return gym.make("Ant-v5", include_cfrc_ext_in_observation=False, **kwargs)
-
-
-def _register() -> None:
+def register() -> None:
+    """Register every env of :data:`ENVS` with gymnasium as :attr:`EnvSpec.gym_id` (done when
+    :mod:`growlib` is imported; ids already registered are left alone)."""
     for spec in ENVS.values():
         if spec.gym_id in gym.registry:
             continue
@@ -147,13 +200,20 @@ def _register() -> None:
                 spec.gym_id,
                 entry_point="growlib.envs:_make_room",
                 kwargs={"size": spec.size, "n_monster": spec.n_monster},
+                max_episode_steps=spec.max_episode_steps,
                 disable_env_checker=True,
             )
         else:
-            gym.register(spec.gym_id, entry_point="growlib.envs:_make_ant", disable_env_checker=True)
+            gym.register(
+                spec.gym_id,
+                entry_point="gymnasium.envs.mujoco.ant_v5:AntEnv",
+                kwargs=dict(_ANT_KWARGS),
+                max_episode_steps=spec.max_episode_steps,
+                disable_env_checker=True,
+            )
 
 
-_register()
+register()
 
 
 def make_env(name: str, stream: Stream = "train", seed: int = 0, index: int = 0, stage: int = 0) -> gym.Env:
@@ -164,6 +224,8 @@ def make_env(name: str, stream: Stream = "train", seed: int = 0, index: int = 0,
 
 def make_vec_env(name: str, n_envs: int, stream: Stream = "train", seed: int = 0, stage: int = 0) -> VecEnv:
     """A ``DummyVecEnv`` of `n_envs` seeded envs; env i uses stream index i."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
     env_spec(name)
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
@@ -182,21 +244,27 @@ def end_status(name: str, info: dict[str, Any], terminated: bool, truncated: boo
     if spec.kind == "mujoco":
         return "unhealthy" if terminated and not truncated and steps < spec.max_episode_steps else "healthy_end"
     status = int(info.get("end_status", 0))
-    # NLE StepStatus: -1 ABORTED (episode limit), 1 DEATH, 2 TASK_SUCCESSFUL
+    # NLE StepStatus: 0 RUNNING (at gymnasium's TimeLimit), -1 ABORTED (NLE's own limit), 1 DEATH,
+    # 2 TASK_SUCCESSFUL
     return {2: "success", 1: "death"}.get(status, "timeout")
 
 
 def render_room(name: str, seed: int = 0, steps: int = 0) -> np.ndarray:
-    """An RGB image (H, W, 3) of a MiniHack room, cropped to the room, after `steps` random moves."""
+    """An RGB image (H, W, 3) of a MiniHack room, cropped to the room, after `steps` random moves
+    (fewer if the episode ends first: the last state before its end)."""
     spec = env_spec(name)
     if spec.kind != "minihack":
         raise ValueError(f"render_room needs a MiniHack room, got {name!r}")
     # held-out level number `seed` (the held-out stream ignores the PPO seed; its index selects the level)
     env = SeedStream(_make_room(spec.size, spec.n_monster, pixels=True), seed_sequence("heldout", 0, index=seed))
-    obs, _ = env.reset()
+    copy = lambda o: {k: v.copy() for k, v in o.items()}  # noqa: E731 - NLE overwrites its buffers in place
+    obs = copy(env.reset()[0])
     rng = np.random.default_rng(seed)
     for _ in range(steps):
-        obs, *_ = env.step(int(rng.integers(env.action_space.n)))
+        nxt, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+        if term or trunc:  # NLE has quit the game: its screen no longer shows the room
+            break
+        obs = copy(nxt)
     env.close()
     chars, pixel = obs["chars"], obs["pixel"]
     rows, cols = np.nonzero(chars != ord(" "))

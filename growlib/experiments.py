@@ -16,7 +16,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,7 +42,7 @@ class Scale:
     name: str
     """``ci``, ``small`` or ``full``."""
     step_divisor: int
-    """Every stage's env steps are divided by this (then rounded to whole rollouts)."""
+    """Every stage's env steps are divided by this (then rounded up to whole rollouts, see :meth:`boundaries`)."""
     n_steps: int
     """PPO rollout length per env."""
     n_envs: int
@@ -76,9 +76,28 @@ class Scale:
         """Env steps per PPO update."""
         return self.n_steps * self.n_envs
 
-    def steps(self, full_steps: int) -> int:
-        """Env steps of a stage that has `full_steps` at full scale: whole rollouts, at least one."""
-        return max(1, round(full_steps / self.step_divisor / self.rollout)) * self.rollout
+    def boundaries(self, full_stage_steps: Sequence[int]) -> tuple[int, ...]:
+        """Env step at which each stage of a run ends, at this scale: the full-scale cumulative
+        boundaries shrunk by `step_divisor` and rounded UP to whole rollouts (strictly increasing).
+
+        Rounding the cumulative step, not each stage, puts equal full-scale positions on equal
+        steps at every scale: every approach's run ends on the same step (a baseline trial is
+        never shorter than its grown counterpart, 4.2.2's "equal to or greater"), and a baseline's
+        curriculum switch falls on its grown counterpart's switch. Full scale: 500k stages end at
+        501,760, 1,003,520, ... and every 2M run at 2,007,040 (196 rollouts of 10,240).
+        """
+        ends: list[int] = []  # in rollouts
+        total = 0
+        for steps in full_stage_steps:
+            total += int(steps)
+            rollouts = math.ceil(total / self.step_divisor / self.rollout - 1e-9)  # 1e-9: exact multiples
+            ends.append(max(rollouts, ends[-1] + 1 if ends else 1))
+        return tuple(n * self.rollout for n in ends)
+
+    def stage_steps(self, full_stage_steps: Sequence[int]) -> tuple[int, ...]:
+        """Env steps of each stage of a run at this scale (differences of :meth:`boundaries`)."""
+        ends = self.boundaries(full_stage_steps)
+        return tuple(b - a for a, b in zip((0, *ends[:-1]), ends, strict=True))
 
 
 SCALES: dict[str, Scale] = {
@@ -114,6 +133,9 @@ class Approach:
     """SMAC facade of a single-fidelity approach (``blackbox`` as the thesis says, or ``hpo``)."""
     fixed_from: str | None = None
     """No HPO: train only the incumbent configuration of the named approach (an ablation)."""
+    hpo_of: str | None = None
+    """Not tuned here: the HPO of the approach of the same name in the named experiment is this one's
+    (the same runs, shared rather than run twice; its trials are read from there)."""
 
     @property
     def grown(self) -> bool:
@@ -150,17 +172,23 @@ class Experiment:
         raise ValueError(f"unknown approach {name!r} of {self.name}; valid: {valid}")
 
 
-def _grown(name: str, env: str | tuple[str, ...], arch: Arch, op: str, m: int, steps: int) -> Approach:
+TRAIN_STEPS = 2_000_000
+"""Env steps of every agent, grown or static, at full scale (thesis 4.2.2)."""
+
+
+def _grown(name: str, env: str | tuple[str, ...], arch: Arch, op: str, m: int) -> Approach:
+    """Grown `m - 1` times: m stages of 2M / m steps, so that it trains the baselines' 2M in all (4.2.2;
+    depth 2 grows "At 1,000,000 timesteps", Fig 5.3's text)."""
     envs = (env,) * m if isinstance(env, str) else env
-    return Approach(name, arch, (steps,) * m, envs, op, multi_fidelity=True)
+    return Approach(name, arch, (TRAIN_STEPS // m,) * m, envs, op, multi_fidelity=True)
 
 
-def _static(name: str, env: str, arch: Arch, stage_steps: tuple[int, ...] = (2_000_000,),
-            envs: tuple[str, ...] | None = None) -> Approach:
-    return Approach(name, arch, stage_steps, envs or (env,) * len(stage_steps))
+def _static(name: str, env: str, arch: Arch, stage_steps: tuple[int, ...] = (TRAIN_STEPS,),
+            envs: tuple[str, ...] | None = None, hpo_of: str | None = None) -> Approach:
+    return Approach(name, arch, stage_steps, envs or (env,) * len(stage_steps), hpo_of=hpo_of)
 
 
-def _ablations(env: str, width: int, depth: int, steps: int) -> tuple[Approach, ...]:
+def _ablations(env: str, width: int, depth: int) -> tuple[Approach, ...]:
     """Beyond the thesis: separate growth from the multi-fidelity schedule at final depth `depth`.
 
     ``mf-static-d<depth>``: the same successive-halving schedule, but the final-size static network
@@ -168,7 +196,7 @@ def _ablations(env: str, width: int, depth: int, steps: int) -> tuple[Approach, 
     same growth schedule with the static baseline's incumbent configuration and no HPO (growth
     without multi-fidelity).
     """
-    stages = (steps,) * (2_000_000 // steps)
+    stages = (TRAIN_STEPS // depth,) * depth
     return (
         Approach(f"mf-static-d{depth}", Arch.static(depth, width), stages, (env,) * len(stages), None, True),
         Approach(f"grown-d{depth}-fixed", Arch.static(1, width), stages, (env,) * len(stages), "deeper", True,
@@ -179,21 +207,23 @@ def _ablations(env: str, width: int, depth: int, steps: int) -> tuple[Approach, 
 def _deeper_room(name: str, env: str, ids: tuple[str, ...], ablations: bool = False) -> Experiment:
     d = Arch.static
     return Experiment(name, "deeper-room", env, (
-        _grown("grown-d2", env, d(1, 512), "deeper", 2, 500_000),
-        _grown("grown-d4", env, d(1, 512), "deeper", 4, 500_000),
+        _grown("grown-d2", env, d(1, 512), "deeper", 2),
+        _grown("grown-d4", env, d(1, 512), "deeper", 4),
         _static("static-d1", env, d(1, 512)),
         _static("static-d2", env, d(2, 512)),
         _static("static-d4", env, d(4, 512)),
-        *(_ablations(env, 512, 4, 500_000) if ablations else ()),
+        *(_ablations(env, 512, 4) if ablations else ()),
     ), ids)
 
 
-def _wider_room(name: str, env: str, ids: tuple[str, ...]) -> Experiment:
+def _wider_room(name: str, env: str, deeper: str, ids: tuple[str, ...]) -> Experiment:
     w = lambda width: Arch.static(2, width, out=512)  # noqa: E731 - hidden width, output kept at 512
     return Experiment(name, "wider-room", env, (
-        _grown("grown-w1024", env, w(512), "wider", 2, 500_000),
-        _grown("grown-w4096", env, w(512), "wider", 4, 500_000),
-        _static("static-w512", env, w(512)),
+        _grown("grown-w1024", env, w(512), "wider", 2),
+        _grown("grown-w4096", env, w(512), "wider", 4),
+        # "Baseline 1" is static depth 1 (Tab A.6 repeats Tab A.3's depth-1 row; Fig 5.9-5.12: "constant
+        # depths one and two"): the deeper-room experiment's HPO of the same env, not tuned twice
+        _static("static-d1", env, Arch.static(1, 512), hpo_of=deeper),
         _static("static-w1024", env, w(1024)),
         _static("static-w4096", env, w(4096)),
     ), ids)
@@ -202,13 +232,13 @@ def _wider_room(name: str, env: str, ids: tuple[str, ...]) -> Experiment:
 def _deeper_ant() -> Experiment:
     d = lambda depth: Arch.static(depth, 64)  # noqa: E731
     return Experiment("deeper-ant", "deeper-ant", ANT, (
-        _grown("grown-d4", ANT, d(1), "deeper", 4, 500_000),
-        _grown("grown-d8", ANT, d(1), "deeper", 8, 250_000),
+        _grown("grown-d4", ANT, d(1), "deeper", 4),
+        _grown("grown-d8", ANT, d(1), "deeper", 8),
         _static("static-d2", ANT, d(2)),
         _static("static-d4", ANT, d(4)),
         _static("static-d8", ANT, d(8)),
-        *_ablations(ANT, 64, 4, 500_000),
-        *_ablations(ANT, 64, 8, 250_000),
+        *_ablations(ANT, 64, 4),
+        *_ablations(ANT, 64, 8),
     ), ("Fig 5.14", "Fig 5.15", "Fig 5.16", "Fig 5.17", "Fig 5.18", "Fig A.11", "Tab A.7", "Tab A.8", "Tab A.9"))
 
 
@@ -216,9 +246,9 @@ def _curriculum() -> Experiment:
     d = lambda depth: Arch.static(depth, 512)  # noqa: E731
     mid, end = (1_000_000, 1_000_000), (1_500_000, 500_000)
     return Experiment("curriculum", "curriculum", ROOM10, (
-        _grown("grown-d2-mid", (ROOM10, ROOM15), d(1), "deeper", 2, 1_000_000),
-        _grown("grown-d4-mid", (ROOM10, ROOM10, ROOM15, ROOM15), d(1), "deeper", 4, 500_000),
-        _grown("grown-d4-end", (ROOM10, ROOM10, ROOM10, ROOM15), d(1), "deeper", 4, 500_000),
+        _grown("grown-d2-mid", (ROOM10, ROOM15), d(1), "deeper", 2),
+        _grown("grown-d4-mid", (ROOM10, ROOM10, ROOM15, ROOM15), d(1), "deeper", 4),
+        _grown("grown-d4-end", (ROOM10, ROOM10, ROOM10, ROOM15), d(1), "deeper", 4),
         _static("static-d1-mid", ROOM10, d(1), mid, (ROOM10, ROOM15)),
         _static("static-d1-end", ROOM10, d(1), end, (ROOM10, ROOM15)),
         _static("static-d2-mid", ROOM10, d(2), mid, (ROOM10, ROOM15)),
@@ -235,10 +265,11 @@ EXPERIMENTS: dict[str, Experiment] = {
                                                     "Tab A.3"), ablations=True),
         _deeper_room("deeper-room-monster", MONSTER10, ("Fig 5.2", "Fig 5.4", "Fig 5.5", "Fig A.2", "Fig A.6",
                                                         "Fig A.7", "Tab A.2", "Tab A.3")),
-        _wider_room("wider-room-random", ROOM10, ("Fig 5.7", "Fig 5.9", "Fig 5.10", "Fig 5.13", "Fig A.3", "Fig A.4",
-                                                  "Fig A.8", "Tab A.4", "Tab A.6")),
-        _wider_room("wider-room-monster", MONSTER10, ("Fig 5.8", "Fig 5.11", "Fig 5.12", "Fig A.9", "Fig A.10",
-                                                      "Tab A.5", "Tab A.6")),
+        _wider_room("wider-room-random", ROOM10, "deeper-room-random",
+                    ("Fig 5.7", "Fig 5.9", "Fig 5.10", "Fig 5.13", "Fig A.3", "Fig A.4", "Fig A.8", "Tab A.4",
+                     "Tab A.6")),
+        _wider_room("wider-room-monster", MONSTER10, "deeper-room-monster",
+                    ("Fig 5.8", "Fig 5.11", "Fig 5.12", "Fig A.9", "Fig A.10", "Tab A.5", "Tab A.6")),
         _deeper_ant(),
         _curriculum(),
     )
@@ -284,11 +315,12 @@ def ppo_params(env: str, config: dict[str, Any], scale: Scale) -> PPOParams:
 
 
 def run_spec(approach: Approach, config: dict[str, Any], seed: int, scale: Scale) -> RunSpec:
-    """The run of one configuration and PPO seed of `approach` at `scale`."""
+    """The run of one configuration and PPO seed of `approach` at `scale` (stage ends rounded by
+    :meth:`Scale.boundaries`, so equal full-scale steps are equal steps at every scale)."""
     env = approach.envs[0]
     stages = tuple(
-        StageSpec(name, scale.steps(steps), approach.op if i else None)
-        for i, (name, steps) in enumerate(zip(approach.envs, approach.stage_steps, strict=True))
+        StageSpec(name, steps, approach.op if i else None)
+        for i, (name, steps) in enumerate(zip(approach.envs, scale.stage_steps(approach.stage_steps), strict=True))
     )
     return RunSpec(
         arch=Arch(tuple(_scaled_width(w, env, scale) for w in approach.arch.sizes)),
@@ -370,15 +402,32 @@ def rung_schedule(m: int, scale: Scale) -> tuple[int, ...]:
     return tuple(max(1, math.floor(scale.n0 / scale.eta**i + 1e-9)) for i in range(m))
 
 
+def static_trials(approach: Approach, scale: Scale) -> int:
+    """Trials a single-fidelity approach gets at `scale`: its env budget per seed over one trial's
+    steps, to the nearest (full scale: 100M / 2,007,040 = 50, the thesis's 50 trials)."""
+    return max(1, round(scale.budget_per_seed / scale.boundaries(approach.stage_steps)[-1]))
+
+
 def hpo_settings(approach: Approach, scale: Scale) -> HPOSettings:
-    """SMAC settings of one approach at `scale`."""
+    """SMAC settings of one approach at `scale`.
+
+    A static baseline tells SMAC its real number of trials, so that SMAC's default initial design is
+    its own ``max_ratio`` (25%) share of them (full scale: 12 of 50 trials; it was 32 of 50 when
+    SMAC was told 10,000). A grown approach refits its surrogate once per bracket, before the
+    bracket's first rung is drawn (``retrain_after`` = the first rung's size), so that no
+    configuration of a bracket comes from a fit older than the previous bracket's results.
+    """
+    mf = approach.multi_fidelity
+    schedule = rung_schedule(approach.n_stages, scale) if mf else None
     return HPOSettings(
-        facade="multi_fidelity" if approach.multi_fidelity else approach.facade,
-        schedule=rung_schedule(approach.n_stages, scale) if approach.multi_fidelity else None,
+        facade="multi_fidelity" if mf else approach.facade,
+        schedule=schedule,
         min_trials=scale.min_trials,
         env_budget_per_seed=scale.budget_per_seed,
         n_seeds=scale.seeds,
+        max_trials=HPOSettings.max_trials if mf else static_trials(approach, scale),
         seed=0,
+        retrain_after=schedule[0] if schedule else None,
         static_batch=scale.static_batch,
     )
 
@@ -423,6 +472,17 @@ def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str,
                      paths.runs_dir(scale))
 
 
+def tuned_in(exp: Experiment, approach: Approach) -> tuple[Experiment, Approach]:
+    """Where `approach` of `exp` is tuned: itself, or the experiment whose HPO it shares (``hpo_of``)."""
+    if approach.hpo_of is None:
+        return exp, approach
+    source = experiment(approach.hpo_of)
+    shared = source.approach(approach.name)
+    if (shared.arch, shared.stage_steps, shared.envs) != (approach.arch, approach.stage_steps, approach.envs):
+        raise ValueError(f"{exp.name}/{approach.name} shares the HPO of {source.name}, which trains something else")
+    return source, shared
+
+
 def _selected(exps: list[Experiment], approaches: Collection[str] | None) -> dict[str, list[Approach]]:
     """Per experiment, its approaches named in `approaches` (all when None), plus the static
     baselines whose incumbents the selected fixed-configuration ablations train with."""
@@ -448,6 +508,7 @@ def run_matrix(
     `approaches`, e.g. to answer one question at a larger scale first), then train the
     fixed-configuration ablations with the incumbents they name.
 
+    An approach that shares another experiment's HPO (``hpo_of``) is tuned there, once.
     Serial in this process when ``n_workers == 1`` and no `scheduler`; otherwise every approach's
     HPO is driven by its own thread here while all trials share ONE Dask cluster: a LocalCluster
     of `n_workers` single-thread processes, or the cluster at `scheduler` (e.g. dask-jobqueue's
@@ -455,14 +516,17 @@ def run_matrix(
     """
     exps = [experiment(n) for n in names]
     chosen = _selected(exps, approaches)
-    jobs = [(e, a) for e in exps for a in chosen[e.name] if a.fixed_from is None]
+    jobs = list({(t[0].name, t[1].name): t for t in (tuned_in(e, a) for e in exps for a in chosen[e.name]
+                                                      if a.fixed_from is None)}.values())
     if n_workers <= 1 and not scheduler:
         out = {(e.name, a.name): run_approach(e, a, scale, progress=progress) for e, a in jobs}
     else:
         out = _run_parallel(jobs, scale, n_workers, scheduler, progress)
     for e in exps:
         for a in chosen[e.name]:
-            if a.fixed_from is not None:
+            if a.hpo_of is not None:
+                out[(e.name, a.name)] = out[(a.hpo_of, a.name)]
+            elif a.fixed_from is not None:
                 incumbent = out[(e.name, a.fixed_from)].incumbent
                 if incumbent is None:
                     raise RuntimeError(f"{e.name}/{a.fixed_from} has no incumbent to train {a.name} with")
@@ -500,8 +564,7 @@ def run_experiment(
 
 def timeline(approach: Approach, scale: Scale) -> dict[str, tuple[int, ...]]:
     """The approach's growth and env-switch timesteps at `scale` (vertical lines in plots)."""
-    steps = [scale.steps(s) for s in approach.stage_steps]
-    at = [sum(steps[:i]) for i in range(1, len(steps))]
+    at = scale.boundaries(approach.stage_steps)[:-1]
     grow = tuple(at) if approach.grown else ()
     switch = tuple(t for i, t in enumerate(at, 1) if approach.envs[i] != approach.envs[i - 1])
     return {"growth": grow, "switch": switch}

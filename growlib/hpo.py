@@ -5,11 +5,12 @@ means "this configuration's agent trained through growth step ``b``". A configur
 only if it was evaluated at ``b - 1`` in the same bracket and promoted (thesis, Algorithm 1), so the trial
 function may continue the configuration's own checkpoint, grown once, instead of retraining.
 
-Sampling (thesis, Algorithm 2): random (SMAC's initial design, the first bracket) until ``min_trials``
-configurations have results on the lowest budget, then SMAC's random-forest BO with the surrogate fit on
-the highest budget that has at least ``min_trials`` results. That rule is stock SMAC: ``ConfigSelector``
-with ``min_trials`` walks the budgets from the highest down (``ConfigSelector._collect_data``). The
-incumbent is the best configuration on the highest budget ``m``, never across budgets.
+Sampling (thesis, Algorithm 2): random (SMAC's initial design, the first bracket, then SMAC's random samples)
+until the configurations with results on the lowest budget EXCEED ``min_trials``, then SMAC's random-forest BO
+with the surrogate fit on the highest budget that has at least ``min_trials`` results (stock SMAC's
+``ConfigSelector._collect_data`` walks the budgets from the highest down), refit once per bracket, before its
+first rung is drawn (:class:`ThesisConfigSelector`). The incumbent is the best configuration on the highest
+budget ``m``, never across budgets.
 
 Static baselines (the final-size network) are tuned by single-fidelity SMAC (``BlackBoxFacade``, the thesis's;
 ``HyperparameterOptimizationFacade``, the original code's) on the same search space; their trial function is
@@ -19,14 +20,15 @@ Everything stops when the experiment's budget of env interactions is spent, chec
 in the middle of a bracket: after the trial that brings the spend nearest the budget, i.e. when less than
 half of that trial's size is left. (Stopping only once the budget is crossed overshoots by up to one
 trial; a static trial is 4-8 growth steps long, so at scale=small, budget 128,000 and static trials of
-31,744, the static baselines got 5 trials, 124% of the budget, against 102% for the grown ones.) Finished trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning
-the same HPO replays the journal into a fresh, identically seeded SMAC (which asks the same trials again) and
+31,744, the static baselines got 5 trials, 124% of the budget, against 102% for the grown ones.) Finished
+trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning the same HPO replays the journal into a fresh, identically seeded SMAC (which asks the same trials again) and
 continues: nothing is lost, nothing runs twice, and SMAC never sees an old folder (so it cannot ``input()``).
 
 SMAC internals relied on (pinned by ``SMAC_VERSION`` and tests/test_hpo.py): ``SuccessiveHalving.__post_init__``
 sets ``_max_iterations``, ``_n_configs_in_stage``, ``_budgets_in_stage`` (overwritten here); SH pulls a bracket's
 first-rung configurations at once and promotes only when the whole rung is told; ``ConfigSelector._considered_budgets``
-names the budget of the last surrogate fit; ``LocalAndSortedRandomSearch._local_search`` is a ``LocalSearch`` whose
+names the budget of the last surrogate fit and ``_previous_entries`` caches it (see
+:class:`ThesisConfigSelector`); ``LocalAndSortedRandomSearch._local_search`` is a ``LocalSearch`` whose
 ``_get_initial_points`` we reorder (see :class:`DeterministicLocalSearch`).
 """
 
@@ -159,20 +161,23 @@ class HPOSettings:
     schedule: tuple[int, ...] | None = None
     """Explicit configurations per rung (non-increasing, >= 1); overrides n_rungs / n0 / eta."""
     min_trials: int = 10
-    """Results a budget needs before SMAC's surrogate is fit on it (ConfigSelector's min_trials)."""
+    """BO starts once the lowest budget has MORE results than this; the surrogate is then fit on the highest
+    budget with at least this many (Algorithm 2)."""
     env_budget_per_seed: int = 100_000_000
     """Env interactions per PPO seed for the whole experiment; the HPO stops after the trial that brings its
     spend nearest to it (when less than half of that trial's size is left)."""
     n_seeds: int = 5
     """PPO seeds each trial runs (converts the summed TrialResult.env_steps to per-seed interactions)."""
     max_trials: int = 10_000
-    """Cap on trials (SMAC's Scenario.n_trials; sizes SMAC's default initial design of static baselines: 25%)."""
+    """Cap on trials (SMAC's Scenario.n_trials). A static baseline's default initial design is 25% of it, so give
+    static baselines their real trial count (budget / steps per trial)."""
     seed: int = 0
     """SMAC's seed (search space, initial design, surrogate, acquisition, SMAC's trial seeds)."""
     crash_cost: float = 1000.0
     """Cost told to SMAC for a trial whose cost is not finite; choose it worse than any real cost."""
     retrain_after: int | None = None
-    """Configurations SMAC yields per surrogate fit; None: the facade's default (8; BlackBoxFacade 1)."""
+    """Configurations SMAC yields per surrogate fit; None: the first rung's size (one fit per bracket) for the
+    grown approach, the facade's default for static baselines (BlackBoxFacade 1, HPO facade 8)."""
     static_batch: int = 1
     """Static baselines: configurations asked before their results are told (parallel BO); results depend on
     it, never on the number of workers."""
@@ -252,13 +257,14 @@ class HPOResult:
 
 
 def search_space(seed: int = 0) -> ConfigurationSpace:
-    """PPO's tuned hyperparameters: ent_coef U[0, 0.3], learning_rate log-U[1e-4, 1e-2], n_epochs int [5, 20],
-    batch_size {32, 64, 128, 256}; seeded (its sampler draws SMAC's random configurations)."""
+    """PPO's tuned hyperparameters (thesis Table 4.1): ent_coef uniform [0, 0.3], learning_rate uniform
+    [1e-4, 1e-2] (uniform, not log-uniform), n_epochs uniform int [5, 20], batch_size {32, 64, 128, 256};
+    seeded (its sampler draws SMAC's random configurations)."""
     cs = ConfigurationSpace(seed=seed)
     cs.add(
         [
             Float("ent_coef", (0.0, 0.3)),
-            Float("learning_rate", (1e-4, 1e-2), log=True),
+            Float("learning_rate", (1e-4, 1e-2)),
             Integer("n_epochs", (5, 20)),
             Categorical("batch_size", [32, 64, 128, 256]),
         ]
@@ -342,6 +348,53 @@ class DeterministicLocalSearch(LocalSearch):
         return sorted(super()._get_initial_points(*args, **kwargs), key=repr)
 
 
+class ThesisConfigSelector(ConfigSelector):
+    """SMAC's ConfigSelector with Algorithm 2's start rule, refits on every change of the fit budget, and a
+    record of the budget each proposed configuration's surrogate was really fit on.
+
+    - Random configurations until the results on the lowest budget EXCEED ``min_trials`` (Algorithm 2, line 3:
+      ``if min_trials >= t_0: SampleRandom()``); stock SMAC starts BO once they reach it, one bracket early.
+    - Then stock SMAC's rule: the surrogate is fit on the highest budget with at least ``min_trials`` results.
+    - Stock SMAC skips a refit when the number of data points is unchanged, even if they now come from another
+      budget (e.g. 6 results on budget 2, then 6 on budget 3): that kept proposing from the old budget's fit
+      while ``_considered_budgets`` named the new one. Here a change of budget always refits.
+    - :attr:`fit_budget` maps each proposed configuration (by :func:`config_id`) to the budget of the fit that
+      proposed it (None: initial design or random before BO). A configuration is proposed once.
+    """
+
+    def __init__(self, scenario: Scenario, *, retrain_after: int, min_trials: int) -> None:
+        super().__init__(scenario, retrain_after=retrain_after, min_trials=min_trials)
+        self.fit_budget: dict[str, int | None] = {}
+        self._current: int | None = None  # budget of the data the surrogate is fit on now (None: no fit yet)
+
+    def __iter__(self) -> Iterator[Configuration]:
+        for config in super().__iter__():
+            cid = config_id(config)
+            if cid in self.fit_budget:
+                # SMAC's no-data random sample does not check for repeats, and its sampler restarts the sequence
+                # of the random initial design: a repeat would be a config already evaluated in an earlier bracket
+                continue
+            if config.origin is None:
+                config.origin = "Random: before BO (Algorithm 2)"
+            self.fit_budget[cid] = self._current
+            yield config
+
+    def _collect_data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        assert self._runhistory is not None and self._runhistory_encoder is not None
+        budgets = sorted({k.budget for k in self._runhistory if k.budget is not None})
+        lowest = self._runhistory_encoder.transform(budget_subset=[budgets[0]])[0].shape[0] if budgets else 0
+        if lowest <= self._min_trials:  # not enough data on the lowest budget yet: SMAC samples at random
+            self._current = None
+            return np.empty((0, 0)), np.empty((0,)), np.empty((0, 0))
+        X, Y, configs = super()._collect_data()
+        budget = self._considered_budgets[0]
+        fit = None if budget is None or X.shape[0] == 0 else int(budget)
+        if fit != self._current:
+            self._previous_entries = -1  # force SMAC's refit: same count, other budget's data
+        self._current = fit
+        return X, Y, configs
+
+
 def _deterministic_maximizer(facade: type, scenario: Scenario) -> Any:
     """The facade's own acquisition maximizer with its LocalSearch made hash-order free."""
     maximizer = facade.get_acquisition_maximizer(scenario)
@@ -373,8 +426,8 @@ def _make_smac(settings: HPOSettings, out_dir: Path, approach: str, logging_leve
             acquisition_maximizer=_deterministic_maximizer(MultiFidelityFacade, scenario),
             # the first bracket is SMAC's random initial design; max_ratio 1 so that n_trials does not shrink it
             initial_design=MultiFidelityFacade.get_initial_design(scenario, n_configs=settings.rungs[0], max_ratio=1.0),
-            config_selector=ConfigSelector(
-                scenario, retrain_after=settings.retrain_after or 8, min_trials=settings.min_trials
+            config_selector=ThesisConfigSelector(
+                scenario, retrain_after=settings.retrain_after or settings.rungs[0], min_trials=settings.min_trials
             ),
             **common,
         )
@@ -662,9 +715,8 @@ def _ask_to_pending(
     if cid not in first_seen:
         if budget != 1:
             raise RuntimeError(f"SMAC asked new config {cid} at budget {budget}; promotion must start at budget 1")
-        fitted = selector._considered_budgets[0]  # private in 2.4.1: budget of the last surrogate fit
-        from_design = str(info.config.origin or "").startswith("Initial")
-        first_seen[cid] = int(fitted) if (fitted is not None and not from_design) else None
+        fit_budget = getattr(selector, "fit_budget", {})  # ThesisConfigSelector (multi-fidelity) records it
+        first_seen[cid] = fit_budget.get(cid)
     return _Pending(
         index=index,
         info=info,

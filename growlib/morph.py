@@ -9,8 +9,9 @@ Net2DeeperNet appends ``Linear(W = I, b = 0) + ReLU``. Its input is the output o
 Net2WiderNet multiplies the width of every hidden layer by ``factor`` while the input and output
 widths stay. For a layer of width m it samples ``(factor - 1) * m`` source units with replacement
 (mapping ``g``: new unit j -> old unit ``g[j]``, the first m map to themselves), copies their
-incoming weights and biases, and divides each outgoing weight by the replica count ``c[g[j]]``.
-Without noise that is exactly function-preserving (up to float32 summation order). With
+incoming weights and biases, and divides each outgoing weight by the replica count ``c[g[j]]``
+(held in the weights' dtype and device). Without noise that is exactly function-preserving up to
+the summation order of the weights' dtype (~1e-7 relative in float32, ~1e-16 in float64). With
 ``noise > 0``, Gaussian noise of standard deviation ``noise * std(W)`` is added to the incoming
 weights of every unit that has replicas (its original included), so that replicas receive
 different gradients; the caller reports the resulting output deviation.
@@ -28,6 +29,8 @@ like its source. Net2DeeperNet's new layer starts with fresh Adam state; all old
 from __future__ import annotations
 
 import copy
+import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -52,12 +55,25 @@ class WidenMap:
     index: torch.Tensor
     """(new_width,) long: source unit of every new unit (``index[:old_width] == arange``)."""
     counts: torch.Tensor
-    """(old_width,) float: replica count of every old unit (>= 1)."""
+    """(old_width,) float (the weights' dtype): replica count of every old unit (>= 1)."""
 
     @property
     def scale(self) -> torch.Tensor:
         """(new_width,) float: 1 / replica count of each new unit's source."""
         return 1.0 / self.counts[self.index]
+
+
+def _check_factor(factor: int) -> int:
+    if isinstance(factor, bool) or not isinstance(factor, numbers.Integral) or factor < 2:
+        raise ValueError(f"Net2WiderNet factor must be an integer >= 2, got {factor!r}")
+    return int(factor)
+
+
+def _check_noise(noise: float) -> float:
+    # NaN compares False with everything: without the isfinite check it would act as noise=0
+    if isinstance(noise, bool) or not isinstance(noise, numbers.Real) or not math.isfinite(noise) or noise < 0:
+        raise ValueError(f"noise must be a finite number >= 0, got {noise!r}")
+    return float(noise)
 
 
 def _check_growable(mlp: nn.Module) -> GrowableMLP:
@@ -85,17 +101,26 @@ def net2deeper(mlp: GrowableMLP) -> GrowableMLP:
     return grown
 
 
-def widen_maps(arch: Arch, factor: int, generator: torch.Generator) -> list[WidenMap]:
-    """Sample the unit mapping of every hidden layer of `arch` (all layers but the last)."""
-    if factor < 2 or int(factor) != factor:
-        raise ValueError(f"Net2WiderNet factor must be an integer >= 2, got {factor}")
+def widen_maps(
+    arch: Arch,
+    factor: int,
+    generator: torch.Generator,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+) -> list[WidenMap]:
+    """Sample the unit mapping of every hidden layer of `arch` (all layers but the last).
+
+    The draws come from `generator` (on its own device, so they do not depend on `device`); the
+    maps are returned on `device` with counts of `dtype`, the dtype of the weights they scale.
+    """
+    factor = _check_factor(factor)
     arch.wider(factor)  # raises for depth 1
     maps = []
     for m in arch.sizes[:-1]:
         extra = torch.randint(0, m, ((factor - 1) * m,), generator=generator)
         index = torch.cat([torch.arange(m), extra])
-        counts = torch.bincount(index, minlength=m).to(torch.float32)
-        maps.append(WidenMap(index, counts))
+        counts = torch.bincount(index, minlength=m).to(dtype)  # integers: exact in any float dtype
+        maps.append(WidenMap(index.to(device), counts.to(device)))
     return maps
 
 
@@ -126,11 +151,11 @@ def net2wider(
     `generator` draws the unit samples and the noise (default: a generator seeded with 0).
     """
     _check_growable(mlp)
-    if noise < 0:
-        raise ValueError(f"noise must be >= 0, got {noise}")
+    factor, noise = _check_factor(factor), _check_noise(noise)
     gen = generator if generator is not None else torch.Generator().manual_seed(0)
-    maps = widen_maps(mlp.arch, factor, gen)
-    grown = GrowableMLP(mlp.in_features, mlp.arch.wider(factor).sizes).to(mlp.layers[0].weight.dtype)
+    ref = mlp.layers[0].weight
+    maps = widen_maps(mlp.arch, factor, gen, dtype=ref.dtype, device=ref.device)
+    grown = GrowableMLP(mlp.in_features, mlp.arch.wider(factor).sizes).to(dtype=ref.dtype, device=ref.device)
     grown.activation = copy.deepcopy(mlp.activation)  # replication preserves any elementwise activation
     one = lambda m: torch.ones_like(m.scale)  # noqa: E731 - copy without scaling
     for i, (old, new) in enumerate(zip(mlp.layers, grown.layers, strict=True)):
@@ -139,7 +164,7 @@ def net2wider(
             w = _remap(old.weight.detach(), rows, cols, one, lambda m: m.scale)
             if rows is not None and noise > 0:
                 split = (rows.counts[rows.index] > 1).to(w.dtype).unsqueeze(1)  # rows with replicas
-                eps = torch.randn(w.shape, generator=gen, dtype=w.dtype)
+                eps = torch.randn(w.shape, generator=gen, dtype=w.dtype).to(w.device)  # drawn on gen's device
                 w = w + noise * old.weight.detach().std() * eps * split
             new.weight.copy_(w)
             new.bias.copy_(_remap(old.bias.detach(), rows, None, one, one))
@@ -182,6 +207,7 @@ def grow_agent(
     """
     if op not in GROWTH_OPS:
         raise ValueError(f"unknown growth op {op!r}; valid: {', '.join(GROWTH_OPS)}")
+    factor, noise = _check_factor(factor), _check_noise(noise)  # before anything changes
     policy = model.policy
     mlp = extractor_mlp(model)
     before = mlp.arch
@@ -261,6 +287,15 @@ def morphism_deviations(
 
     Returns one dict per row: op, width, depth, noise and the keys of :func:`output_deviation`.
     """
+    if x.dim() != 2:
+        raise ValueError(f"x must be a 2-D batch of features (B, in), got shape {tuple(x.shape)}")
+    for arg, values in (("widths", widths), ("depths", depths)):
+        bad = [v for v in values if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1]
+        if bad:
+            raise ValueError(f"{arg} must be integers >= 1, got {bad}")
+    _check_factor(factor)
+    for noise in noises:
+        _check_noise(noise)
     rows: list[dict[str, float | int | str]] = []
     for width in widths:
         for depth in depths:

@@ -17,7 +17,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch import nn
 
 from growlib.envs import env_spec, is_minihack, make_vec_env
@@ -198,10 +198,16 @@ class GrowableExtractor(BaseFeaturesExtractor):
 
 @dataclass(frozen=True)
 class PPOParams:
-    """PPO hyperparameters: the four tuned ones first, then the protocol's fixed values."""
+    """PPO hyperparameters: the four tuned ones first, then the protocol's fixed values.
+
+    The fixed values are the thesis's (4.2.2): "the default values provided by Stable-Baselines3 for
+    MiniHack and well-performing defaults reported by Raffin, 2020 for Ant", i.e. rl-baselines3-zoo's
+    Ant entry: SB3's defaults with ``VecNormalize`` on observations and rewards. (The authors' code
+    differed: MiniHack without advantage normalisation; Ant with vf_coef 0.001 and no VecNormalize.)
+    """
 
     learning_rate: float = 3e-4
-    """Adam step size (tuned: log-uniform [1e-4, 1e-2])."""
+    """Adam step size (tuned: uniform [1e-4, 1e-2], Table 4.1)."""
     ent_coef: float = 0.0
     """Entropy bonus (tuned: uniform [0, 0.3])."""
     n_epochs: int = 10
@@ -221,20 +227,24 @@ class PPOParams:
     max_grad_norm: float = 0.5
     """Gradient clipping."""
     vf_coef: float = 0.5
-    """Value loss weight (Ant: 0.001 as in the original code)."""
-    normalize_advantage: bool = False
-    """Advantage normalisation (Ant: True)."""
+    """Value loss weight."""
+    normalize_advantage: bool = True
+    """Advantage normalisation (SB3's default)."""
+    normalize_env: bool = False
+    """``VecNormalize`` on observations and rewards (Ant: True). Its statistics are part of the agent: saved in
+    every checkpoint, carried through growth, frozen in evaluations."""
 
     @classmethod
     def for_env(cls, env_name: str, **overrides: Any) -> PPOParams:
-        """The protocol's defaults for `env_name`, with `overrides` applied."""
-        base = cls() if is_minihack(env_name) else cls(vf_coef=0.001, normalize_advantage=True)
+        """The protocol's fixed values for `env_name` (thesis 4.2.2), with `overrides` applied."""
+        base = cls() if is_minihack(env_name) else cls(normalize_env=True)
         return replace(base, **overrides)
 
     def sb3_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for ``stable_baselines3.PPO``."""
         kw = asdict(self)
         kw.pop("n_envs")
+        kw.pop("normalize_env")
         return kw
 
 
@@ -273,6 +283,13 @@ class NetSpec:
         }
 
 
+def training_env(env_name: str, params: PPOParams, seed: int, stage: int = 0) -> VecEnv:
+    """The training vector env of one stage: ``params.n_envs`` seeded envs, in ``VecNormalize`` (observations and
+    rewards, discounted with PPO's gamma) when ``params.normalize_env``; its statistics start empty."""
+    venv = make_vec_env(env_name, params.n_envs, "train", seed, stage=stage)
+    return VecNormalize(venv, gamma=params.gamma) if params.normalize_env else venv
+
+
 def build_ppo(
     env_name: str,
     arch: Arch,
@@ -285,14 +302,14 @@ def build_ppo(
 ) -> PPO:
     """A PPO agent for `env_name` with extractor `arch` (protocol defaults for `params`).
 
-    `env` defaults to the training vector env of `seed` (``params.n_envs`` envs). `seed` seeds
+    `env` defaults to :func:`training_env` of `seed` (``params.n_envs`` envs). `seed` seeds
     torch / numpy / random (network init, sampling); it is NOT passed to SB3 as ``PPO(seed=)``,
     which would also call ``env.seed()`` and replace the envs' own seed streams
     (:mod:`growlib.envs`). `width` sets the preprocessing / head width (:meth:`NetSpec.for_env`).
     """
     env_spec(env_name)
     params = params or PPOParams.for_env(env_name)
-    env = env if env is not None else make_vec_env(env_name, params.n_envs, "train", seed)
+    env = env if env is not None else training_env(env_name, params, seed)
     set_random_seed(seed)
     return PPO(
         "MlpPolicy",

@@ -113,7 +113,7 @@ def _a(ids: str | tuple[str, ...], kind: str, exp: str | tuple[str, ...], approa
 DR, DM, WR, WM, ANT, CUR = ("deeper-room-random", "deeper-room-monster", "wider-room-random",
                             "wider-room-monster", "deeper-ant", "curriculum")
 _DEEPER = ("grown-d2", "grown-d4", "static-d1", "static-d2", "static-d4")
-_WIDER = ("grown-w1024", "grown-w4096", "static-w512", "static-w1024", "static-w4096")
+_WIDER = ("grown-w1024", "grown-w4096", "static-d1", "static-w1024", "static-w4096")
 THESIS_APPROACHES: dict[str, tuple[str, ...]] = {
     DR: _DEEPER, DM: _DEEPER, WR: _WIDER, WM: _WIDER,
     ANT: ("grown-d4", "grown-d8", "static-d2", "static-d4", "static-d8"),
@@ -135,12 +135,12 @@ ARTIFACTS: tuple[Artifact, ...] = (
     _a("Fig A.1", "training", DR, ("grown-d4", "static-d1", "static-d4")),
     _a("Fig 5.4", "training", DM, ("grown-d2", "static-d1", "static-d2")),
     _a("Fig 5.5", "training", DM, ("grown-d4", "static-d1", "static-d4")),
-    _a(("Fig 5.9", "Fig A.3"), "training", WR, ("grown-w1024", "static-w512", "static-w1024"),
+    _a(("Fig 5.9", "Fig A.3"), "training", WR, ("grown-w1024", "static-d1", "static-w1024"),
        note="5.9's caption says Monster and 'depths'; the text and A.3 say Room Random, widths"),
-    _a(("Fig 5.10", "Fig A.4"), "training", WR, ("grown-w4096", "static-w512", "static-w4096"),
+    _a(("Fig 5.10", "Fig A.4"), "training", WR, ("grown-w4096", "static-d1", "static-w4096"),
        note="5.10's caption says Monster; its heading and A.4 say Room Random, width 4096"),
-    _a("Fig 5.11", "training", WM, ("grown-w1024", "static-w512", "static-w1024")),
-    _a("Fig 5.12", "training", WM, ("grown-w4096", "static-w512", "static-w4096")),
+    _a("Fig 5.11", "training", WM, ("grown-w1024", "static-d1", "static-w1024")),
+    _a("Fig 5.12", "training", WM, ("grown-w4096", "static-d1", "static-w4096")),
     _a("Fig 5.15", "training", ANT, ("grown-d4", "static-d4")),
     _a("Fig 5.16", "training", ANT, ("grown-d8", "static-d8")),
     _a("Fig 5.20", "training", CUR, ("grown-d2-mid", "static-d1-mid", "static-d2-mid")),

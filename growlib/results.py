@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from growlib import stats
-from growlib.experiments import Approach, experiment, open_store, run_spec, scale_profile, timeline
+from growlib.experiments import EXPERIMENTS, Approach, experiment, open_store, run_spec, scale_profile, timeline
 from growlib.store import Store
 
 HYPERPARAMETERS: dict[str, str] = {
@@ -37,8 +37,10 @@ def _open(scale: str, store: Store | None) -> Store:
 
 
 def trials(scale: str, experiment_name: str | None = None, *, store: Store | None = None) -> pd.DataFrame:
-    """Every recorded trial (optionally of one experiment), in trial order, configs parsed."""
-    df = _open(scale, store).frame("trials")
+    """Every recorded trial (optionally of one experiment), in trial order, configs parsed. An approach
+    that shares another experiment's HPO (``Approach.hpo_of``) gets that HPO's trials, under its own
+    experiment's name."""
+    df = _with_shared(_open(scale, store).frame("trials"))
     if experiment_name is not None:
         df = df[df["experiment"] == experiment(experiment_name).name]
     df = df.sort_values(["experiment", "approach", "trial"]).reset_index(drop=True)
@@ -48,9 +50,17 @@ def trials(scale: str, experiment_name: str | None = None, *, store: Store | Non
     return df
 
 
+def _with_shared(df: pd.DataFrame) -> pd.DataFrame:
+    """Trial rows plus, for every approach that shares another experiment's HPO, that HPO's rows under its own
+    experiment's name."""
+    shared = [df[(df["experiment"] == a.hpo_of) & (df["approach"] == a.name)].assign(experiment=e.name)
+              for e in EXPERIMENTS.values() for a in e.approaches if a.hpo_of is not None]
+    return pd.concat([df, *shared], ignore_index=True)
+
+
 def tuned(scale: str, *, store: Store | None = None) -> set[tuple[str, str]]:
-    """The (experiment, approach) pairs that have at least one recorded trial."""
-    df = _open(scale, store).frame("trials")
+    """The (experiment, approach) pairs that have at least one recorded trial (shared HPOs included)."""
+    df = _with_shared(_open(scale, store).frame("trials"))
     return set(zip(df["experiment"], df["approach"], strict=True))
 
 

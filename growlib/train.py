@@ -28,6 +28,7 @@ import logging
 import os
 import time
 import zipfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,11 +39,12 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from tqdm.auto import tqdm
 
-from growlib.envs import HELDOUT_EPISODES, end_status, env_spec, is_minihack, make_env, make_vec_env
+from growlib.envs import HELDOUT_EPISODES, end_status, env_spec, is_minihack, make_env
 from growlib.morph import DEFAULT_NOISE, GROWTH_OPS, grow_agent
-from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp
+from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp, training_env
 from growlib.perf import rollout_flops_per_step, update_flops
 from growlib.stats import dormant_fraction
 from growlib.store import DormantRecord, EpisodeRecord, StageRecord, Store
@@ -205,13 +207,19 @@ def _params_finite(model: PPO) -> bool:
 
 
 class Evaluator:
-    """Deterministic-policy evaluation of `episodes` episodes, one env per episode, batched."""
+    """Deterministic-policy evaluation of `episodes` episodes, one env per episode, batched.
 
-    def __init__(self, env_name: str, stream: str, seed: int, stage: int, episodes: int) -> None:
+    `normalize` maps raw observations to what the policy sees (a training ``VecNormalize``'s frozen
+    ``normalize_obs``: its statistics are used, never updated); returns are always the env's raw rewards.
+    """
+
+    def __init__(self, env_name: str, stream: str, seed: int, stage: int, episodes: int,
+                 normalize: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.env_name = env_name
         self.envs = [make_env(env_name, stream, seed, i, stage) for i in range(episodes)]  # type: ignore[arg-type]
+        self.normalize = normalize
         self.observations: list[np.ndarray] = []
-        """Observations of the last evaluation (at most DORMANT_OBS), for dormancy."""
+        """Observations the policy saw in the last evaluation (at most DORMANT_OBS), for dormancy."""
 
     def __call__(self, model: PPO, kind: str, timestep: int) -> list[EpisodeRecord]:
         n = len(self.envs)
@@ -225,13 +233,16 @@ class Evaluator:
         policy.set_training_mode(False)
         while (active := [i for i in range(n) if status[i] is None]):
             # the policy's deterministic action, as SB3's predict() computes it, without its per-call overhead
+            seen = np.stack([obs[i] for i in active])
+            if self.normalize is not None:
+                seen = self.normalize(seen)
             with torch.no_grad():
-                batch, _ = policy.obs_to_tensor(np.stack([obs[i] for i in active]))
+                batch, _ = policy.obs_to_tensor(seen)
                 actions = policy.get_distribution(batch).get_actions(deterministic=True).cpu().numpy()
             if continuous:
                 actions = np.clip(actions, space.low, space.high)
             if len(self.observations) < DORMANT_OBS:
-                self.observations += [obs[i] for i in active][: DORMANT_OBS - len(self.observations)]
+                self.observations += list(seen[: DORMANT_OBS - len(self.observations)])
             for i, a in zip(active, actions, strict=True):
                 obs[i], r, terminated, truncated, info = self.envs[i].step(a)
                 returns[i] += r
@@ -356,6 +367,33 @@ def _read_sidecars(runs_root: Path, spec: RunSpec) -> dict[int, Finished]:
     return out
 
 
+NORMALIZATION = "vecnormalize.json"
+"""Member of a checkpoint zip holding the training ``VecNormalize`` statistics (SB3's loader ignores it)."""
+
+
+def _save_normalization(checkpoint: Path, venv: VecEnv) -> None:
+    """Add `venv`'s observation / return statistics (if it normalizes) to the checkpoint zip, exactly (JSON floats
+    round-trip)."""
+    if not isinstance(venv, VecNormalize):
+        return
+    stats = {name: {"mean": rms.mean.tolist(), "var": rms.var.tolist(), "count": rms.count}
+             for name, rms in (("obs", venv.obs_rms), ("ret", venv.ret_rms))}
+    with zipfile.ZipFile(checkpoint, "a") as z:
+        z.writestr(NORMALIZATION, json.dumps(stats))
+
+
+def _load_normalization(checkpoint: Path, venv: VecEnv) -> None:
+    """Restore the statistics saved by :func:`_save_normalization` into `venv` (a fresh ``VecNormalize``)."""
+    if not isinstance(venv, VecNormalize):
+        return
+    with zipfile.ZipFile(checkpoint) as z:
+        stats = json.loads(z.read(NORMALIZATION))
+    for name, rms in (("obs", venv.obs_rms), ("ret", venv.ret_rms)):
+        rms.mean = np.asarray(stats[name]["mean"], dtype=np.float64)
+        rms.var = np.asarray(stats[name]["var"], dtype=np.float64)
+        rms.count = float(stats[name]["count"])
+
+
 def _train_stage(
     spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool
 ) -> Finished:
@@ -363,9 +401,13 @@ def _train_stage(
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     set_random_seed(stage_seed(spec.seed, k))
-    venv = make_vec_env(stage.env, spec.params.n_envs, "train", spec.seed, stage=k)
+    venv = training_env(stage.env, spec.params, spec.seed, stage=k)
+    if k:
+        assert prev is not None and prev.checkpoint
+        _load_normalization(runs_root / prev.checkpoint, venv)  # carried through growth unchanged
+    normalize = venv.normalize_obs if isinstance(venv, VecNormalize) else None
     tb = str(folder / "tb") if tensorboard else None
-    evaluate = Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes)
+    evaluate = Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes, normalize)
     every = spec.evaluation.every
     if k == 0:
         model = build_ppo(stage.env, spec.arch, spec.params, seed=stage_seed(spec.seed, 0), env=venv,
@@ -403,12 +445,13 @@ def _train_stage(
     steps = model.num_timesteps - start
     flops = steps // model.n_steps // model.n_envs * update_flops(model) + steps // model.n_envs * \
         rollout_flops_per_step(model)
-    heldout = Evaluator(stage.env, "heldout", spec.seed, k, spec.evaluation.final_episodes)
+    heldout = Evaluator(stage.env, "heldout", spec.seed, k, spec.evaluation.final_episodes, normalize)
     final = heldout(model, "final", model.num_timesteps)
     heldout.close()
     ckpt = folder / f"stage_{k}.zip"
     tmp = folder / f".stage_{k}.tmp.zip"
     model.save(tmp)
+    _save_normalization(tmp, venv)
     os.replace(tmp, ckpt)
     venv.close()
     wall = time.perf_counter() - t0
@@ -476,7 +519,9 @@ def _result(spec: RunSpec, done: dict[int, Finished], n: int) -> RunResult:
     recs = tuple(r for r, _, _ in kept)
     eps, dormant = tuple(tuple(e) for _, e, _ in kept), tuple(tuple(d) for _, _, d in kept)
     if any(r.status == "diverged" for r in recs):
-        return RunResult(spec.key, "diverged", recs, eps, dormant, worst_return(spec.stages[0].env))
+        # the worst return of the env the cost is measured on: that of the last requested stage (a curriculum's
+        # 15x15 worst is -3.0; the 10x10 worst, -2.0, would rank a diverged run above a real 15x15 one)
+        return RunResult(spec.key, "diverged", recs, eps, dormant, worst_return(spec.stages[n - 1].env))
     return RunResult(spec.key, "ok", recs, eps, dormant, float(recs[-1].final_return))  # type: ignore[arg-type]
 
 

@@ -45,10 +45,10 @@ def test_compute_table_and_saving(tiny_study):
     table = ab.compute_table("ci", tiny_study, ["grown-d2", "static-d2"])
     assert list(table.approach) == ["grown-d2", "static-d2"]
     assert (table.hpo_flops >= table.run_flops).all() and (table.run_flops > 0).all()
-    # the grown run trains a depth-1 network first, then depth 2 (half of the static run's steps):
-    # it must cost fewer FLOPs than the static depth-2 network trained for 2M-equivalent steps
+    # both train the same steps (2M-equivalent); the incumbents' configurations differ (epochs, batch), so the
+    # sign of the saving is theirs: only the definition is pinned here (same-config savings: the ablations)
     s = ab.saving(table, "grown-d2", "static-d2")
-    assert 0 < s < 1 and s == pytest.approx(1 - table.run_flops[0] / table.run_flops[1])
+    assert s < 1 and s == pytest.approx(1 - table.run_flops[0] / table.run_flops[1])
 
 
 def test_grown_vs_static_statistics(tiny_study):

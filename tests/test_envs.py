@@ -17,6 +17,7 @@ from growlib.envs import (
     make_env,
     make_vec_env,
     random_steps_per_second,
+    render_room,
     room_crop,
     room_text,
     seed_sequence,
@@ -164,7 +165,8 @@ def test_ant_spaces():
 @pytest.mark.parametrize("name", ["Room-Random-10x10", "Room-Random-15x15"])
 def test_room_episode_limit_by_wall_bumping(name):
     """Walking north into the wall until the episode ends: it ends at exactly size*20 steps,
-    terminated (NLE's own limit; SB3 sees a terminal), status timeout, every bump -0.01."""
+    truncated, not terminated (NLE says terminated; growlib makes it a truncation, so SB3
+    bootstraps), status timeout, every bump -0.01."""
     env = make_env(name)
     env.reset()
     rewards, steps = [], 0
@@ -175,7 +177,7 @@ def test_room_episode_limit_by_wall_bumping(name):
         if term or trunc:
             break
     assert steps == env_spec(name).max_episode_steps == {10: 200, 15: 300}[env_spec(name).size]
-    assert term and not trunc
+    assert trunc and not term
     assert end_status(name, info, term, trunc, steps) == "timeout"
     assert rewards[-1] == pytest.approx(-0.01)
     assert set(np.round(rewards, 6)) <= {0.0, -0.01}
@@ -194,6 +196,7 @@ def test_goal_gives_plus_one_and_success():
             if term or trunc:
                 break
         assert r == pytest.approx(1.0)
+        assert term and not trunc  # success stays terminal
         assert total == pytest.approx(1.0)  # a straight walk never bumps a wall
         assert end_status(ROOM, info, term, trunc, steps) == "success"
         assert steps <= 9
@@ -241,6 +244,14 @@ def test_room_text_crops_to_the_room():
     assert sum(line.count(">") for line in lines) == 1
     border = room_text(obs, margin=1).splitlines()
     assert len(border) == 12 and len(border[0]) == 12
+
+
+def test_render_room_stops_at_the_episode_end():
+    """Held-out level 3 of the Monster room ends (the goal) within 20 random moves: the image is
+    the last state before that, not the blank screen after NLE quit the game."""
+    image = render_room(MONSTER, seed=3, steps=20)
+    assert image.shape == (12 * 16, 12 * 16, 3) and image.dtype == np.uint8  # 10x10 room + border, 16 px tiles
+    np.testing.assert_array_equal(render_room(MONSTER, seed=3, steps=20), image)
 
 
 def test_random_steps_per_second_is_positive():

@@ -26,7 +26,7 @@ def test_full_scale_is_the_thesis_protocol():
     s4 = room.approach("static-d4")
     assert not s4.multi_fidelity and s4.arch == Arch((512,) * 4) and s4.stage_steps == (2_000_000,)
     assert s4.facade == "blackbox"
-    assert FULL.budget_per_seed // sum(s4.stage_steps) == 50  # 50 static trials of 2M
+    assert ex.static_trials(s4, FULL) == 50  # 50 static trials of 2M (4.2.2)
     ant = ex.experiment("deeper-ant")
     assert ant.approach("grown-d8").stage_steps == (250_000,) * 8
     assert ant.approach("static-d8").arch == Arch((64,) * 8)
@@ -36,15 +36,82 @@ def test_full_scale_is_the_thesis_protocol():
     assert wide.approach("static-w4096").arch == Arch((4096, 512))
 
 
+def test_every_grown_approach_trains_the_baselines_2m():
+    """4.2.2: every grown agent trains 2M steps in all, as its baselines do; depth 2 grows "At 1,000,000
+    timesteps" (Fig 5.3's text): stage steps are 2M / m, so grown-d2 and grown-w1024 have 2 x 1M."""
+    for e in ex.experiments():
+        for a in e.approaches:
+            assert sum(a.stage_steps) == 2_000_000, (e.name, a.name)
+            if a.multi_fidelity:
+                assert a.stage_steps == (2_000_000 // a.n_stages,) * a.n_stages, (e.name, a.name)
+    for name in ("deeper-room-random", "deeper-room-monster"):
+        assert ex.experiment(name).approach("grown-d2").stage_steps == (1_000_000, 1_000_000)
+    for name in ("wider-room-random", "wider-room-monster"):
+        assert ex.experiment(name).approach("grown-w1024").stage_steps == (1_000_000, 1_000_000)
+    g2 = ex.run_spec(ex.experiment("deeper-room-random").approach("grown-d2"), {}, 0, FULL)
+    assert [s.steps for s in g2.stages] == [1_003_520, 1_003_520]  # 98 rollouts of 10,240 each
+
+
+@pytest.mark.parametrize("scale", ["ci", "small", "full"])
+def test_baselines_train_at_least_as_long_and_switch_with_their_grown_counterparts(scale):
+    """4.2.2: baselines get "equal to or greater" interactions than the grown agent; the curriculum's baselines
+    switch to 15x15 on the step where the grown agent does (PROTOCOL.md: "baselines switch at the same
+    timestep"). Whole rollouts made a full static trial 1,996,800 steps against 2,007,040 for 4 grown stages."""
+    prof = ex.scale_profile(scale)
+    for e in ex.experiments():
+        grown = [a for a in e.approaches if a.grown]
+        for static in (a for a in e.approaches if not a.multi_fidelity):
+            total = ex.run_spec(static, {}, 0, prof).total_steps
+            for g in grown:
+                assert total >= ex.run_spec(g, {}, 0, prof).total_steps, (scale, e.name, static.name, g.name)
+    cur = ex.experiment("curriculum")
+    line = {a.name: ex.timeline(a, prof)["switch"] for a in cur.approaches}
+    assert line["static-d1-mid"] == line["static-d2-mid"] == line["static-d4-mid"] == line["grown-d2-mid"]
+    assert line["grown-d4-mid"] == line["grown-d2-mid"]
+    assert line["static-d1-end"] == line["static-d4-end"] == line["grown-d4-end"]
+    assert all(len(v) == 1 for v in line.values())
+
+
+@pytest.mark.parametrize("scale, trials, design", [("full", 50, 12), ("small", 4, 1), ("ci", 2, 1)])
+def test_static_baselines_tell_smac_their_real_trial_count(scale, trials, design):
+    """Static baselines get budget / 2M trials (50 at full, 4.2.2); SMAC's default initial design is its
+    max_ratio (25%) share of that: 12 at full. Told 10,000 trials, SMAC made it 8 per hyperparameter = 32 of 50."""
+    from smac import BlackBoxFacade, Scenario
+
+    from growlib.hpo import search_space
+
+    prof = ex.scale_profile(scale)
+    for e in ex.experiments():
+        for a in e.approaches:
+            settings = ex.hpo_settings(a, prof)
+            if a.multi_fidelity:
+                assert settings.retrain_after == settings.rungs[0]  # one surrogate fit per bracket
+                continue
+            assert settings.max_trials == trials, (e.name, a.name)
+            scenario = Scenario(search_space(0), n_trials=settings.max_trials, deterministic=True)
+            assert len(BlackBoxFacade.get_initial_design(scenario).select_configurations()) == design
+
+
+def test_wider_experiments_share_the_depth_1_baseline():
+    """Tab A.6's "Baseline 1" repeats Tab A.3's depth-1 row; Fig 5.9-5.12: "Baselines include constant depths one
+    and two". The wider experiments' smallest baseline is static depth 1 x 512, the deeper experiment's HPO."""
+    for wider, deeper in (("wider-room-random", "deeper-room-random"), ("wider-room-monster", "deeper-room-monster")):
+        w, d = ex.experiment(wider), ex.experiment(deeper)
+        base = w.approach("static-d1")
+        assert base.arch == Arch((512,)) and base.hpo_of == deeper
+        assert ex.tuned_in(w, base) == (d, d.approach("static-d1"))
+        assert ex.run_spec(base, {}, 0, FULL).key == ex.run_spec(d.approach("static-d1"), {}, 0, FULL).key
+        assert "static-w512" not in {a.name for a in w.approaches}
+
+
 def test_curriculum_switches_where_the_protocol_says():
     cur = ex.experiment("curriculum")
     line = {a.name: ex.timeline(a, FULL) for a in cur.approaches}
-    r = FULL.steps  # SB3 trains whole rollouts (n_steps * n_envs = 10240 steps at full scale)
-    assert FULL.rollout == 10_240 and r(500_000) == 501_760
+    assert FULL.rollout == 10_240  # SB3 trains whole rollouts; stage ends are rounded up to them
+    r = lambda steps: -(-steps // FULL.rollout) * FULL.rollout  # noqa: E731 - ceil to whole rollouts
     assert line["grown-d2-mid"] == {"growth": (r(1_000_000),), "switch": (r(1_000_000),)}
-    assert line["grown-d4-mid"] == {"growth": (r(500_000), 2 * r(500_000), 3 * r(500_000)),
-                                    "switch": (2 * r(500_000),)}
-    assert line["grown-d4-end"]["switch"] == (3 * r(500_000),)
+    assert line["grown-d4-mid"] == {"growth": (r(500_000), r(1_000_000), r(1_500_000)), "switch": (r(1_000_000),)}
+    assert line["grown-d4-end"]["switch"] == (r(1_500_000),)
     assert line["static-d4-mid"] == {"growth": (), "switch": (r(1_000_000),)}
     assert line["static-d4-end"] == {"growth": (), "switch": (r(1_500_000),)}
     spec = ex.run_spec(cur.approach("static-d4-end"), {}, 0, FULL)
@@ -89,7 +156,7 @@ def test_tuned_config_reaches_ppo():
     cfg = {"learning_rate": 0.005, "ent_coef": 0.1, "n_epochs": 7, "batch_size": 128}
     p = ex.ppo_params("Ant", cfg, FULL)
     assert (p.learning_rate, p.ent_coef, p.n_epochs, p.batch_size) == (0.005, 0.1, 7, 128)
-    assert p.normalize_advantage and p.vf_coef == 0.001 and p.n_envs == 5
+    assert p.normalize_advantage and p.normalize_env and p.vf_coef == 0.5 and p.n_envs == 5
 
 
 def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
@@ -101,7 +168,8 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     result = ex.run_approach(exp, approach, "ci", progress=False)
     ci = ex.scale_profile("ci")
     schedule = ex.rung_schedule(2, ci)
-    assert [r.budget for r in result.records][: sum(schedule)] == [1] * schedule[0] + [2] * schedule[1]
+    budgets = [r.budget for r in result.records]
+    assert 2 in budgets and budgets == ([1] * schedule[0] + [2] * schedule[1])[: len(budgets)]  # the budget ends it
     assert result.budget_exhausted and result.incumbent is not None
     store = Store(paths.db_path("ci"))
     trials = store.frame("trials")
@@ -111,7 +179,7 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     for key in json.loads(promoted.run_keys):
         stages = store.stages(key)
         assert stages[1].step_start == stages[0].step_end and stages[1].arch == (32, 32)
-    assert promoted.env_steps == ci.steps(500_000) * ci.seeds  # only the new stage is spent
+    assert promoted.env_steps == ci.stage_steps(approach.stage_steps)[1] * ci.seeds  # only the new stage is spent
     assert math.isclose(result.incumbent_cost, trials[trials.budget == 2].cost.min())
     assert (result.run_dir / "runhistory.json").is_file()
     again = ex.run_approach(exp, approach, "ci", progress=False)

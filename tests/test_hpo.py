@@ -128,23 +128,59 @@ def test_promotion_keeps_the_best(mf_run):
             assert nxt == best
 
 
+def _fit_budget_at(records: list[TrialRecord], start: int, min_trials: int) -> int | None:
+    """Algorithm 2 at trial `start`: None (random) while the lowest budget has at most min_trials results,
+    else the highest budget with at least min_trials results."""
+    counts: dict[int, int] = defaultdict(int)
+    for r in records[:start]:
+        counts[r.budget] += 1
+    if counts[1] <= min_trials:
+        return None
+    return max(budget for budget, n in counts.items() if n >= min_trials)
+
+
 def test_random_then_bo_on_highest_budget_with_min_trials(mf_run):
+    """Thesis Algorithm 2: random until the lowest budget's results EXCEED min_trials, then BO on the highest
+    budget with at least min_trials results; every configuration of a bracket's first rung is drawn from one
+    fit made after the previous bracket's results, and its recorded surrogate budget is that fit's."""
     s, res, _, _ = mf_run
     first = [r for r in res.records if r.bracket == 0 and r.budget == 1]
     assert all(r.origin == "Initial Design: Random" and r.surrogate_budget is None for r in first)
     used = []
     for b in range(1, 4):
         start = min(r.index for r in res.records if r.bracket == b)
-        counts = defaultdict(int)
-        for r in res.records[:start]:
-            counts[r.budget] += 1
-        expected = max(budget for budget, n in counts.items() if n >= s.min_trials)
+        expected = _fit_budget_at(list(res.records), start, s.min_trials)
         new = [r for r in res.records if r.bracket == b and r.budget == 1]
-        assert any(r.origin.startswith("Acquisition Function Maximizer") for r in new)
-        assert {r.surrogate_budget for r in new} == {expected}
+        assert len(new) == s.rungs[0] and {r.surrogate_budget for r in new} == {expected}
+        if expected is None:
+            assert all(r.origin.startswith("Random") for r in new)
+        else:
+            assert any(r.origin.startswith("Acquisition Function Maximizer") for r in new)
         used.append(expected)
-    # [10,7,5,4]: after 1 bracket only budget 1 has 10 results; after 2, budget 3 has 10; after 3, budget 4 has 12
-    assert used == [1, 3, 4]
+    # [10,7,5,4], min_trials 10: after 1 bracket budget 1 has 10 results, not more: still random (Algorithm 2,
+    # line 3); after 2 brackets (20, 14, 10, 8) budget 3 is the highest with 10; after 3 (30, 21, 15, 12) budget 4
+    assert used == [None, 3, 4]
+
+
+def test_a_new_fit_budget_refits_even_with_as_many_points(tmp_path, monkeypatch):
+    """Schedule (4, 3, 2, 1), min_trials 2: after bracket 1 the fit is on budget 3 with 2 points, after bracket 2
+    on budget 4 with 2 points: stock SMAC skipped that refit (same number of points) and kept proposing from the
+    budget-3 fit. Each BO bracket must train the surrogate on its own budget's data."""
+    from smac.model.random_forest.random_forest import RandomForest
+
+    fits: list[int] = []
+    real_train = RandomForest.train
+    monkeypatch.setattr(RandomForest, "train", lambda self, X, Y: fits.append(X.shape[0]) or real_train(self, X, Y))
+    s = settings(schedule=(4, 3, 2, 1), min_trials=2, env_budget_per_seed=budget_for(3 * 10))
+    res = run_hpo(OrderedTarget(), s, tmp_path, "grown", progress=False)
+    budgets = []
+    for b in range(1, 3):
+        start = min(r.index for r in res.records if r.bracket == b)
+        expected = _fit_budget_at(list(res.records), start, s.min_trials)
+        assert {r.surrogate_budget for r in res.records if r.bracket == b and r.budget == 1} == {expected}
+        budgets.append(expected)
+    assert budgets == [3, 4]
+    assert fits == [2, 2]  # one fit per BO bracket, though both have 2 points
 
 
 def test_incumbent_is_best_on_highest_budget(mf_run):
@@ -342,9 +378,13 @@ def test_static_baselines(tmp_path, facade):
 
 
 def test_search_space_is_the_protocol_s():
+    """Thesis Table 4.1: ent_coef "uniform float [0, 0.3]", learning_rate "uniform float [0.0001, 0.01]" (not
+    log-uniform), n_epochs "uniform int [5, 20]", batch_size categorical {32, 64, 128, 256}."""
     cs = search_space(3)
     assert cs["ent_coef"].lower == 0.0 and cs["ent_coef"].upper == 0.3 and not cs["ent_coef"].log
-    assert cs["learning_rate"].log and (cs["learning_rate"].lower, cs["learning_rate"].upper) == (1e-4, 1e-2)
+    assert not cs["learning_rate"].log and (cs["learning_rate"].lower, cs["learning_rate"].upper) == (1e-4, 1e-2)
+    lrs = [c["learning_rate"] for c in search_space(0).sample_configuration(400)]
+    assert 0.45 < sum(lr > 0.00505 for lr in lrs) / len(lrs) < 0.55  # half above the midpoint: uniform
     assert (cs["n_epochs"].lower, cs["n_epochs"].upper) == (5, 20)
     assert list(cs["batch_size"].choices) == [32, 64, 128, 256]
     assert search_space(3).sample_configuration(4) == search_space(3).sample_configuration(4)

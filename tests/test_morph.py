@@ -3,6 +3,7 @@ growing live PPO agents (outputs, timestep counter, Adam state, save/load)."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
@@ -160,6 +161,102 @@ def test_morphism_errors():
         net2wider(_mlp(8, 2, 16, 0), 2, noise=-0.1)
 
 
+def test_net2wider_float64_is_exact_to_float64():
+    """The replica counts take the weights' dtype: a float64 network widened without noise keeps
+    its outputs to float64 precision (float32 counts left ~3e-8 relative)."""
+    mlp = _mlp(8, 4, 16, 0).double()
+    x = _inputs(8, 0).double()
+    grown, maps = net2wider(mlp, 3, noise=0.0, generator=torch.Generator().manual_seed(0))
+    assert all(m.counts.dtype == torch.float64 and m.scale.dtype == torch.float64 for m in maps)
+    assert all(p.dtype == torch.float64 for p in grown.parameters())
+    with torch.no_grad():
+        torch.testing.assert_close(grown(x), mlp(x), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.1])
+def test_net2wider_stays_on_the_weights_device(noise):
+    """Meta tensors stand in for a GPU here (no GPU on the test machine): mixing in any CPU tensor
+    raises, as it would on CUDA. The unit draws stay on the generator's (CPU) device."""
+    mlp = _mlp(8, 3, 16, 0).to("meta")
+    grown, maps = net2wider(mlp, 2, noise, torch.Generator().manual_seed(0))
+    assert all(p.device.type == "meta" for p in grown.parameters())
+    assert all(m.index.device.type == "meta" and m.counts.device.type == "meta" for m in maps)
+
+
+@pytest.mark.parametrize(
+    "noise, factor, digest",
+    [(0.0, 2, "f64a56d50337e6a7"), (0.1, 2, "889e38aabe36a5f4"), (0.01, 3, "3c600f0b39ce8f25")],
+)
+def test_float32_widening_is_unchanged(noise, factor, digest):
+    """Bit for bit what net2wider gave float32 networks before the counts followed the weights'
+    dtype: sha256[:16] of the grown state, the unit maps and their scales."""
+    torch.manual_seed(0)
+    mlp = GrowableMLP(8, Arch((16, 12, 10)).sizes)
+    grown, maps = net2wider(mlp, factor, noise, torch.Generator().manual_seed(1))
+    h = hashlib.sha256()
+    for k, v in grown.state_dict().items():
+        h.update(k.encode())
+        h.update(v.numpy().tobytes())
+    for m in maps:
+        h.update(m.index.numpy().tobytes())
+        h.update(m.scale.numpy().tobytes())
+    assert h.hexdigest()[:16] == digest
+
+
+BAD_FACTORS = [1, 0, -2, 2.5, 2.0, True, "2", None]
+BAD_NOISES = [float("nan"), float("inf"), -float("inf"), -0.1, True, "0.1", None]
+
+
+def _one_line(err: pytest.ExceptionInfo, *parts: str) -> None:
+    msg = str(err.value)
+    assert "\n" not in msg and all(p in msg for p in parts), msg
+
+
+@pytest.mark.parametrize("factor", BAD_FACTORS)
+def test_bad_factor_is_rejected(factor):
+    for call in (
+        lambda: net2wider(_mlp(8, 2, 16, 0), factor),
+        lambda: widen_maps(Arch((16, 16)), factor, torch.Generator()),
+        lambda: morphism_deviations(torch.ones(2, 4), widths=(4,), depths=(2,), factor=factor),
+    ):
+        with pytest.raises(ValueError) as err:
+            call()
+        _one_line(err, "factor", repr(factor), ">= 2")
+
+
+@pytest.mark.parametrize("noise", BAD_NOISES)
+def test_bad_noise_is_rejected(noise):
+    """NaN in particular: it compares False with 0 and used to act as noise=0."""
+    for call in (
+        lambda: net2wider(_mlp(8, 2, 16, 0), 2, noise),
+        lambda: morphism_deviations(torch.ones(2, 4), widths=(4,), depths=(2,), noises=(0.0, noise)),
+    ):
+        with pytest.raises(ValueError) as err:
+            call()
+        _one_line(err, "noise", repr(noise), "finite", ">= 0")
+
+
+def test_morphism_deviations_rejects_bad_sizes():
+    x = torch.ones(2, 4)
+    with pytest.raises(ValueError) as err:
+        morphism_deviations(x, widths=(4, 0))
+    _one_line(err, "widths", "[0]", ">= 1")
+    with pytest.raises(ValueError) as err:
+        morphism_deviations(x, depths=(2.5,))  # type: ignore[arg-type]
+    _one_line(err, "depths", "2.5", ">= 1")
+    with pytest.raises(ValueError) as err:
+        morphism_deviations(torch.ones(4))
+    _one_line(err, "x", "(4,)", "2-D")
+
+
+def test_good_arguments_of_other_types_are_accepted():
+    mlp = _mlp(8, 2, 16, 0)
+    a, _ = net2wider(mlp, np.int64(2), np.float32(0.0), torch.Generator().manual_seed(0))
+    b, _ = net2wider(mlp, 2, 0, torch.Generator().manual_seed(0))
+    sa, sb = _state(a), _state(b)
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
 def test_morphism_deviations_table():
     x = torch.relu(_inputs(16, 0, n=32))
     rows = morphism_deviations(x, widths=(8,), depths=(1, 2), noises=(0.0, 0.1))
@@ -311,6 +408,18 @@ def test_grow_agent_rejects_bad_op(trained):
     with pytest.raises(ValueError, match="depth >= 2"):
         grow_agent(model, "wider")
     assert extractor_mlp(model).arch.depth == 1  # a failed growth leaves the agent alone
+
+
+def test_grow_agent_rejects_bad_factor_and_noise(trained):
+    model = _load(trained, ROOM, 2)
+    before = _state(model.policy)
+    opt = model.policy.optimizer
+    for kwargs, arg in (({"factor": 1}, "factor"), ({"factor": 2.5}, "factor"), ({"noise": float("nan")}, "noise")):
+        for op in ("wider", "deeper"):
+            with pytest.raises(ValueError, match=arg):
+                grow_agent(model, op, **kwargs)
+    assert model.policy.optimizer is opt and extractor_mlp(model).arch == Arch((64, 64))
+    assert all(torch.equal(before[k], v) for k, v in _state(model.policy).items())
 
 
 def test_save_load_keeps_grown_architecture(trained, observations, tmp_path):

@@ -3,9 +3,13 @@ documented, PPO builds with the protocol's defaults and learns."""
 
 from __future__ import annotations
 
+import inspect
+from dataclasses import replace
+
 import pytest
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
@@ -97,8 +101,13 @@ def test_extractor_on_real_observations(name, embed):
 
 
 def test_protocol_defaults():
+    """Thesis 4.2.2: "the default values provided by Stable-Baselines3 for MiniHack and well-performing defaults
+    reported by Raffin, 2020 for Ant" (rl-baselines3-zoo: SB3 defaults with VecNormalize)."""
+    sb3 = inspect.signature(PPO.__init__).parameters
     room = PPOParams.for_env(ROOM)
-    assert (room.normalize_advantage, room.vf_coef) == (False, 0.5)
+    for name in ("n_steps", "gamma", "gae_lambda", "clip_range", "max_grad_norm", "vf_coef", "normalize_advantage"):
+        assert getattr(room, name) == sb3[name].default, name  # SB3's own defaults, MiniHack
+    assert room.normalize_advantage is True and room.normalize_env is False
     assert (room.n_steps, room.gamma, room.gae_lambda, room.clip_range, room.max_grad_norm, room.n_envs) == (
         2048,
         0.99,
@@ -108,9 +117,10 @@ def test_protocol_defaults():
         5,
     )
     ant = PPOParams.for_env("Ant")
-    assert (ant.normalize_advantage, ant.vf_coef) == (True, 0.001)
-    assert PPOParams.for_env("Ant", learning_rate=1e-3).vf_coef == 0.001  # overrides keep env defaults
-    assert "n_envs" not in room.sb3_kwargs() and room.sb3_kwargs()["vf_coef"] == 0.5
+    assert (ant.normalize_advantage, ant.vf_coef, ant.normalize_env) == (True, 0.5, True)
+    assert PPOParams.for_env("Ant", learning_rate=1e-3).normalize_env  # overrides keep env defaults
+    assert "n_envs" not in room.sb3_kwargs() and "normalize_env" not in ant.sb3_kwargs()
+    assert isinstance(build_ppo("Ant", Arch.static(1, 8), replace(ant, n_steps=64, n_envs=1)).env, VecNormalize)
     spec = NetSpec.for_env(ROOM, Arch.static(2, 512))
     kw = spec.policy_kwargs()
     assert kw["net_arch"] == {"pi": [512], "vf": [512]} and spec.embed_width == 512
@@ -131,7 +141,7 @@ def test_build_ppo_learns(name, arch):
     assert extractor_mlp(model).arch == arch
     if name == ROOM:
         assert model.policy.action_net.in_features == 512 and model.policy.value_net.in_features == 512
-        assert model.normalize_advantage is False and model.vf_coef == 0.5
+        assert model.normalize_advantage is True and model.vf_coef == 0.5
     before = _params(model)
     model.learn(2048)
     assert model.num_timesteps == 2048

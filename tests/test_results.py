@@ -63,7 +63,15 @@ def test_trials_and_incumbents(store):
     assert inc.loc["grown-d2", "env_steps_per_seed"] == 600  # 6 trials x 200 steps / 2 seeds
     assert inc.loc["static-d2", "config_id"] == "E"
     assert results.incumbent_trial(SCALE, EXP, "grown-d2", store=store)["run_keys"] == ["a20", "a21"]
-    assert results.tuned(SCALE, store=store) == {(EXP, "grown-d2"), (EXP, "static-d2"), (EXP, "static-d1")}
+    # the wider experiment's depth-1 baseline is the deeper experiment's HPO, shared under its own name
+    assert results.tuned(SCALE, store=store) == {(EXP, "grown-d2"), (EXP, "static-d2"), (EXP, "static-d1"),
+                                                 ("wider-room-random", "static-d1")}
+    shared = results.trials(SCALE, "wider-room-random", store=store)
+    mine = df[df["approach"] == "static-d1"]
+    assert set(shared["approach"]) == {"static-d1"} and (shared["experiment"] == "wider-room-random").all()
+    assert shared["config_id"].tolist() == mine["config_id"].tolist()
+    assert results.incumbents(SCALE, "wider-room-random", store=store)["config_id"].tolist() == \
+        results.incumbents(SCALE, EXP, store=store).set_index("approach").loc[["static-d1"], "config_id"].tolist()
     with pytest.raises(LookupError):
         results.incumbent_trial(SCALE, EXP, "static-d4", store=store)
 

@@ -31,6 +31,14 @@ def tiny_spec(n_stages: int = 2, op: str | None = "deeper", envs: str | list[str
     return RunSpec.grown(envs, Arch.static(1, 32), op, n_stages, 256, TINY, evaluation=EVAL, **kw)
 
 
+TINY_ANT = PPOParams.for_env("Ant", n_steps=64, n_envs=2, batch_size=64, n_epochs=2)
+
+
+def tiny_ant_spec(n_stages: int = 2) -> RunSpec:
+    """Ant with the thesis's VecNormalize (observations and rewards); short evaluations."""
+    return RunSpec.grown("Ant", Arch.static(1, 16), "deeper", n_stages, 256, TINY_ANT, evaluation=EvalSpec(256, 1, 1))
+
+
 def test_spec_identity_and_validation():
     a, b = tiny_spec(), tiny_spec()
     assert a.key == b.key and len(a.key) == 16
@@ -104,12 +112,8 @@ def test_corrupt_checkpoint_is_recomputed(tmp_path, caplog):
     assert "missing" in caplog.text and third.final_return == ref.final_return
 
 
-def test_divergence_ends_run_with_worst_cost(tmp_path):
-    params = PPOParams.for_env("Ant", n_steps=32, n_envs=1, batch_size=32, n_epochs=1)
-    spec = RunSpec.grown("Ant", Arch.static(1, 16), "deeper", 2, 64, params, evaluation=EvalSpec(64, 1, 1))
-    store = Store(tmp_path / "r.sqlite")
-
-    # Poison the policy after the first update (as a NaN loss would): the run must not crash.
+def _train_poisoned(spec: RunSpec, store: Store, monkeypatch, upto: int | None = None):
+    """Train `spec` with its policy poisoned after the first update (as a NaN loss would)."""
     from growlib import train as train_mod
 
     original = train_mod._StageCallback._on_rollout_start
@@ -120,11 +124,16 @@ def test_divergence_ends_run_with_worst_cost(tmp_path):
                 next(self.model.policy.parameters()).fill_(float("nan"))
         original(self)
 
-    train_mod._StageCallback._on_rollout_start = poison
-    try:
-        result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
-    finally:
-        train_mod._StageCallback._on_rollout_start = original
+    with monkeypatch.context() as m:
+        m.setattr(train_mod._StageCallback, "_on_rollout_start", poison)
+        return train(spec, store.runs_root, upto=upto, store=store, progress=False, tensorboard=False)
+
+
+def test_divergence_ends_run_with_worst_cost(tmp_path, monkeypatch):
+    params = PPOParams.for_env("Ant", n_steps=32, n_envs=1, batch_size=32, n_epochs=1)
+    spec = RunSpec.grown("Ant", Arch.static(1, 16), "deeper", 2, 64, params, evaluation=EvalSpec(64, 1, 1))
+    store = Store(tmp_path / "r.sqlite")
+    result = _train_poisoned(spec, store, monkeypatch)  # the run must not crash
     assert result.status == "diverged"
     assert result.final_return == worst_return("Ant") and result.cost == 4000.0
     assert store.run_status(spec.key) == "diverged"
@@ -133,23 +142,35 @@ def test_divergence_ends_run_with_worst_cost(tmp_path):
     assert train(spec, store.runs_root, store=store, progress=False, tensorboard=False).status == "diverged"
 
 
+def test_a_diverged_curriculum_run_costs_the_worst_of_its_last_stage(tmp_path, monkeypatch):
+    """Diverged in its 10x10 stage, a 10x10 -> 15x15 run is ranked where its cost is measured: by the 15x15
+    room's worst return (-3.0: 300 steps at -0.01), not the 10x10's -2.0, which beat real 15x15 runs."""
+    spec = tiny_spec(n_stages=2, envs=[ROOM, "Room-Random-15x15"])
+    result = _train_poisoned(spec, Store(tmp_path / "r.sqlite"), monkeypatch)
+    assert result.status == "diverged" and len(result.stages) == 1
+    assert result.final_return == worst_return("Room-Random-15x15") == -3.0
+    at_budget_1 = train(spec, tmp_path / "runs", upto=1, progress=False, tensorboard=False)
+    assert at_budget_1.final_return == worst_return(ROOM) == -2.0  # a budget-1 trial is measured on 10x10
+
+
 RUNNER = textwrap.dedent(
     """
     import sys, torch
     torch.set_num_threads(1)
     sys.path.insert(0, {root!r})
     from tests.test_train import tiny_spec
+    from tests.test_train import tiny_ant_spec
     from growlib.store import Store
     from growlib.train import train
     store = Store(sys.argv[1])
-    train(tiny_spec(n_stages=3), store.runs_root, store=store, progress=False, tensorboard=False)
+    train({spec}(n_stages=3), store.runs_root, store=store, progress=False, tensorboard=False)
     """
 )
 
 
-def _run_script(tmp_path: Path, db: Path) -> subprocess.Popen:
+def _run_script(tmp_path: Path, db: Path, spec: str = "tiny_spec") -> subprocess.Popen:
     script = tmp_path / "runner.py"
-    script.write_text(RUNNER.format(root=str(Path(__file__).resolve().parent.parent)))
+    script.write_text(RUNNER.format(root=str(Path(__file__).resolve().parent.parent), spec=spec))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.Popen([sys.executable, str(script), str(db)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -166,11 +187,13 @@ def _dump(db: Path) -> tuple[list, list]:
     return stages, evals
 
 
-def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
+@pytest.mark.parametrize("spec", ["tiny_spec", "tiny_ant_spec"])  # Ant: VecNormalize statistics resume too
+def test_resume_after_sigkill_equals_uninterrupted(tmp_path, spec):
     ref_db, killed_db = tmp_path / "ref" / "r.sqlite", tmp_path / "killed" / "r.sqlite"
-    ref = _run_script(tmp_path, ref_db)
+    make_spec = {"tiny_spec": tiny_spec, "tiny_ant_spec": tiny_ant_spec}[spec]
+    ref = _run_script(tmp_path, ref_db, spec)
     assert ref.wait(timeout=300) == 0, ref.stderr.read().decode()[-2000:]
-    proc = _run_script(tmp_path, killed_db)
+    proc = _run_script(tmp_path, killed_db, spec)
     deadline = time.time() + 300
     while time.time() < deadline:  # kill in the middle of stage 2 (after stage 1 is written)
         if killed_db.exists():
@@ -186,13 +209,54 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
     proc.wait()
     partial, _ = _dump(killed_db)
     assert 1 <= len(partial) < 3, "the kill must land mid-run"
-    resumed = _run_script(tmp_path, killed_db)
+    resumed = _run_script(tmp_path, killed_db, spec)
     assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()[-2000:]
     assert _dump(killed_db) == _dump(ref_db)
-    final = [PPO.load(db.parent / "runs" / tiny_spec(n_stages=3).key / "stage_2.zip", device="cpu") for db in
-             (ref_db, killed_db)]
+    zips = [db.parent / "runs" / make_spec(n_stages=3).key / "stage_2.zip" for db in (ref_db, killed_db)]
+    final = [PPO.load(z, device="cpu") for z in zips]
     for p, q in zip(final[0].policy.parameters(), final[1].policy.parameters(), strict=True):
         assert torch.equal(p, q)
+    if spec == "tiny_ant_spec":
+        stats = [_normalization(z) for z in zips]
+        assert stats[0] == stats[1] and stats[0]["obs"]["count"] > 0
+
+
+def _normalization(checkpoint: Path) -> dict:
+    import json
+    import zipfile
+
+    from growlib.train import NORMALIZATION
+
+    with zipfile.ZipFile(checkpoint) as z:
+        return json.loads(z.read(NORMALIZATION))
+
+
+def test_ant_normalization_is_saved_carried_through_growth_and_frozen_in_evaluation(tmp_path):
+    """Thesis 4.2.2 (rl-zoo's Ant: VecNormalize): the statistics are part of the agent."""
+    from growlib.nets import training_env
+    from growlib.train import _load_normalization
+
+    spec = tiny_ant_spec(n_stages=2)
+    result = train(spec, tmp_path, progress=False, tensorboard=False)
+    s0, s1 = result.stages
+    after0, after1 = _normalization(tmp_path / s0.checkpoint), _normalization(tmp_path / s1.checkpoint)
+    assert len(after0["obs"]["mean"]) == 27 and after0["obs"]["count"] > s0.step_end  # reset obs counted too
+    assert after1["obs"]["count"] > after0["obs"]["count"]  # stage 2 continued stage 1's statistics
+    venv = training_env("Ant", spec.params, spec.seed, stage=1)
+    _load_normalization(tmp_path / s0.checkpoint, venv)  # what stage 2 starts from (after growth)
+    assert venv.obs_rms.mean.tolist() == after0["obs"]["mean"] and venv.ret_rms.count == after0["ret"]["count"]
+    model = PPO.load(tmp_path / s0.checkpoint, device="cpu")
+    evaluate = Evaluator("Ant", "heldout", spec.seed, 0, 2, normalize=venv.normalize_obs)
+    first = evaluate(model, "final", 0)
+    assert venv.obs_rms.mean.tolist() == after0["obs"]["mean"]  # frozen: evaluation never updates it
+    again = Evaluator("Ant", "heldout", spec.seed, 0, 2, normalize=venv.normalize_obs)  # the same levels
+    assert [e.ret for e in again(model, "final", 0)] == [e.ret for e in first]
+    seen = np.stack(evaluate.observations)
+    assert np.abs(seen).max() <= 10.0  # what the policy saw: normalized (clipped at 10)
+    raw = Evaluator("Ant", "heldout", spec.seed, 0, 2)
+    raw(model, "final", 0)
+    assert np.allclose(seen[0], venv.normalize_obs(raw.observations[0]))
+    assert not np.allclose(seen[0], raw.observations[0])
 
 
 def test_driver_records_worker_results(tmp_path):
