@@ -24,9 +24,10 @@ from tqdm.auto import tqdm
 
 from growlib import paths
 from growlib.envs import is_minihack
-from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, config_id, run_hpo
+from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, check_config, config_id, run_hpo
 from growlib.nets import Arch, PPOParams, default_width
-from growlib.perf import configure_torch
+from growlib.perf import check_device, configure_torch
+from growlib.progress import MEASURED_STEPS_PER_S, MatrixProgress, store_rate
 from growlib.store import Store, TrialRow
 from growlib.train import EvalSpec, RunResult, RunSpec, StageSpec, load_result, record, train
 
@@ -101,9 +102,15 @@ class Scale:
 
 
 SCALES: dict[str, Scale] = {
-    "full": Scale("full", 1, 2048, 5, 5, 10, 10, 100_000_000, 25_000, 10, 10, 1, 10_000),
-    "small": Scale("small", 64, 256, 4, 2, 4, 4, 128_000, 4096, 5, 5, 4, 2000),
-    "ci": Scale("ci", 1000, 64, 2, 1, 3, 3, 4096, 512, 2, 3, 16, 200),
+    "full": Scale(name="full", step_divisor=1, n_steps=2048, n_envs=5, seeds=5, n0=10, min_trials=10,
+                  budget_per_seed=100_000_000, eval_every=25_000, eval_episodes=10, final_episodes=10,
+                  width_divisor=1, bootstrap=10_000),
+    "small": Scale(name="small", step_divisor=64, n_steps=256, n_envs=4, seeds=2, n0=4, min_trials=4,
+                   budget_per_seed=128_000, eval_every=4096, eval_episodes=5, final_episodes=5,
+                   width_divisor=4, bootstrap=2000),
+    "ci": Scale(name="ci", step_divisor=1000, n_steps=64, n_envs=2, seeds=1, n0=3, min_trials=3,
+                budget_per_seed=4096, eval_every=512, eval_episodes=2, final_episodes=3,
+                width_divisor=16, bootstrap=200),
 }
 """The scale profiles (see the README for what each reproduces and how long it takes)."""
 
@@ -308,6 +315,7 @@ def ppo_params(env: str, config: dict[str, Any], scale: Scale) -> PPOParams:
 
     A batch size larger than the scale's rollout is clipped to it (ci only: SB3 needs batch <= rollout).
     """
+    check_config(config, complete=False)  # values outside the search space are refused
     tuned = {k: config[k] for k in ("learning_rate", "ent_coef", "n_epochs", "batch_size") if k in config}
     tuned = {**tuned, "n_epochs": int(tuned.get("n_epochs", 10)), "batch_size": int(tuned.get("batch_size", 64))}
     tuned["batch_size"] = min(tuned["batch_size"], scale.rollout)
@@ -351,6 +359,12 @@ class TrialFunction:
     """Folder of the run folders (shared by driver and workers)."""
     threads: int | None = None
     """Torch threads of the process running the trial (None: leave as is; 1 per Dask worker)."""
+    device: str = "cpu"
+    """``auto`` | ``cpu`` | ``cuda``: where the trial's networks live, resolved on the process running it (a GPU
+    worker sees its own GPU as ``cuda``); not part of any run key."""
+
+    def __post_init__(self) -> None:
+        check_device(self.device)  # a typo fails on the driver, before any trial is sent out
 
     def runs(self, config: dict[str, Any], budget: int) -> list[tuple[RunSpec, int]]:
         """(run spec, stages to train) of every seed of a trial."""
@@ -358,14 +372,43 @@ class TrialFunction:
         return [(run_spec(self.approach, config, s, self.scale), upto) for s in range(self.scale.seeds)]
 
     def __call__(self, config: dict[str, Any], budget: int, smac_seed: int) -> TrialResult:
-        if self.threads is not None:
-            configure_torch(self.threads)
-        results = [train(spec, self.runs_root, upto=upto, progress=False) for spec, upto in self.runs(config, budget)]
+        check_config(config)  # a configuration outside the search space is refused before anything runs
+        runs = self.runs(config, budget)
+        client = _worker_client()
+        if client is None:  # in this process, one seed after the other
+            results = [_train_seed(spec, self.runs_root, upto, self.threads, self.device) for spec, upto in runs]
+        else:
+            # on a Dask worker each seed is a task of its own: a one-configuration rung keeps every worker busy;
+            # the trial's own task secedes from its worker slot while it waits (worker_client)
+            with client as c:
+                futures = [c.submit(_train_seed, spec, self.runs_root, upto, self.threads, self.device, pure=False)
+                           for spec, upto in runs]
+                results = c.gather(futures)
         # a multi-fidelity trial spends only its own stage; a single-fidelity one all stages
         steps = sum(_trial_steps(r, self.approach.multi_fidelity) for r in results)
         status = "diverged" if any(r.status == "diverged" for r in results) else "ok"
         costs = tuple(r.cost for r in results)
         return TrialResult(sum(costs) / len(costs), costs, steps, status)
+
+
+def _train_seed(spec: RunSpec, runs_root: str, upto: int, threads: int | None, device: str) -> RunResult:
+    """One PPO seed of a trial, where it is scheduled (`threads`: torch threads of that process)."""
+    if threads is not None:
+        configure_torch(threads)
+    return train(spec, runs_root, upto=upto, progress=False, device=device)
+
+
+def _worker_client() -> Any | None:
+    """``distributed.worker_client()`` when this runs inside a Dask worker's task, else None."""
+    try:
+        from distributed import get_worker, worker_client
+    except ImportError:
+        return None
+    try:
+        get_worker()
+    except ValueError:  # not on a worker
+        return None
+    return worker_client()
 
 
 def _trial_steps(result: RunResult, multi_fidelity: bool) -> int:
@@ -434,31 +477,41 @@ def hpo_settings(approach: Approach, scale: Scale) -> HPOSettings:
 
 def run_approach(
     exp: Experiment, approach: Approach, scale: str, n_workers: int = 1, dask_client: Any | str | None = None,
-    progress: bool = True,
+    progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None,
 ) -> HPOResult:
     """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped).
 
     Trials run in this process, or on Dask when `n_workers` > 1 or a client / scheduler address
-    is given (one torch thread per worker). Only this process writes the store.
+    is given (one torch thread per worker). Only this process writes the store. `device` (``auto`` |
+    ``cpu`` | ``cuda``) is where each trial's networks live, resolved where the trial runs.
     """
     prof = scale_profile(scale)
     store = open_store(scale)
     parallel = n_workers > 1 or dask_client is not None
-    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)), threads=1 if parallel else None)
-    return run_hpo(
+    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)), threads=1 if parallel else None, device=device)
+    job = f"{exp.name}/{approach.name}"
+
+    def on_trial(rec: TrialRecord) -> None:
+        _record_trial(store, exp, fn, rec)
+        if report is not None:
+            report.trial(job, rec.result.env_steps, rec.replayed)
+
+    result = run_hpo(
         fn, hpo_settings(approach, prof), paths.smac_dir(scale) / exp.name, approach.name,
-        on_trial=lambda rec: _record_trial(store, exp, fn, rec), n_workers=n_workers, dask_client=dask_client,
-        progress=progress,
+        on_trial=on_trial, n_workers=n_workers, dask_client=dask_client, progress=progress,
     )
+    if report is not None:
+        report.finished(job, len(result.records), result.incumbent_cost, result.env_steps_per_seed)
+    return result
 
 
 def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str, Any],
-              progress: bool = True) -> HPOResult:
+              progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None) -> HPOResult:
     """Train one fixed configuration through every stage of `approach` (no HPO); every stage is
     recorded as a trial at its budget, so that it plots beside the tuned approaches."""
     prof = scale_profile(scale)
     store = open_store(scale)
-    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)))
+    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)), device=device)
     records = []
     for budget in tqdm(range(1, approach.n_stages + 1), desc=f"{exp.name}/{approach.name}", disable=not progress):
         t0 = time.time()
@@ -467,9 +520,14 @@ def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str,
                           f"fixed: incumbent of {approach.fixed_from}", None)
         _record_trial(store, exp, fn, rec)
         records.append(rec)
-    return HPOResult(tuple(records), config, records[-1].result.cost, sum(r.result.env_steps_per_seed
-                                                                          for r in records), False,
-                     paths.runs_dir(scale))
+        if report is not None:
+            report.trial(f"{exp.name}/{approach.name}", res.env_steps, False)
+    result = HPOResult(tuple(records), config, records[-1].result.cost,
+                       sum(r.result.env_steps_per_seed for r in records), False, paths.runs_dir(scale))
+    if report is not None:
+        report.finished(f"{exp.name}/{approach.name}", len(records), result.incumbent_cost,
+                        result.env_steps_per_seed)
+    return result
 
 
 def tuned_in(exp: Experiment, approach: Approach) -> tuple[Experiment, Approach]:
@@ -502,7 +560,7 @@ def _selected(exps: list[Experiment], approaches: Collection[str] | None) -> dic
 
 def run_matrix(
     names: list[str], scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
-    approaches: Collection[str] | None = None,
+    approaches: Collection[str] | None = None, device: str = "cpu",
 ) -> dict[tuple[str, str], HPOResult]:
     """Tune every approach of the experiments `names` at `scale` (or only those named in
     `approaches`, e.g. to answer one question at a larger scale first), then train the
@@ -512,16 +570,22 @@ def run_matrix(
     Serial in this process when ``n_workers == 1`` and no `scheduler`; otherwise every approach's
     HPO is driven by its own thread here while all trials share ONE Dask cluster: a LocalCluster
     of `n_workers` single-thread processes, or the cluster at `scheduler` (e.g. dask-jobqueue's
-    SLURMCluster, see the README). Each approach's trials are the same either way.
+    SLURMCluster, see the README). Each approach's trials are the same either way. `device` (``auto`` |
+    ``cpu`` | ``cuda``) is where every trial's networks live, resolved on the worker running it (one worker per
+    GPU, see the README's *GPU workers*); it is how runs are executed, not part of their keys.
     """
+    check_device(device)
     exps = [experiment(n) for n in names]
     chosen = _selected(exps, approaches)
     jobs = list({(t[0].name, t[1].name): t for t in (tuned_in(e, a) for e in exps for a in chosen[e.name]
                                                       if a.fixed_from is None)}.values())
+    fixed = [(e, a) for e in exps for a in chosen[e.name] if a.fixed_from is not None]
+    report = _announce(exps, jobs, fixed, scale, n_workers) if progress else None
     if n_workers <= 1 and not scheduler:
-        out = {(e.name, a.name): run_approach(e, a, scale, progress=progress) for e, a in jobs}
+        out = {(e.name, a.name): run_approach(e, a, scale, progress=progress, device=device, report=report)
+               for e, a in jobs}
     else:
-        out = _run_parallel(jobs, scale, n_workers, scheduler, progress)
+        out = _run_parallel(jobs, scale, n_workers, scheduler, progress, device, report)
     for e in exps:
         for a in chosen[e.name]:
             if a.hpo_of is not None:
@@ -530,12 +594,32 @@ def run_matrix(
                 incumbent = out[(e.name, a.fixed_from)].incumbent
                 if incumbent is None:
                     raise RuntimeError(f"{e.name}/{a.fixed_from} has no incumbent to train {a.name} with")
-                out[(e.name, a.name)] = run_fixed(e, a, scale, incumbent, progress)
+                out[(e.name, a.name)] = run_fixed(e, a, scale, incumbent, progress, device, report)
     return out
 
 
+def _announce(exps: list[Experiment], jobs: list[tuple[Experiment, Approach]],
+              fixed: list[tuple[Experiment, Approach]], scale: str, n_workers: int) -> MatrixProgress:
+    """The matrix's progress reporter, after its first line: what will run and how long it should take."""
+    prof = scale_profile(scale)
+    totals = {f"{e.name}/{a.name}": hpo_settings(a, prof).env_budget_total for e, a in jobs}
+    totals |= {f"{e.name}/{a.name}": prof.boundaries(a.stage_steps)[-1] * prof.seeds for e, a in fixed}
+    report = MatrixProgress(scale, totals, n_workers)
+    stages = open_store(scale).frame("stages")
+    measured = store_rate(list(zip(stages["step_end"] - stages["step_start"], stages["wall_s"], strict=True)),
+                          n_workers) if len(stages) else None
+    rate, source = (measured, "this store's finished stages") if measured else (
+        MEASURED_STEPS_PER_S[scale], "measured here on 2026-12-16, 2 workers")
+    shipped = paths.ROOT / "results" / scale
+    covered = f"shipped results in {shipped} are not used yet" if shipped.is_dir() else "no shipped results"
+    what = f"{len(exps)} experiment(s), {len(jobs)} HPO(s) + {len(fixed)} fixed-configuration run(s)"
+    report.announce(what, rate, source, covered)
+    return report
+
+
 def _run_parallel(jobs: list[tuple[Experiment, Approach]], scale: str, n_workers: int, scheduler: str | None,
-                  progress: bool) -> dict[tuple[str, str], HPOResult]:
+                  progress: bool, device: str = "cpu", report: MatrixProgress | None = None,
+                  ) -> dict[tuple[str, str], HPOResult]:
     from concurrent.futures import ThreadPoolExecutor
 
     from distributed import Client, LocalCluster
@@ -546,8 +630,8 @@ def _run_parallel(jobs: list[tuple[Experiment, Approach]], scale: str, n_workers
     workers = max(n_workers, len(client.scheduler_info().get("workers", {})))
     try:
         with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
-            futures = {(e.name, a.name): pool.submit(run_approach, e, a, scale, workers, client, progress)
-                       for e, a in jobs}
+            futures = {(e.name, a.name): pool.submit(run_approach, e, a, scale, workers, client, progress, device,
+                                                     report) for e, a in jobs}
             return {k: f.result() for k, f in futures.items()}
     finally:
         client.close()
@@ -557,9 +641,10 @@ def _run_parallel(jobs: list[tuple[Experiment, Approach]], scale: str, n_workers
 
 def run_experiment(
     name: str, scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
+    device: str = "cpu",
 ) -> dict[str, HPOResult]:
     """Tune every approach of experiment `name` at `scale`; returns the HPO result per approach."""
-    return {a: r for (_, a), r in run_matrix([name], scale, n_workers, scheduler, progress).items()}
+    return {a: r for (_, a), r in run_matrix([name], scale, n_workers, scheduler, progress, device=device).items()}
 
 
 def timeline(approach: Approach, scale: Scale) -> dict[str, tuple[int, ...]]:

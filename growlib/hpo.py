@@ -21,8 +21,9 @@ in the middle of a bracket: after the trial that brings the spend nearest the bu
 half of that trial's size is left. (Stopping only once the budget is crossed overshoots by up to one
 trial; a static trial is 4-8 growth steps long, so at scale=small, budget 128,000 and static trials of
 31,744, the static baselines got 5 trials, 124% of the budget, against 102% for the grown ones.) Finished
-trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning the same HPO replays the journal into a fresh, identically seeded SMAC (which asks the same trials again) and
-continues: nothing is lost, nothing runs twice, and SMAC never sees an old folder (so it cannot ``input()``).
+trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning the same HPO replays the journal
+into a fresh, identically seeded SMAC (which asks the same trials again) and continues: nothing is lost,
+nothing runs twice, and SMAC never sees an old folder (so it cannot ``input()``).
 
 SMAC internals relied on (pinned by ``SMAC_VERSION`` and tests/test_hpo.py): ``SuccessiveHalving.__post_init__``
 sets ``_max_iterations``, ``_n_configs_in_stage``, ``_budgets_in_stage`` (overwritten here); SH pulls a bracket's
@@ -270,6 +271,25 @@ def search_space(seed: int = 0) -> ConfigurationSpace:
         ]
     )
     return cs
+
+
+def check_config(config: Mapping[str, Any], space: ConfigurationSpace | None = None, complete: bool = True) -> None:
+    """Raise one clear ValueError if `config` is not a configuration of `space` (default :func:`search_space`):
+    an unknown name, a value outside its range or choices, or (when `complete`) a missing name."""
+    space = space if space is not None else search_space()
+    names = list(space.keys())
+    unknown = sorted(set(config) - set(names))
+    if unknown:
+        raise ValueError(f"config has names outside the search space: {unknown}; valid: {', '.join(names)}")
+    for name in names:
+        if name not in config:
+            if complete:
+                raise ValueError(f"config lacks {name!r} (the search space tunes {', '.join(names)})")
+            continue
+        hp, value = space[name], _plain(config[name])
+        if isinstance(value, bool) or not hp.legal_value(value):
+            where = f"choices {list(hp.choices)}" if hasattr(hp, "choices") else f"range [{hp.lower}, {hp.upper}]"
+            raise ValueError(f"config {name}={value!r} is outside the search space ({where})")
 
 
 def rung_sizes(m: int, n0: int = 10, eta: float = 1.3) -> list[int]:

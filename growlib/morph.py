@@ -33,14 +33,16 @@ import math
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
-from stable_baselines3 import PPO
 from torch import nn
 
 from growlib.nets import Arch, GrowableExtractor, GrowableMLP, extractor_mlp
+
+if TYPE_CHECKING:  # the morphisms need torch only (benchmarks/gpu_check.py runs them without SB3)
+    from stable_baselines3 import PPO
 
 Op = Literal["deeper", "wider"]
 GROWTH_OPS: tuple[str, ...] = ("deeper", "wider")

@@ -12,16 +12,25 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-import gymnasium as gym
 import torch
-from stable_baselines3 import PPO
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch import nn
 
-from growlib.envs import env_spec, is_minihack, make_vec_env
-from growlib.perf import adam_kwargs
+from growlib import checks
+from growlib.perf import adam_kwargs, resolve_device
+
+try:  # absent only on a torch-only machine (benchmarks/gpu_check.py), which uses just the pure-torch networks
+    # here (Arch, GrowableMLP, CharsEncoder, VectorEncoder) and growlib.morph's morphisms
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+    from growlib.envs import env_spec, is_minihack, make_vec_env
+except ModuleNotFoundError as missing:
+    if (missing.name or "").split(".")[0] not in ("gymnasium", "stable_baselines3"):
+        raise
+    BaseFeaturesExtractor = nn.Module  # type: ignore[assignment,misc]  # GrowableExtractor cannot be built then
 
 N_CHARS = 256  # chars are uint8: one embedding row per possible value
 CHAR_CHANNELS = 2  # the thesis's 1x1 convolution has 2 output channels
@@ -234,6 +243,23 @@ class PPOParams:
     """``VecNormalize`` on observations and rewards (Ant: True). Its statistics are part of the agent: saved in
     every checkpoint, carried through growth, frozen in evaluations."""
 
+    def __post_init__(self) -> None:
+        own = "PPOParams"
+        checks.real(own, "learning_rate", self.learning_rate, 0.0, lo_open=True)
+        checks.real(own, "ent_coef", self.ent_coef, 0.0)
+        checks.integer(own, "n_epochs", self.n_epochs, 1)
+        checks.integer(own, "n_steps", self.n_steps, 1)
+        checks.integer(own, "n_envs", self.n_envs, 1)
+        # SB3 normalises advantages within a minibatch (batch 1: NaN std) and needs batch <= rollout
+        checks.integer(own, "batch_size", self.batch_size, 2, max(2, self.n_steps * self.n_envs))
+        checks.real(own, "gamma", self.gamma, 0.0, 1.0, lo_open=True)
+        checks.real(own, "gae_lambda", self.gae_lambda, 0.0, 1.0)
+        checks.real(own, "clip_range", self.clip_range, 0.0, lo_open=True)
+        checks.real(own, "max_grad_norm", self.max_grad_norm, 0.0, lo_open=True)
+        checks.real(own, "vf_coef", self.vf_coef, 0.0)
+        checks.flag(own, "normalize_advantage", self.normalize_advantage)
+        checks.flag(own, "normalize_env", self.normalize_env)
+
     @classmethod
     def for_env(cls, env_name: str, **overrides: Any) -> PPOParams:
         """The protocol's fixed values for `env_name` (thesis 4.2.2), with `overrides` applied."""
@@ -299,6 +325,7 @@ def build_ppo(
     tensorboard_log: str | None = None,
     verbose: int = 0,
     width: int | None = None,
+    device: str | torch.device = "cpu",
 ) -> PPO:
     """A PPO agent for `env_name` with extractor `arch` (protocol defaults for `params`).
 
@@ -306,6 +333,8 @@ def build_ppo(
     torch / numpy / random (network init, sampling); it is NOT passed to SB3 as ``PPO(seed=)``,
     which would also call ``env.seed()`` and replace the envs' own seed streams
     (:mod:`growlib.envs`). `width` sets the preprocessing / head width (:meth:`NetSpec.for_env`).
+    `device` (``auto`` | ``cpu`` | ``cuda``, :func:`growlib.perf.resolve_device`) holds the networks; the
+    parameters are initialised on the CPU and then moved, so a seed gives the same initial network everywhere.
     """
     env_spec(env_name)
     params = params or PPOParams.for_env(env_name)
@@ -315,7 +344,7 @@ def build_ppo(
         "MlpPolicy",
         env,
         policy_kwargs=NetSpec.for_env(env_name, arch, width).policy_kwargs(),
-        device="cpu",
+        device=resolve_device(device),
         tensorboard_log=tensorboard_log,
         verbose=verbose,
         **params.sb3_kwargs(),

@@ -5,16 +5,22 @@ What is here and why (numbers from ``benchmarks/throughput.py`` and its profiles
 - :func:`configure_torch`: torch intra-/inter-op threads. One trial alone uses 2 threads (the
   machine has 2 cores); two HPO trials side by side use 1 each (MACHINE-FACTS: 1.4-1.9x the total
   throughput of one 2-thread trial).
-- :func:`adam_kwargs`: SB3's PPO default Adam (``eps=1e-5``) with ``foreach=True``. PyTorch
-  only picks the multi-tensor ("foreach") Adam on CUDA by default; on CPU it loops over tensors
-  with ~8 separate element-wise kernels each, which was 40% of a Room minibatch. The foreach
-  path gives bit-identical parameters (``tests/test_perf.py``). ``fused=True`` is faster still
-  but differs in the last bit (~1e-7), so it is opt-in.
+- :func:`adam_kwargs`: SB3's PPO default Adam (``eps=1e-5``), fused (one kernel for all of a
+  step's element-wise work). PyTorch picks the per-tensor loop on CPU by default (~8 separate
+  element-wise kernels per tensor: 40% of a Room minibatch); the multi-tensor ("foreach") path is
+  bit-identical to it, the fused one differs in the last bit (~1e-7 relative per step: the same
+  algorithm, another rounding order) and took 0.9 ms instead of 6 ms per Room minibatch. Since
+  computation version 2 (``growlib.train.COMPUTATION_VERSION``) runs use the fused path.
+- :func:`fast_numerics`: denormals flushed to zero. Adam's second moments decay into subnormal
+  floats, whose ``sqrt`` ran 23x slower than on normal ones (7 ms vs 0.3 ms per 425k elements); a
+  subnormal moment (< 1.2e-38) is below anything that can change a parameter at eps 1e-5.
 - :func:`count_flops`, :func:`minibatch_flops`, :func:`update_flops`: matmul FLOPs as counted by
   :class:`torch.utils.flop_counter.FlopCounterMode` (Linear / conv / bmm; element-wise ops,
   embedding lookups and the optimizer step count 0), for benchmarks and compute accounting.
 - :func:`matmul_flops_per_s`: the float32 matmul FLOP/s of one shape, the compute limit
   against which update FLOP/s are reported.
+- :func:`resolve_device`: the run setting ``device`` (``auto`` | ``cpu`` | ``cuda``) as a torch device.
+  It is how a run is executed, not what it computes, so it is no part of a run's key.
 
 The embedding-backward speed-up (a weighted ``bincount`` instead of
 ``embedding_dense_backward``, exact) lives next to the encoder in :mod:`growlib.nets`.
@@ -25,15 +31,43 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
-from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+if TYPE_CHECKING:  # torch only at import: benchmarks/gpu_check.py runs growlib.nets / morph without SB3
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
 SB3_ADAM_EPS = 1e-5
 """SB3's ActorCriticPolicy uses Adam(eps=1e-5) when no optimizer_kwargs are given."""
+
+DEVICES: tuple[str, ...] = ("auto", "cpu", "cuda")
+"""The run setting ``device``: where a run's networks live (envs always step on the CPU)."""
+
+
+def check_device(device: str) -> str:
+    """`device` if it is one of :data:`DEVICES` (one clear ValueError otherwise); nothing is resolved."""
+    if device not in DEVICES:
+        raise ValueError(f"unknown device {device!r}; valid: {', '.join(DEVICES)}")
+    return device
+
+
+def resolve_device(device: str | torch.device = "cpu") -> torch.device:
+    """The torch device of the run setting `device`: ``auto`` is CUDA if available, else the CPU.
+
+    ``cuda`` without a usable GPU raises (SB3 would silently fall back to the CPU). A ``torch.device``
+    is returned as is (the tests build networks on ``meta``, which stands in for a GPU).
+    """
+    if isinstance(device, torch.device):
+        return device
+    if check_device(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device='cuda' but torch sees no CUDA GPU here (CUDA_VISIBLE_DEVICES, driver?); "
+                           "use device='cpu' or 'auto'")
+    return torch.device(device)
 
 
 def configure_torch(threads: int, interop_threads: int | None = None) -> None:
@@ -50,13 +84,15 @@ def configure_torch(threads: int, interop_threads: int | None = None) -> None:
             pass
 
 
-def adam_kwargs(fused: bool = False) -> dict[str, Any]:
-    """``optimizer_kwargs`` for SB3 policies: SB3's default Adam, multi-tensor on CPU.
-
-    ``fused=False`` (default) is bit-identical to SB3's default; ``fused=True`` is faster but
-    changes results in the last bit, so it is opt-in.
-    """
+def adam_kwargs(fused: bool = True) -> dict[str, Any]:
+    """``optimizer_kwargs`` for SB3 policies: SB3's default Adam (eps 1e-5), fused (default: the study's,
+    since computation version 2) or multi-tensor (``fused=False``: bit-identical to SB3's default)."""
     return {"eps": SB3_ADAM_EPS, "fused": True} if fused else {"eps": SB3_ADAM_EPS, "foreach": True}
+
+
+def fast_numerics() -> None:
+    """Flush denormal floats to zero in this process (see the module docstring); every stage sets it."""
+    torch.set_flush_denormal(True)
 
 
 def count_flops(fn: Callable[..., Any] | nn.Module, inputs: Sequence[Any], backward: bool = False) -> int:
@@ -89,9 +125,9 @@ def minibatch_flops(model: OnPolicyAlgorithm, batch_size: int | None = None) -> 
     """
     policy = model.policy
     b = int(batch_size or model.batch_size)
-    obs = _obs_batch(model, b)
-    with torch.no_grad(), torch.random.fork_rng(devices=[]):
-        actions = policy.get_distribution(policy.obs_to_tensor(obs.numpy())[0]).sample()
+    obs = _obs_batch(model, b).to(policy.device)
+    with torch.no_grad():  # the mode, not a sample: no draw from the CPU's or a GPU's global RNG
+        actions = policy.get_distribution(obs).mode()
     saved = [None if p.grad is None else p.grad.clone() for p in policy.parameters()]
     was_training = policy.training
     policy.set_training_mode(True)
@@ -121,7 +157,7 @@ def update_flops(model: OnPolicyAlgorithm) -> int:
 
 def rollout_flops_per_step(model: OnPolicyAlgorithm) -> int:
     """Matmul FLOPs of the policy's forward pass for one vector-env step (``n_envs`` rows)."""
-    obs = _obs_batch(model, model.n_envs)
+    obs = _obs_batch(model, model.n_envs).to(model.policy.device)
     with torch.no_grad():
         return count_flops(lambda o: model.policy(o)[0], (obs,))
 

@@ -222,6 +222,8 @@ def incumbent_hyperparameters(
     for name in experiment_names:
         exp = experiment(name)
         inc = incumbents(scale, name, store=store)
+        if inc.empty:  # nothing of this experiment tuned (a partial HPO)
+            continue
         for a in exp.approaches:
             if approaches is not None and a.name not in approaches:
                 continue

@@ -29,7 +29,7 @@ CREATE TABLE IF NOT EXISTS runs (
     spec_json  TEXT NOT NULL,
     seed       INTEGER NOT NULL,
     n_stages   INTEGER NOT NULL,
-    status     TEXT NOT NULL,             -- running | finished | diverged
+    status     TEXT NOT NULL,             -- running | finished | diverged | failed
     created    REAL NOT NULL
 );
 CREATE TABLE IF NOT EXISTS stages (
@@ -221,6 +221,8 @@ class Store:
             have = {r[1] for r in con.execute("PRAGMA table_info(stages)")}
             if "train_flops" not in have:
                 con.execute("ALTER TABLE stages ADD COLUMN train_flops REAL")
+            if "error" not in {r[1] for r in con.execute("PRAGMA table_info(runs)")}:
+                con.execute("ALTER TABLE runs ADD COLUMN error TEXT")
 
     def _use_wal(self) -> None:
         """Put the file in WAL mode (persistent: once per file, not per connection).
@@ -281,14 +283,21 @@ class Store:
         """Record a run (no-op if it exists)."""
         with self.transaction() as con:
             con.execute(
-                "INSERT OR IGNORE INTO runs VALUES (?, ?, ?, ?, 'running', ?)",
+                "INSERT OR IGNORE INTO runs (run_key, spec_json, seed, n_stages, status, created) "
+                "VALUES (?, ?, ?, ?, 'running', ?)",
                 (run_key, json.dumps(spec, sort_keys=True), seed, n_stages, time.time()),
             )
 
-    def set_run_status(self, run_key: str, status: str) -> None:
-        """Mark a run running / finished / diverged."""
+    def set_run_status(self, run_key: str, status: str, error: str | None = None) -> None:
+        """Mark a run running / finished / diverged / failed (`error`: why it failed)."""
         with self.transaction() as con:
-            con.execute("UPDATE runs SET status = ? WHERE run_key = ?", (status, run_key))
+            con.execute("UPDATE runs SET status = ?, error = ? WHERE run_key = ?", (status, error, run_key))
+
+    def run_error(self, run_key: str) -> str | None:
+        """Why a failed run failed (None if it did not)."""
+        with self._connect() as con:
+            row = con.execute("SELECT error FROM runs WHERE run_key = ?", (run_key,)).fetchone()
+        return row[0] if row else None
 
     def run_status(self, run_key: str) -> str | None:
         """Status of a run, None if unknown."""
@@ -308,10 +317,11 @@ class Store:
         """Record a run with its stages, episodes and dormancy, all in one transaction (idempotent)."""
         with self.transaction() as con:
             con.execute(
-                "INSERT OR IGNORE INTO runs VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT OR IGNORE INTO runs (run_key, spec_json, seed, n_stages, status, created) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
                 (run_key, json.dumps(spec, sort_keys=True), seed, n_stages, status, time.time()),
             )
-            con.execute("UPDATE runs SET status = ? WHERE run_key = ?", (status, run_key))
+            con.execute("UPDATE runs SET status = ?, error = NULL WHERE run_key = ?", (status, run_key))
             for record, episodes, dormant in stages:
                 self._write_stage(con, record, episodes, dormant)
 

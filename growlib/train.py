@@ -26,6 +26,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import time
 import zipfile
 from collections.abc import Callable
@@ -42,14 +43,22 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from tqdm.auto import tqdm
 
+from growlib import checks
 from growlib.envs import HELDOUT_EPISODES, end_status, env_spec, is_minihack, make_env
 from growlib.morph import DEFAULT_NOISE, GROWTH_OPS, grow_agent
 from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp, training_env
-from growlib.perf import rollout_flops_per_step, update_flops
+from growlib.perf import fast_numerics, resolve_device, rollout_flops_per_step, update_flops
 from growlib.stats import dormant_fraction
 from growlib.store import DormantRecord, EpisodeRecord, StageRecord, Store
 
 log = logging.getLogger(__name__)
+
+COMPUTATION_VERSION = 2
+"""What a run computes, beyond its spec: part of every run key. Bump it in any commit that changes a run's
+results for the same spec (``tests/test_train.py::test_a_known_tiny_run_is_unchanged_or_the_version_bumped``
+pins a tiny run's result to it). 1: up to 9548595. 2: the thesis's protocol as written (issue 12: SB3's
+defaults, VecNormalize on Ant, Eq. 4.1 reward, MiniHack timeouts truncate) and fused Adam with denormals
+flushed (issue 13)."""
 
 TAUS: tuple[float, ...] = (0.0, 0.1)
 """Dormancy thresholds recorded at every periodic evaluation (0: dead ReLU units; 0.1: Sokar et al.)."""
@@ -68,6 +77,12 @@ class StageSpec:
     grow: str | None = None
     """Growth op (``deeper`` / ``wider``) applied at the stage's start; None for no growth."""
 
+    def __post_init__(self) -> None:
+        env_spec(self.env)  # one clear error listing the valid names
+        checks.integer("StageSpec", "steps", self.steps, 1)
+        if self.grow is not None and self.grow not in GROWTH_OPS:
+            raise ValueError(f"StageSpec.grow must be None or one of {', '.join(GROWTH_OPS)}; got {self.grow!r}")
+
 
 @dataclass(frozen=True)
 class EvalSpec:
@@ -79,6 +94,10 @@ class EvalSpec:
     """Episodes per periodic evaluation (evaluation seed stream)."""
     final_episodes: int = HELDOUT_EPISODES
     """Episodes of the final evaluation after each stage (fixed held-out levels)."""
+
+    def __post_init__(self) -> None:
+        for name in ("every", "episodes", "final_episodes"):
+            checks.integer("EvalSpec", name, getattr(self, name), 1)
 
 
 @dataclass(frozen=True)
@@ -103,16 +122,22 @@ class RunSpec:
     """Preprocessing / head width (None: the protocol's, see :func:`growlib.nets.default_width`)."""
 
     def __post_init__(self) -> None:
-        if not self.stages:
-            raise ValueError("a run needs at least one stage")
+        own = "RunSpec"
+        checks.instance(own, "arch", self.arch, Arch)
+        checks.instance(own, "params", self.params, PPOParams)
+        checks.instance(own, "evaluation", self.evaluation, EvalSpec)
+        if not isinstance(self.stages, tuple) or not self.stages:
+            raise ValueError(f"RunSpec.stages must be a non-empty tuple of StageSpec, got {self.stages!r}")
+        for s in self.stages:
+            checks.instance(own, "stages[i]", s, StageSpec)
+        checks.integer(own, "seed", self.seed, 0)
+        checks.integer(own, "widen_factor", self.widen_factor, 2)
+        checks.real(own, "widen_noise", self.widen_noise, 0.0)
+        if self.width is not None:
+            checks.integer(own, "width", self.width, 1)
         kinds = {env_spec(s.env).kind for s in self.stages}
         if len(kinds) > 1:
             raise ValueError(f"all stages of a run must use one environment family, got {sorted(kinds)}")
-        for i, s in enumerate(self.stages):
-            if s.steps < 1:
-                raise ValueError(f"stage {i}: steps must be >= 1, got {s.steps}")
-            if s.grow is not None and s.grow not in GROWTH_OPS:
-                raise ValueError(f"stage {i}: unknown growth op {s.grow!r}; valid: {', '.join(GROWTH_OPS)}")
         if self.stages[0].grow is not None:
             raise ValueError("the first stage cannot grow (there is nothing trained to grow yet)")
         _ = self.archs  # validates that every growth is possible
@@ -137,8 +162,9 @@ class RunSpec:
 
     @property
     def key(self) -> str:
-        """The run's identity: sha256 of its canonical JSON (seed included), 16 hex digits."""
-        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+        """The run's identity: sha256 of the computation version and its canonical JSON (seed included),
+        16 hex digits."""
+        return hashlib.sha256(f"v{COMPUTATION_VERSION}:{self.to_json()}".encode()).hexdigest()[:16]
 
     @classmethod
     def grown(
@@ -355,16 +381,42 @@ def _write_sidecar(path: Path, done: Finished) -> None:
     os.replace(tmp, path)
 
 
+def _parse_sidecar(path: Path, spec: RunSpec, k: int) -> Finished:
+    """One stage's sidecar; raises ValueError if it is not a complete sidecar of stage `k` of `spec`."""
+    try:
+        d = json.loads(path.read_text())
+        rec = StageRecord(**{**d["stage"], "arch": tuple(d["stage"]["arch"])})
+        episodes = [EpisodeRecord(**e) for e in d["episodes"]]
+        dormant = [DormantRecord(**x) for x in d.get("dormant", [])]
+    except (ValueError, KeyError, TypeError, AttributeError) as e:  # truncated JSON, foreign keys, wrong types
+        raise ValueError(f"{type(e).__name__}: {e}") from None
+    if (rec.run_key, rec.stage) != (spec.key, k):
+        raise ValueError(f"it is stage {rec.stage} of run {rec.run_key}")
+    return rec, episodes, dormant
+
+
 def _read_sidecars(runs_root: Path, spec: RunSpec) -> dict[int, Finished]:
+    """The finished stages, in order, up to the first missing or unreadable sidecar (reported once)."""
     out = {}
     for k in range(len(spec.stages)):
         path = _sidecar(runs_root, spec, k)
         if not path.is_file():
             break
-        d = json.loads(path.read_text())
-        rec = StageRecord(**{**d["stage"], "arch": tuple(d["stage"]["arch"])})
-        out[k] = (rec, [EpisodeRecord(**e) for e in d["episodes"]], [DormantRecord(**x) for x in d.get("dormant", [])])
+        try:
+            out[k] = _parse_sidecar(path, spec, k)
+        except ValueError as e:
+            log.error("run %s stage %d: sidecar %s is corrupt (%s); recomputing the stage", spec.key, k, path, e)
+            break
     return out
+
+
+def _drop_stages_from(runs_root: Path, spec: RunSpec, k: int, done: dict[int, Finished], store: Store | None) -> None:
+    """Forget stage `k` and every later one: their sidecars, their rows."""
+    for j in range(k, len(spec.stages)):
+        _sidecar(runs_root, spec, j).unlink(missing_ok=True)
+        done.pop(j, None)
+    if store is not None:
+        store.delete_stages_from(spec.key, k)
 
 
 NORMALIZATION = "vecnormalize.json"
@@ -395,12 +447,14 @@ def _load_normalization(checkpoint: Path, venv: VecEnv) -> None:
 
 
 def _train_stage(
-    spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool
+    spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool,
+    device: torch.device,
 ) -> Finished:
     stage, folder = spec.stages[k], run_dir(runs_root, spec)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     set_random_seed(stage_seed(spec.seed, k))
+    fast_numerics()
     venv = training_env(stage.env, spec.params, spec.seed, stage=k)
     if k:
         assert prev is not None and prev.checkpoint
@@ -411,10 +465,11 @@ def _train_stage(
     every = spec.evaluation.every
     if k == 0:
         model = build_ppo(stage.env, spec.arch, spec.params, seed=stage_seed(spec.seed, 0), env=venv,
-                          tensorboard_log=tb, width=spec.width)
+                          tensorboard_log=tb, width=spec.width, device=device)
     else:
         assert prev is not None and prev.checkpoint
-        model = PPO.load(runs_root / prev.checkpoint, env=venv, device="cpu", tensorboard_log=tb)
+        # SB3 checkpoints are device-independent: tensors (Adam state included) are mapped to `device` on load
+        model = PPO.load(runs_root / prev.checkpoint, env=venv, device=device, tensorboard_log=tb)
         if stage.grow:
             gen = torch.Generator().manual_seed(stage_seed(spec.seed, k))
             grow_agent(model, stage.grow, spec.widen_factor, spec.widen_noise, gen)  # type: ignore[arg-type]
@@ -469,49 +524,66 @@ def train(
     store: Store | None = None,
     progress: bool = True,
     tensorboard: bool = True,
+    device: str | torch.device = "cpu",
 ) -> RunResult:
     """Train `spec` through stage ``upto`` (1-based count; default all), reusing finished stages.
 
     Checkpoints and sidecars go to ``<runs_root>/<run key>/``; `store`, if given, records the
-    run and each stage as it finishes. A diverged run returns the worst return.
+    run and each stage as it finishes. A diverged run returns the worst return. `device` (``auto`` |
+    ``cpu`` | ``cuda``) is where the networks are built, loaded, grown and evaluated; it is not part of the
+    run's key. Results are bit-reproducible on the CPU; on a GPU they differ in the last bits (and CUDA's
+    atomic-add kernels, e.g. the embedding backward's ``bincount``, are not bit-deterministic).
     """
     runs_root = Path(runs_root)
     n = len(spec.stages) if upto is None else upto
     if not 1 <= n <= len(spec.stages):
         raise ValueError(f"upto must be in 1..{len(spec.stages)}, got {upto}")
+    device = resolve_device(device)
     spec_dict = json.loads(spec.to_json())
     done = _read_sidecars(runs_root, spec)
-    for k in sorted(done):  # the first unusable checkpoint invalidates it and every later stage
-        if not _checkpoint_ok(runs_root, done[k][0]):
-            for j in [j for j in done if j >= k]:
-                _sidecar(runs_root, spec, j).unlink()
-                del done[j]
-            if store is not None:
-                store.delete_stages_from(spec.key, k)
-            break
+    # the first unreadable sidecar or unusable checkpoint invalidates its stage and every later one
+    bad = next((k for k in range(len(spec.stages)) if k not in done or not _checkpoint_ok(runs_root, done[k][0])),
+               None)
+    if bad is not None:
+        _drop_stages_from(runs_root, spec, bad, done, store)
     if store is not None:
         store.record_run(spec.key, spec_dict, spec.seed, len(spec.stages), "running",
                          [done[k] for k in sorted(done)])
     initial = sum(d[0].step_end - d[0].step_start for j, d in done.items() if j < n)
     total = sum(s.steps for s in spec.stages[:n])
-    with tqdm(total=total, initial=min(initial, total), unit="step", disable=not progress, leave=False,
-              dynamic_ncols=True) as bar:
-        for k in range(n):
-            if k in done:
-                if done[k][0].status == "diverged":
-                    break
-                continue
-            finished = _train_stage(spec, k, runs_root, done[k - 1][0] if k else None, bar, tensorboard)
-            _write_sidecar(_sidecar(runs_root, spec, k), finished)
-            done[k] = finished
-            if store is not None:
-                store.write_stage(*finished)
-            if finished[0].status == "diverged":
-                break
+    try:
+        with tqdm(total=total, initial=min(initial, total), unit="step", disable=not progress, leave=False,
+                  dynamic_ncols=True) as bar:
+            _train_stages(spec, n, runs_root, done, store, bar, tensorboard, device)
+    except Exception as e:
+        # no `running` row is left behind: the run says it failed and why; the next call retries it
+        if store is not None:
+            store.set_run_status(spec.key, "failed", error=f"{type(e).__name__}: {e}")
+        folder = run_dir(runs_root, spec)
+        if folder.is_dir() and not any(folder.glob("stage_*.json")):
+            shutil.rmtree(folder)  # nothing finished: no empty run folder either
+        raise
     result = _result(spec, done, n)
     if store is not None:
         store.set_run_status(spec.key, _run_status(spec, result))
     return result
+
+
+def _train_stages(spec: RunSpec, n: int, runs_root: Path, done: dict[int, Finished], store: Store | None, bar: tqdm,
+                  tensorboard: bool, device: torch.device) -> None:
+    """Train the stages of 0..n-1 that are not in `done` (until one diverges), recording each as it finishes."""
+    for k in range(n):
+        if k in done:
+            if done[k][0].status == "diverged":
+                break
+            continue
+        finished = _train_stage(spec, k, runs_root, done[k - 1][0] if k else None, bar, tensorboard, device)
+        _write_sidecar(_sidecar(runs_root, spec, k), finished)
+        done[k] = finished
+        if store is not None:
+            store.write_stage(*finished)
+        if finished[0].status == "diverged":
+            break
 
 
 def _result(spec: RunSpec, done: dict[int, Finished], n: int) -> RunResult:

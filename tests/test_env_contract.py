@@ -75,9 +75,11 @@ def test_study_seed_streams_are_unchanged(name):
 # --- time limits ------------------------------------------------------------------------------
 
 
-def _walk_north(env: gym.Env, limit: int = 1000):
-    """Step into the north wall until the episode ends: (steps, last two observations, flags, info)."""
-    obs, _ = env.reset()
+def _walk_north(env: gym.Env, limit: int = 1000, seed: int = 1):
+    """Step into the north wall until the episode ends: (steps, last two observations, flags, info).
+    Seed 1 gives a level whose goal is not north of the start, in both make_env and gym.make (an
+    unseeded level could put the stairs one step north: the episode then succeeds at once)."""
+    obs, _ = env.reset(seed=seed)
     for steps in range(1, limit + 1):  # noqa: B007 - the count is the result
         prev = obs
         obs, _, term, trunc, info = env.step(NORTH)

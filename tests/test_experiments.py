@@ -235,10 +235,31 @@ def test_run_matrix_can_run_only_some_approaches(monkeypatch):
     calls = []
     monkeypatch.setattr(ex, "run_approach", lambda e, a, *args, **kw: calls.append((e.name, a.name)) or
                         type("R", (), {"incumbent": {"lr": 1e-3}})())
-    monkeypatch.setattr(ex, "run_fixed", lambda e, a, scale, config, progress: calls.append((e.name, a.name, config)))
+    monkeypatch.setattr(ex, "run_fixed", lambda e, a, scale, config, progress, *args, **kw:
+                        calls.append((e.name, a.name, config)))
     ex.run_matrix(["deeper-room-random", "deeper-ant"], "ci", approaches=["grown-d8", "grown-d4-fixed"])
     assert calls == [("deeper-room-random", "static-d4"), ("deeper-ant", "grown-d8"), ("deeper-ant", "static-d4"),
                      ("deeper-room-random", "grown-d4-fixed", {"lr": 1e-3}),
                      ("deeper-ant", "grown-d4-fixed", {"lr": 1e-3})]
     with pytest.raises(ValueError, match=r"approaches \['grown-d16'\]"):
         ex.run_matrix(["deeper-ant"], "ci", approaches=["grown-d16"])
+
+
+def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(tmp_path):
+    """On a Dask worker a trial's PPO seeds are tasks of their own (a one-configuration rung uses every
+    worker); the trial's result is the serial one, bit for bit."""
+    from dataclasses import replace
+
+    from distributed import Client, LocalCluster
+
+    prof = replace(ex.scale_profile("ci"), seeds=2)
+    approach = ex.experiment("deeper-ant").approach("static-d2")
+    config = {"learning_rate": 0.001, "ent_coef": 0.01, "n_epochs": 5, "batch_size": 64}
+    serial = ex.TrialFunction(approach, prof, str(tmp_path / "serial"), threads=1)(config, 1, 0)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        fn = ex.TrialFunction(approach, prof, str(tmp_path / "dask"), threads=1)
+        parallel = client.submit(fn, config, 1, 0, pure=False).result()
+        tasks = client.run_on_scheduler(lambda dask_scheduler: [k for k in dask_scheduler.task_prefixes])
+    assert parallel == serial
+    assert "train_seed" in tasks  # each seed ran as its own task (dask drops the leading underscore)

@@ -46,8 +46,27 @@ def _adam_run(**kw) -> list[torch.Tensor]:
 
 def test_foreach_adam_is_bit_identical_to_default() -> None:
     ref = _adam_run(eps=perf.SB3_ADAM_EPS)
-    fast = _adam_run(**perf.adam_kwargs())
-    assert all(torch.equal(a, b) for a, b in zip(ref, fast))
+    fast = _adam_run(**perf.adam_kwargs(fused=False))
+    assert all(torch.equal(a, b) for a, b in zip(ref, fast, strict=True))
+
+
+def test_fused_adam_is_sb3s_adam_up_to_rounding() -> None:
+    """The study's Adam (fused) is SB3's default Adam (eps 1e-5) but for the last bits: 25 steps stay within
+    float32 rounding of the per-tensor loop, and it is really the fused kernel."""
+    assert perf.adam_kwargs() == {"eps": perf.SB3_ADAM_EPS, "fused": True}
+    ref = _adam_run(eps=perf.SB3_ADAM_EPS)
+    fused = _adam_run(**perf.adam_kwargs())
+    for a, b in zip(ref, fused, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)
+    assert any(not torch.equal(a, b) for a, b in zip(ref, fused, strict=True))  # not the same kernel
+
+
+def test_fast_numerics_flushes_denormals() -> None:
+    torch.set_flush_denormal(False)
+    tiny = torch.tensor([1e-40])  # subnormal in float32
+    assert (tiny * 1.0).item() != 0.0
+    perf.fast_numerics()  # left on, as in every training process
+    assert (tiny * 1.0).item() == 0.0
 
 
 def _room_chars(batch: int, gen: torch.Generator) -> torch.Tensor:
@@ -91,10 +110,14 @@ def test_update_flops_ant_known_answer() -> None:
 
 
 def test_fast_path_learns_bit_identically(monkeypatch) -> None:
-    """build_ppo (foreach Adam + bincount embedding backward) == SB3 defaults + nn.Embedding."""
+    """build_ppo (with foreach Adam) + bincount embedding backward == SB3 defaults + nn.Embedding."""
     params = PPOParams.for_env("Room-Random-10x10", n_steps=32, n_envs=2, batch_size=16, n_epochs=2)
+    import growlib.nets as nets
+
+    monkeypatch.setattr(nets, "adam_kwargs", lambda: perf.adam_kwargs(fused=False))  # bit-identical Adam
     fast = build_ppo("Room-Random-10x10", Arch.static(1, 32), params, seed=3)
     fast.learn(64)
+    monkeypatch.undo()
 
     def reference_forward(self: CharsEncoder, chars: torch.Tensor) -> torch.Tensor:
         h = torch.relu(self.embed(chars.long()) + self.embed_bias)
@@ -107,5 +130,5 @@ def test_fast_path_learns_bit_identically(monkeypatch) -> None:
     ref = build_ppo("Room-Random-10x10", Arch.static(1, 32), params, seed=3)
     assert ref.policy.optimizer.defaults["foreach"] is None
     ref.learn(64)
-    for (name, a), b in zip(fast.policy.state_dict().items(), ref.policy.state_dict().values()):
+    for (name, a), b in zip(fast.policy.state_dict().items(), ref.policy.state_dict().values(), strict=True):
         assert torch.equal(a, b), name

@@ -46,7 +46,7 @@ def test_spec_identity_and_validation():
     assert tiny_spec().archs == (Arch((32,)), Arch((32, 32)))
     with pytest.raises(ValueError, match="depth >= 2"):
         tiny_spec(op="wider")  # widening a depth-1 extractor is impossible
-    with pytest.raises(ValueError, match="unknown growth op"):
+    with pytest.raises(ValueError, match="StageSpec.grow must be"):
         RunSpec(Arch((8,)), (StageSpec(ROOM, 10), StageSpec(ROOM, 10, "taller")), TINY)
     with pytest.raises(ValueError, match="one environment family"):
         RunSpec(Arch((8,)), (StageSpec(ROOM, 10), StageSpec("Ant", 10)), TINY)
@@ -387,3 +387,23 @@ def test_many_threads_open_a_fresh_store_at_once(tmp_path):
             t.join()
         assert not errors, errors
         assert sqlite3.connect(path).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+# The result of one tiny run at the current COMPUTATION_VERSION (machine: this project's 2-core x86_64 kind).
+# A commit that changes it must bump growlib.train.COMPUTATION_VERSION (so cached and shipped runs of the old
+# computation are no longer taken for current ones) and then update this pin.
+PINNED = {"version": 2, "final_return": 1005.7917, "param_sum": 1.7746}
+
+
+def test_a_known_tiny_run_is_unchanged_or_the_version_bumped(tmp_path):
+    from growlib.train import COMPUTATION_VERSION
+
+    spec = RunSpec.grown("Ant", Arch.static(1, 8), "deeper", 2, 128, PPOParams.for_env(
+        "Ant", n_steps=64, n_envs=1, batch_size=32, n_epochs=2), evaluation=EvalSpec(128, 1, 1))
+    result = train(spec, tmp_path, progress=False, tensorboard=False)
+    model = PPO.load(tmp_path / result.stages[-1].checkpoint, device="cpu")
+    got = {"version": COMPUTATION_VERSION, "final_return": round(result.final_return, 4),
+           "param_sum": round(float(sum(p.double().sum() for p in model.policy.parameters())), 4)}
+    assert got == PINNED, (
+        f"a tiny run's result is {got}, pinned {PINNED}: if this commit changes what runs compute, bump "
+        "COMPUTATION_VERSION and update PINNED; if it should not, it is a regression")
