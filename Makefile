@@ -2,6 +2,7 @@
 SCALE ?= small
 FAMILY ?=
 WORKERS ?= 2
+DEVICE ?= cpu
 export SCALE
 PYTHON_BOOT ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
@@ -36,11 +37,19 @@ test-all: $(STAMP)  ## every test, the slow ones included
 
 # --- notebooks: jupytext py:percent -> ipynb -> papermill, executed copies under data/<scale>/executed
 # $(1): notebook, $(2): papermill parameters, $(3): name of the executed copy (default $(1)).
+# The kernel's stderr passes through a filter that drops ipykernel's "running over TCP without encryption"
+# warning (a loopback kernel of papermill's own); pipefail keeps papermill's exit status.
+# $(HPO_LOG) streams the HPO notebook's stdout (the matrix's progress lines) to the terminal.
+SHELL := /bin/bash
+.SHELLFLAGS := -o pipefail -c
+HPO_LOG := --stdout-file /dev/stdout
 define run_notebook
 	@mkdir -p $(EXEC)
 	$(VENV)/bin/jupytext -q --to ipynb --output $(EXEC)/$(or $(3),$(1)).src.ipynb notebooks/$(1).py
-	$(VENV)/bin/papermill -k python3 --log-level WARNING -p scale $(SCALE) $(2) \
-	  $(EXEC)/$(or $(3),$(1)).src.ipynb $(EXEC)/$(or $(3),$(1)).tmp.ipynb
+	@echo "papermill $(1) -> $(EXEC)/$(or $(3),$(1)).ipynb (scale=$(SCALE)) $(2)"
+	@{ $(VENV)/bin/papermill -k python3 --log-level WARNING -p scale $(SCALE) $(2) \
+	  $(EXEC)/$(or $(3),$(1)).src.ipynb $(EXEC)/$(or $(3),$(1)).tmp.ipynb 2>&1 1>&3 3>&- \
+	  | sed -u '/Kernel is running over TCP without encryption/d' >&2; } 3>&1
 	@mv $(EXEC)/$(or $(3),$(1)).tmp.ipynb $(EXEC)/$(or $(3),$(1)).ipynb
 	@rm -f $(EXEC)/$(or $(3),$(1)).src.ipynb
 endef
@@ -53,12 +62,12 @@ ANALYSIS := $(filter-out $(EXEC)/00_% $(EXEC)/01_% $(HPO),$(EXECUTED))
 # The HPO notebook over every family; WORKERS trials run in parallel (Dask). Finished trials and
 # runs are cached in data/<scale>/, so rerunning it only adds what is missing.
 $(HPO): notebooks/02_run_hpo.py $(LIB) $(STAMP)
-	$(call run_notebook,02_run_hpo,-p n_workers $(WORKERS))
+	$(call run_notebook,02_run_hpo,$(HPO_LOG) -p n_workers $(WORKERS) -p device $(DEVICE))
 
 # One family alone (`make hpo FAMILY=...`): its own executed copy, so it never marks the whole
 # matrix as done.
 $(EXEC)/02_run_hpo-%.ipynb: notebooks/02_run_hpo.py $(LIB) $(STAMP)
-	$(call run_notebook,02_run_hpo,-p family "$*" -p n_workers $(WORKERS),02_run_hpo-$*)
+	$(call run_notebook,02_run_hpo,$(HPO_LOG) -p family "$*" -p n_workers $(WORKERS) -p device $(DEVICE),02_run_hpo-$*)
 
 # Analysis notebooks read the HPO's results.
 $(ANALYSIS): $(HPO)
@@ -68,18 +77,19 @@ $(EXEC)/%.ipynb: notebooks/%.py $(LIB) $(STAMP)
 
 # Some approaches only (`make hpo APPROACHES=grown-d4,mf-static-d4 [FAMILY=...]`): always runs (finished
 # trials are cached), into a copy that marks neither the family nor the matrix as done.
-hpo: $(if $(APPROACHES),$(STAMP),$(if $(FAMILY),$(EXEC)/02_run_hpo-$(FAMILY).ipynb,$(HPO)))  ## run the HPO only (FAMILY=deeper-room|wider-room|deeper-ant|curriculum, APPROACHES=a,b, WORKERS=2)
-	$(if $(APPROACHES),$(call run_notebook,02_run_hpo,-p family "$(FAMILY)" -p approaches "$(APPROACHES)" -p n_workers $(WORKERS),02_run_hpo-some))
+hpo: $(if $(APPROACHES),$(STAMP),$(if $(FAMILY),$(EXEC)/02_run_hpo-$(FAMILY).ipynb,$(HPO)))  ## run the HPO only (FAMILY=deeper-room|wider-room|deeper-ant|curriculum, APPROACHES=a,b, WORKERS=2, DEVICE=cpu|cuda|auto)
+	$(if $(APPROACHES),$(call run_notebook,02_run_hpo,$(HPO_LOG) -p family "$(FAMILY)" -p approaches "$(APPROACHES)" -p n_workers $(WORKERS) -p device $(DEVICE),02_run_hpo-some))
 
 notebook: $(STAMP)  ## rerun one notebook on the runs already under data/<scale> (NB=09_beyond_thesis)
 	@test -n "$(NB)" && test -f notebooks/$(NB).py || { echo "NB must be one of: $(NOTEBOOKS)" >&2; exit 2; }
-	$(call run_notebook,$(NB),$(if $(filter 02_run_hpo,$(NB)),-p family "$(FAMILY)" -p n_workers $(WORKERS)),$(NB)$(if $(filter 02_run_hpo,$(NB)),$(if $(FAMILY),-$(FAMILY))))
+	$(call run_notebook,$(NB),$(if $(filter 02_run_hpo,$(NB)),-p family "$(FAMILY)" -p n_workers $(WORKERS) -p device $(DEVICE)),$(NB)$(if $(filter 02_run_hpo,$(NB)),$(if $(FAMILY),-$(FAMILY))))
 
 reproduce: $(STAMP) $(EXECUTED)  ## run every notebook in order at SCALE (default small)
 	@echo "figures and tables of scale=$(SCALE): $$($(PY) -c 'from growlib.paths import figures_dir; print(figures_dir("$(SCALE)"))')"
 
-benchmark: $(STAMP)  ## throughput benchmark (prints ratios against this machine's limits)
-	$(PY) benchmarks/throughput.py
+benchmark: $(STAMP)  ## throughput benchmarks: one PPO config vs machine limits, then the real HPO trial loop (BASELINE=rev, QUICK=1)
+	$(PY) benchmarks/throughput.py $(if $(QUICK),--quick)
+	$(PY) benchmarks/hpo_profile.py $(if $(QUICK),--quick) $(if $(BASELINE),--baseline $(BASELINE))
 
 clean:  ## remove executed notebooks and figures of SCALE (never finished runs)
 	rm -rf $(EXEC) $(DATA)/figures
@@ -126,3 +136,27 @@ deepcave: $(DC_STAMP)  ## DeepCAVE's dashboard on data/SCALE/smac at http://127.
 	PATH="$(abspath $(DC_VENV))/bin:$$PATH" PYTHONPATH="$(abspath deepcave)" DEEPCAVE_PORT=$(DC_PORT) \
 		DEEPCAVE_WORKDIR="$(abspath $(DATA)/smac)" DEEPCAVE_CACHE="$(abspath $(DC_OUT)/cache)" \
 		deepcave $(DC_OPEN) --n_workers 1 --config "$(abspath deepcave/dashboard/growlib_config.py)"
+
+# --- JupyterLab: the py:percent notebooks opened as notebooks (jupytext), kernels from .venv.
+# jupyter/ (on JUPYTER_CONFIG_PATH) makes "Jupytext Notebook" the default viewer of .py files;
+# jupytext.toml: no .ipynb pairing, saving writes the .py back with its header unchanged.
+LAB_PORT ?= 8888
+LAB_IP ?= 127.0.0.1
+LAB_ARGS ?=
+
+.PHONY: lab
+lab: $(STAMP)  ## JupyterLab on the repository at http://LAB_IP:LAB_PORT (127.0.0.1:8888; LAB_ARGS=--no-browser)
+	JUPYTER_CONFIG_PATH="$(abspath jupyter)$${JUPYTER_CONFIG_PATH:+:$$JUPYTER_CONFIG_PATH}" JUPYTER_PREFER_ENV_PATH=1 \
+		$(VENV)/bin/jupyter lab --ServerApp.root_dir="$(CURDIR)" --ServerApp.ip=$(LAB_IP) \
+		--ServerApp.port=$(LAB_PORT) $(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
+
+# --- SLURM, one node: munge + slurmctld + slurmd on this machine from slurm/slurm.conf (cgroup-free), the
+# study's Dask workers as SLURM jobs (dask-jobqueue); the ci HPO of one approach must equal a local Dask run.
+# Every daemon it starts is stopped at the end. SLURM_ARGS=--scancel also kills one worker job mid-trial.
+SLURM_ARGS ?=
+
+.PHONY: slurm-check
+slurm-check: $(STAMP)  ## one-node SLURM runs a ci HPO through dask-jobqueue == local Dask (SLURM_ARGS=--scancel)
+	@command -v slurmctld >/dev/null && command -v munged >/dev/null || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge)
+	$(PY) slurm/check.py $(SLURM_ARGS)

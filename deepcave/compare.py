@@ -5,14 +5,17 @@ are ``growlib.stats.budget_correlation`` on ``growlib.results.trials(scale)`` (w
 default ``min_common=3``); DeepCAVE's are its Budget Correlation plugin on the SMAC run folder
 ``data/<scale>/smac/<experiment>/<approach>/<seed>/``.
 
-A budget pair passes when
+Crashed trials are left out on both sides (DeepCAVE keeps only SUCCESS trials; the store keeps a crashed trial
+with the crash cost SMAC was told and status ``crashed``). A budget pair passes when
 - both are NaN, or
 - |growlib - DeepCAVE| <= 0.005 (DeepCAVE rounds to 2 decimals) and growlib's value rounded the same
   way equals DeepCAVE's exactly, and both counted the same configs common to the two budgets, or
 - growlib is NaN only because fewer than ``min_common`` configs are common (a documented difference of
   definition: DeepCAVE correlates even 2 configs) and growlib with ``min_common=2`` agrees as above;
   such pairs are labelled ``n<3`` and counted separately.
-Everything else fails, and so does an approach with more than one budget in the store that DeepCAVE
+A fixed-configuration ablation (``grown-dN-fixed``: the store's trials all have origin ``fixed: ...``, from
+``growlib.experiments.run_fixed``) has trials at several budgets but no HPO and no SMAC run folder; it is listed
+as skipped. Everything else fails, and so does an approach with more than one budget in the store that DeepCAVE
 did not load (or the other way round), or a run folder DeepCAVE failed to read.
 
 Usage: ``python deepcave/compare.py --scale ci --deepcave data/ci/deepcave/deepcave_budget_correlation.json``
@@ -39,6 +42,9 @@ TOL = 0.005 + 1e-9
 MIN_COMMON = 3
 """growlib.stats.budget_correlation's default."""
 
+FIXED = "SKIP (fixed configuration, no HPO)"
+"""Summary result of a fixed-configuration ablation (grown-dN-fixed): trials at several budgets, no SMAC run."""
+
 
 def _round2(x: float) -> float:
     return float(round(np.float64(x), 2))  # the very call DeepCAVE makes (round() on a numpy float)
@@ -49,9 +55,22 @@ def _n_common(df: pd.DataFrame, b1: float, b2: float) -> int:
     return len(set(ok.loc[ok["budget"] == b1, "config_id"]) & set(ok.loc[ok["budget"] == b2, "config_id"]))
 
 
+def successful(trials: pd.DataFrame) -> pd.DataFrame:
+    """The trials DeepCAVE's plugin sees: crashed ones dropped. The store keeps a crashed trial with the crash
+    cost SMAC was told (finite) and status ``crashed``; DeepCAVE keeps only SUCCESS trials."""
+    return trials[trials["status"] != "crashed"] if "status" in trials else trials
+
+
+def _fixed(df: pd.DataFrame) -> bool:
+    """Whether the approach's trials are a fixed-configuration ablation (``growlib.experiments.run_fixed``: one
+    configuration through every stage, recorded as trials with origin ``fixed: ...``, no SMAC run)."""
+    return "origin" in df and len(df) > 0 and df["origin"].astype(str).str.startswith("fixed").all()
+
+
 def compare(trials: pd.DataFrame, deepcave: dict) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
     """(per-pair rows, per-approach summary, problems that are not about a pair)."""
     problems = [f"DeepCAVE failed to load {f['path']}: {f['error']}" for f in deepcave["failed"]]
+    trials = successful(trials)
     dc_runs: dict[tuple[str, str], list[dict]] = {}
     for r in deepcave["runs"]:
         dc_runs.setdefault((r["experiment"], r["approach"]), []).append(r)
@@ -65,6 +84,10 @@ def compare(trials: pd.DataFrame, deepcave: dict) -> tuple[pd.DataFrame, pd.Data
                 problems.append(f"{exp}/{approach}: no SMAC run folder loaded by DeepCAVE")
             continue  # single-fidelity: nothing to correlate
         row = {"experiment": exp, "approach": approach, "budgets": len(budgets), "trials": len(df)}
+        if not recs and _fixed(df):
+            summary.append({**row, "dc_trials": 0, "pairs": 0, "n<3": 0, "max_abs_diff": math.nan,
+                            "result": FIXED})
+            continue  # one configuration trained through every stage: no HPO, no SMAC run folder, nothing to compare
         if len(recs) != 1 or not recs[0]["multi_fidelity"]:
             why = "no run folder" if not recs else f"{len(recs)} seed folders" if len(recs) > 1 else "one budget"
             summary.append({**row, "dc_trials": sum(r["n_trials"] for r in recs), "pairs": 0, "n<3": 0,
@@ -130,9 +153,10 @@ def main(argv: list[str] | None = None) -> int:
     summary.to_csv(out.with_name(out.stem + "_summary.csv"), index=False)
 
     n_sf = sum(not r["multi_fidelity"] for r in deepcave["runs"])
+    n_crashed = len(trials) - len(successful(trials))
     print(f"DeepCAVE {deepcave['deepcave']} vs growlib.stats.budget_correlation, scale={args.scale}: "
           f"{len(deepcave['runs'])}/{deepcave['n_folders']} run folders loaded ({n_sf} single-budget), "
-          f"tolerance {TOL:.3f} (DeepCAVE rounds to 2 decimals)")
+          f"tolerance {TOL:.3f} (DeepCAVE rounds to 2 decimals); {n_crashed} crashed trials left out on both sides")
     with pd.option_context("display.width", 200, "display.max_rows", 500):
         if len(summary):
             print(summary.to_string(index=False, float_format=lambda x: f"{x:.4f}"))
@@ -142,13 +166,16 @@ def main(argv: list[str] | None = None) -> int:
             print(bad.to_string(index=False, float_format=lambda x: f"{x:.4f}"))
     for p in problems:
         print(f"FAIL: {p}")
-    ok = not problems and len(summary) > 0 and (summary["result"] == "PASS").all()
-    n_small = int(summary["n<3"].sum()) if len(summary) else 0
-    max_diff = float(np.nanmax(summary["max_abs_diff"])) if len(summary) and summary["max_abs_diff"].notna().any() \
+    compared = summary[summary["result"] != FIXED] if len(summary) else summary
+    n_fixed = len(summary) - len(compared)
+    ok = not problems and len(compared) > 0 and (compared["result"] == "PASS").all()
+    n_small = int(compared["n<3"].sum()) if len(compared) else 0
+    max_diff = float(np.nanmax(compared["max_abs_diff"])) if len(compared) and compared["max_abs_diff"].notna().any() \
         else math.nan
-    print(f"\n{'PASS' if ok else 'FAIL'}: {len(summary)} multi-fidelity approaches, {len(pairs)} budget pairs, "
-          f"max |growlib - DeepCAVE| = {max_diff:.4f}; {n_small} pairs with < {MIN_COMMON} common configs "
-          f"(growlib NaN by design, compared with min_common=2). Per pair: {out}")
+    print(f"\n{'PASS' if ok else 'FAIL'}: {len(compared)} multi-fidelity approaches, {len(pairs)} budget pairs, "
+          f"max |growlib - DeepCAVE| = {max_diff:.4f}; {n_small} of them with < {MIN_COMMON} common configs "
+          f"(growlib NaN by design) agree with growlib at min_common=2; {n_fixed} fixed-configuration ablations "
+          f"skipped (no HPO, no SMAC run). Per pair: {out}")
     return 0 if ok else 1
 
 

@@ -12,7 +12,7 @@
 # ---
 
 # %% [markdown]
-# # 00 · The environments
+# # 00 · The environments (Fig 2.1, Fig 4.1)
 #
 # **Reads:** nothing (builds the seeded environments of `growlib.envs`).
 # **Writes** to `growlib.paths.figures_dir(scale)`:
@@ -20,9 +20,13 @@
 # `tab_envs.{csv,tex}` (observation / action space and episode limit of every environment),
 # `env_throughput.csv` (raw env steps per second under random actions).
 # It also prints the `chars` observation of a 10x10 room cropped to the room (thesis Fig 4.1).
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Figures are shown inline under their cell as well as
+# saved (PNG + PDF) to `figures_dir(scale)`; tables are displayed and saved as CSV + LaTeX.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 import matplotlib.pyplot as plt

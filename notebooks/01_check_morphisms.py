@@ -12,7 +12,7 @@
 # ---
 
 # %% [markdown]
-# # 01 · Are the morphisms function-preserving?
+# # 01 · Are the morphisms function-preserving? (Fig 3.2, Fig 3.3)
 #
 # **Reads:** nothing (collects Room observations with random actions and trains a PPO agent briefly).
 # **Writes** to `growlib.paths.figures_dir(scale)`:
@@ -20,9 +20,13 @@
 # `morph_kl.csv` (action-distribution KL and value change of a trained agent, before vs after growth),
 # `fig3_2_deeper.{png,pdf}`, `fig3_3_wider_in.{png,pdf}`, `fig3_3_wider_out.{png,pdf}` (weights before / after).
 # The trained agent is kept under `data/<scale>/morph_check/`.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Figures are shown inline under their cell as well as
+# saved (PNG + PDF) to `figures_dir(scale)`; tables are displayed and saved as CSV + LaTeX.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 n_obs: int = 256  # Room observations (random actions, held-out levels) fed through the networks
 train_steps: int = 1024  # PPO steps before growing the agent (a brief training, not a solved task)
 

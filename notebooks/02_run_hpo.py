@@ -19,13 +19,19 @@
 # **Writes:** `data/<scale>/results.sqlite` (runs, stages, evaluation episodes, trials),
 # `data/<scale>/runs/<run key>/` (checkpoints, TensorBoard logs), `data/<scale>/smac/` (SMAC's own
 # run folders, which DeepCAVE reads), and `tab_incumbents.{csv,tex}` in `figures_dir(scale)`.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). The incumbents table is shown inline under its cell as
+# well as saved (CSV + LaTeX) to `figures_dir(scale)`; at `scale="ci"` one family takes minutes, every family
+# 6-14 min here.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 family: str = ""  # deeper-room | wider-room | deeper-ant | curriculum; empty: all families
 n_workers: int = 1  # trials in parallel on a local Dask cluster; 1: in this process
 scheduler: str = ""  # a Dask scheduler address, e.g. of a dask-jobqueue SLURM cluster; empty: local
 approaches: str = ""  # comma-separated approach names (e.g. grown-d4,mf-static-d4); empty: all
+device: str = "cpu"  # cpu | cuda | auto: where each trial's networks live (envs step on the CPU)
 
 # %%
 from growlib import experiments as ex
@@ -45,7 +51,8 @@ print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}"
 # approach's HPO runs concurrently and all their trials share one Dask cluster.
 
 # %%
-hpo = ex.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None, approaches=only)
+hpo = ex.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None, approaches=only,
+                    device=device)
 
 # %% [markdown]
 # ## Incumbents

@@ -20,9 +20,13 @@
 #
 # The incumbent is the best configuration on the approach's highest budget so far (cost = −mean final
 # return over the PPO seeds; lower is better); env interactions are counted per PPO seed, as in the thesis.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Figures are shown inline under their cell as well as
+# saved (PNG + PDF) to `figures_dir(scale)`; tables are displayed and saved as CSV + LaTeX.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 import matplotlib.pyplot as plt

@@ -22,9 +22,13 @@
 #
 # Curves: per seed the IQM of the evaluation episodes' returns, then the mean over seeds with a 95% bootstrap
 # CI over seeds. Black vertical lines: growth; red dashed: difficulty switch (10x10 to 15x15).
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Figures are shown inline under their cell as well as
+# saved (PNG + PDF) to `figures_dir(scale)`; tables are displayed and saved as CSV + LaTeX.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 import matplotlib.pyplot as plt

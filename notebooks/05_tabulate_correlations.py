@@ -21,9 +21,13 @@
 # Spearman rank correlation of the costs of the configurations evaluated on both budgets (DeepCAVE's
 # definition). A cell is blank (NaN) where fewer than 3 configurations reached both budgets, as happens
 # at ci scale, where the later rungs hold one or two configurations.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Each matrix is shown inline as a heatmap and printed,
+# as well as saved to `figures_dir(scale)` (CSV + LaTeX, PNG + PDF).
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 import matplotlib.pyplot as plt

@@ -18,9 +18,13 @@
 # **Writes** to `growlib.paths.figures_dir(scale)`: `tab_a_<n>_hyperparameters_<experiments>.{csv,tex}`, one per
 # thesis table: per approach the incumbent's batch size, entropy coefficient, learning rate and epochs, with
 # its cost, the budget it was found on and the number of trials.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Tables are shown inline under their cell as well as
+# saved (CSV + LaTeX) to `figures_dir(scale)`.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 from growlib import plots, report, results

@@ -18,9 +18,13 @@
 # incumbent, `data/<scale>/runs/<run key>/stage_<k>.zip`, found through `data/<scale>/results.sqlite`.
 # **Writes** to `growlib.paths.figures_dir(scale)`: `fig_<n>_weights_<experiment>_<approach>.{png,pdf}`: |W| of the
 # top-left 50x50 block of every extractor layer (smaller layers are shown whole), one shared colour scale.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Figures are shown inline under their cell as well as
+# saved (PNG + PDF) to `figures_dir(scale)`; tables are displayed and saved as CSV + LaTeX.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 import matplotlib.pyplot as plt

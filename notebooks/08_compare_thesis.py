@@ -12,7 +12,7 @@
 # ---
 
 # %% [markdown]
-# # 08 · Index of the regenerated figures and tables, and the comparison with the thesis
+# # 08 · Index of the regenerated figures and tables (every thesis id), and the comparison with the thesis
 #
 # **Reads:** the files written by notebooks 03-07 in `growlib.paths.figures_dir(scale)` (it only checks they
 # exist) and the incumbents' per-seed costs and budget correlations in `data/<scale>/results.sqlite`.
@@ -20,9 +20,13 @@
 # figure / table id of the inventory and the files that regenerate it), `INDEX.md` (the same, readable), and
 # `comparison.{csv,tex}`: each headline result of the thesis beside this study's at `scale`, with 95% CIs
 # over seeds and whether they agree. Runs last: it indexes the other notebooks' outputs.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Tables are shown inline under their cell as well as
+# saved (CSV + LaTeX) to `figures_dir(scale)`.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 import pandas as pd

@@ -26,9 +26,13 @@
 # `beyond_training_*`, `beyond_dormant_*`, `beyond_flops_*` (PNG + PDF), `tab_beyond_compute.{csv,tex}`,
 # `tab_beyond_grown_vs_static.{csv,tex}` (IQM with stratified-bootstrap 95% CIs, probability of
 # improvement across seeds) and `tab_beyond_answers.{csv,tex}`.
+#
+# In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
+# `make` passes `-p scale $(SCALE)` (default `small`). Figures are shown inline under their cell as well as
+# saved (PNG + PDF) to `figures_dir(scale)`; tables are displayed and saved as CSV + LaTeX.
 
 # %% tags=["parameters"]
-scale: str = "small"  # ci | small | full
+scale: str = "ci"  # ci | small | full
 
 # %%
 import matplotlib.pyplot as plt

@@ -7,6 +7,7 @@ import hashlib
 import importlib.util
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -59,9 +60,13 @@ def test_deepcave_reads_growlib_hpo_folders_and_agrees(tmp_path):
     res = run_hpo(target, s, out_dir, "grown", progress=False)
     static = run_hpo(target, HPOSettings(facade="blackbox", n_seeds=1, max_trials=8, env_budget_per_seed=100 * 4),
                      out_dir, "static", progress=False)
+    # as the store keeps them: a crashed trial with the crash cost SMAC was told (finite), status "crashed"
     rows = [{"experiment": "synthetic", "approach": a, "config_id": r.config_id, "budget": r.budget,
-             "cost": r.result.cost, "status": r.result.status} for a, h in (("grown", res), ("static", static))
-            for r in h.records]
+             "cost": s.crash_cost if r.result.status == "crashed" else r.result.cost, "status": r.result.status,
+             "origin": r.origin} for a, h in (("grown", res), ("static", static)) for r in h.records]
+    # a fixed-configuration ablation (growlib.experiments.run_fixed): trials on every budget, no SMAC run
+    rows += [{"experiment": "synthetic", "approach": "grown-fixed", "config_id": "c0", "budget": b, "cost": -b,
+              "status": "ok", "origin": "fixed: incumbent of static"} for b in (1, 2, 3)]
     trials = pd.DataFrame(rows)
     assert {"crashed", "diverged", "ok"} <= set(trials["status"])
     assert (res.run_dir / "growlib_journal.jsonl").exists()
@@ -73,24 +78,43 @@ def test_deepcave_reads_growlib_hpo_folders_and_agrees(tmp_path):
     assert grown["statuses"]["SUCCESS"] == int((trials.query("approach == 'grown'")["status"] != "crashed").sum())
     assert not next(r for r in dc["runs"] if r["approach"] == "static")["multi_fidelity"]
 
-    pairs, summary, problems = _compare_module().compare(trials, dc)
+    compare = _compare_module()
+    pairs, summary, problems = compare.compare(trials, dc)
     assert problems == []
     assert len(pairs) == 3 and (pairs["n_common_growlib"] >= 3).all(), pairs  # real correlations, not n<3
     assert (pairs["result"] == "PASS").all(), pairs.to_string()
-    assert summary["result"].tolist() == ["PASS"]
+    assert summary["result"].tolist() == ["PASS", compare.FIXED]
     assert pairs["growlib"].notna().all() and (pairs["abs_diff"] <= 0.005 + 1e-9).all()
 
 
-@pytest.mark.slow
-def test_deepcave_check_on_ci_hpo(tmp_path):
-    """`make deepcave-check SCALE=ci`: every SMAC folder of the ci HPO loads, correlations agree."""
-    smac = REPO / "data" / "ci" / "smac"
-    if not (REPO / "data" / "ci" / "executed" / "02_run_hpo.ipynb").exists():
-        pytest.skip("no finished ci HPO (data/ci/executed/02_run_hpo.ipynb): run `make hpo SCALE=ci` first")
-    dc = _check(smac, tmp_path / "dc.json")
-    assert dc["failed"] == [] and dc["n_folders"] > 0
-    proc = subprocess.run([sys.executable, str(REPO / "deepcave" / "compare.py"), "--scale", "ci",
-                           "--deepcave", str(tmp_path / "dc.json")], capture_output=True, text=True, cwd=REPO,
-                          timeout=300)
+def _make_check(data: Path, root: Path) -> str:
+    """`make deepcave-setup deepcave-check SCALE=ci` on the store and SMAC folders under `data` (GROWLIB_ROOT
+    `root`); returns its output after asserting it passed."""
+    env = {**os.environ, "GROWLIB_ROOT": str(root)}
+    proc = subprocess.run(["make", "-s", "-o", ".venv/.installed", "deepcave-setup", "deepcave-check", "SCALE=ci",
+                           f"DATA={data}"], capture_output=True, text=True, cwd=REPO, env=env, timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "\nPASS:" in proc.stdout
+    assert "\nPASS:" in proc.stdout, proc.stdout
+    return proc.stdout
+
+
+@pytest.mark.slow
+def test_deepcave_check_on_ci_hpo():
+    """`make deepcave-setup deepcave-check SCALE=ci` on the repository's ci HPO (the matrix or a family of it):
+    every SMAC folder loads, correlations agree, fixed-configuration ablations are skipped."""
+    if not list((REPO / "data" / "ci" / "executed").glob("02_run_hpo*.ipynb")):
+        pytest.skip("no finished ci HPO (data/ci/executed/02_run_hpo*.ipynb): run `make hpo SCALE=ci` first")
+    _make_check(REPO / "data" / "ci", REPO)
+
+
+@pytest.mark.slow
+def test_deepcave_check_on_a_tiny_ci_store(tmp_path):
+    """The same make targets on a store this test builds: the ci HPO of deeper-ant/grown-d4 (4 budgets,
+    ~1-2 min on 2 workers) in a scratch GROWLIB_ROOT."""
+    code = ("from growlib import experiments as ex\n"
+            "e = ex.experiment('deeper-ant')\n"
+            "ex.run_approach(e, e.approach('grown-d4'), 'ci', n_workers=2, progress=False)\n")
+    env = {**os.environ, "GROWLIB_ROOT": str(tmp_path), "OMP_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, check=True, timeout=900)
+    out = _make_check(tmp_path / "data" / "ci", tmp_path)
+    assert "1/1 run folders loaded" in out and "PASS: 1 multi-fidelity approaches, 6 budget pairs" in out, out
