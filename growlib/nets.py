@@ -340,11 +340,15 @@ def build_ppo(
     params = params or PPOParams.for_env(env_name)
     env = env if env is not None else training_env(env_name, params, seed)
     set_random_seed(seed)
+    where = resolve_device(device)
+    policy_kwargs = NetSpec.for_env(env_name, arch, width).policy_kwargs()
+    if where.type not in ("cpu", "cuda"):  # e.g. `meta` in the device tests: torch has no fused Adam there
+        policy_kwargs["optimizer_kwargs"] = adam_kwargs(fused=False)
     return PPO(
         "MlpPolicy",
         env,
-        policy_kwargs=NetSpec.for_env(env_name, arch, width).policy_kwargs(),
-        device=resolve_device(device),
+        policy_kwargs=policy_kwargs,
+        device=where,
         tensorboard_log=tensorboard_log,
         verbose=verbose,
         **params.sb3_kwargs(),

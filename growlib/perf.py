@@ -140,7 +140,7 @@ def minibatch_flops(model: OnPolicyAlgorithm, batch_size: int | None = None) -> 
     try:
         flops = count_flops(step, (obs, actions), backward=True)
     finally:
-        for p, g in zip(policy.parameters(), saved):
+        for p, g in zip(policy.parameters(), saved, strict=True):
             p.grad = g
         policy.set_training_mode(was_training)
     return flops

@@ -275,7 +275,7 @@ def action_size_vs_return(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
     twin = ax.twinx()
     _band(twin, df, "action_size_", c_size, "action size")
     _style(ax, "Environment interactions (timesteps)", "Return (mean over seeds of IQM)")
-    twin.set_ylabel("Mean action size (L2 norm)")
+    twin.set_ylabel("Mean squared action norm per step")  # what the store holds (Ant's control cost, / 0.5)
     twin.spines[["top"]].set_visible(False)
     handles = ax.get_legend_handles_labels()[0] + twin.get_legend_handles_labels()[0]
     ax.legend(handles=handles, frameon=False, loc="best")

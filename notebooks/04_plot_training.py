@@ -60,7 +60,6 @@ plt.show()
 for item in report.available(report.artifacts("action_size"), scale):
     evals = results.incumbent_evaluations(scale, item.experiment, item.approaches)
     ax = plots.action_size_vs_return(stats.action_size_vs_return(evals, n_boot, rng=rng))
-    ax.figure.axes[1].set_ylabel("Mean squared action norm per step")
     ax.set_title(item.title, fontsize=9)
     plots.save(ax, figures_dir(scale) / item.stem, scale)
 plt.show()

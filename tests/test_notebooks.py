@@ -68,9 +68,12 @@ def test_notebook_runs_at_ci_scale(notebook: Path, tmp_path, monkeypatch, reques
     root = request.getfixturevalue("hpo_root") if notebook.name[:2] >= ANALYSIS else tmp_path
     monkeypatch.setenv("GROWLIB_ROOT", str(root))  # the kernel inherits the environment
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    figures = root / "data" / "ci" / "figures"
+    before = {p.name: p.stat().st_mtime_ns for p in figures.iterdir()} if figures.is_dir() else {}
     _execute(notebook, root)
-    outputs = list((root / "data" / "ci" / "figures").iterdir())
-    assert outputs, "the notebook wrote no figure or table"
+    # this notebook's own outputs: files it created or rewrote (the folder is shared with earlier notebooks)
+    written = [p.name for p in figures.iterdir() if before.get(p.name) != p.stat().st_mtime_ns]
+    assert written, f"{notebook.stem} wrote no figure or table of its own"
 
 
 @pytest.mark.notebook

@@ -29,8 +29,12 @@ def test_count_flops_linear_is_2mkn() -> None:
     assert perf.count_flops(lin, (x.requires_grad_(),), backward=True) == 6 * m * k * n
 
 
-def test_matmul_flops_per_s_positive() -> None:
-    assert perf.matmul_flops_per_s(16, 16, 16, threads=1, seconds=0.01) > 0
+def test_matmul_flops_per_s_counts_2mkn_per_product(monkeypatch) -> None:
+    """FLOP/s = 2*m*k*n / the best time of one product: with a fake clock that advances 1 s per product, a
+    (4, 8) @ (8, 2) product must give exactly 2*4*8*2 = 128 FLOP/s."""
+    clock = iter(range(10_000))
+    monkeypatch.setattr(perf.time, "perf_counter", lambda: float(next(clock)))
+    assert perf.matmul_flops_per_s(4, 8, 2, threads=1, seconds=0.0) == 2 * 4 * 8 * 2
 
 
 def _adam_run(**kw) -> list[torch.Tensor]:
@@ -94,7 +98,7 @@ def test_chars_lookup_matches_embedding_exactly() -> None:
     ref_out = torch.relu(enc.proj(h))
     ref_out.backward(grad_out)
     assert torch.equal(out, ref_out)
-    assert all(torch.equal(a, p.grad) for a, p in zip(fast, enc.parameters()))
+    assert all(torch.equal(a, p.grad) for a, p in zip(fast, enc.parameters(), strict=True))
 
 
 def test_update_flops_ant_known_answer() -> None:

@@ -98,9 +98,15 @@ def test_stratified_bootstrap_iqm() -> None:
 
 
 def test_stratified_resample_stays_within_task() -> None:
-    # column j holds only the value j, so any within-task resample leaves the matrix unchanged
-    scores = np.tile(np.arange(4.0), (6, 1))
-    np.testing.assert_array_equal(stats._stratified_resample(scores, gen()), scores)
+    # every cell is unique (task j holds 10*j + run): a within-task resample keeps each column's values in
+    # that column and draws rows independently per task (a joint row resample would keep rows aligned)
+    scores = np.arange(8.0)[:, None] + 10.0 * np.arange(4.0)[None, :]
+    out = stats._stratified_resample(scores, gen())
+    assert out.shape == scores.shape
+    for j in range(4):
+        assert set(out[:, j]) <= set(scores[:, j])
+    rows = out - 10.0 * np.arange(4.0)[None, :]  # the run index each cell was drawn from
+    assert (rows != rows[:, :1]).any()  # not the same run for every task: not a joint resample
 
 
 # --- probability of improvement ------------------------------------------------------------------
