@@ -39,10 +39,11 @@ test-all: $(STAMP)  ## every test, the slow ones included
 # $(1): notebook, $(2): papermill parameters, $(3): name of the executed copy (default $(1)).
 # The kernel's stderr passes through a filter that drops ipykernel's "running over TCP without encryption"
 # warning (a loopback kernel of papermill's own); pipefail keeps papermill's exit status.
-# $(HPO_LOG) streams the HPO notebook's stdout (the matrix's progress lines) to the terminal.
+# $(HPO_LOG) streams the HPO notebook's stdout (the progress lines) to make's stdout ("-": not /dev/stdout,
+# whose opening would truncate a log file that make's output is redirected to).
 SHELL := /bin/bash
 .SHELLFLAGS := -o pipefail -c
-HPO_LOG := --stdout-file /dev/stdout
+HPO_LOG := --stdout-file -
 define run_notebook
 	@mkdir -p $(EXEC)
 	$(VENV)/bin/jupytext -q --to ipynb --output $(EXEC)/$(or $(3),$(1)).src.ipynb notebooks/$(1).py

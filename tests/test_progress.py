@@ -49,13 +49,19 @@ def test_make_hpo_shows_the_matrix_progress_on_the_terminal(tmp_path):
     """`make hpo` at scale=ci (one tiny static HPO): the progress lines reach make's stdout, and the kernel's
     "running over TCP without encryption" warning does not reach the terminal."""
     env = {**os.environ, "GROWLIB_ROOT": str(tmp_path)}
-    proc = subprocess.run(
-        ["make", "hpo", "SCALE=ci", "FAMILY=deeper-ant", "APPROACHES=static-d2", "WORKERS=1", f"EXEC={tmp_path}/exec"],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=900,
-    )
+    log = tmp_path / "make.log"  # stdout to a file, as CI logs it: nothing may truncate what came before
+    with open(log, "w") as out:
+        out.write("before make\n")
+        out.flush()
+        proc = subprocess.run(
+            ["make", "hpo", "SCALE=ci", "FAMILY=deeper-ant", "APPROACHES=static-d2", "WORKERS=1",
+             f"EXEC={tmp_path}/exec"], cwd=REPO, env=env, stdout=out, stderr=subprocess.PIPE, text=True, timeout=900,
+        )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("[hpo] ")]
+    stdout = log.read_text()
+    assert stdout.startswith("before make\n") and "papermill 02_run_hpo" in stdout, stdout[:300]
+    lines = [line for line in stdout.splitlines() if line.startswith("[hpo] ")]
     assert lines[0].startswith("[hpo] scale=ci: 1 experiment(s), 1 HPO(s) + 0 fixed-configuration run(s), 4,096 env ")
     assert "expected" in lines[0]
     assert any(line.startswith("[hpo] done deeper-ant/static-d2: 2 trials") for line in lines), lines
-    assert "without encryption" not in proc.stderr + proc.stdout
+    assert "without encryption" not in proc.stderr + stdout
