@@ -16,10 +16,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import IO
 
-MEASURED_STEPS_PER_S: dict[str, float] = {"ci": 117.0, "small": 220.0, "full": 220.0}
+MEASURED_STEPS_PER_S: dict[str, float] = {"ci": 340.0, "small": 546.0, "full": 546.0}
 """Machine-wide training env steps/s of the HPO on this 2-core machine with 2 workers, measured
-2026-12-16: ci 150,528 env steps in 21.5 min of notebook 02; small ``benchmarks/hpo_profile.py --quick``
-(219 env steps/s). Used for the first estimate only, when this scale's store has no finished stage yet."""
+2026-12-16 at computation version 2: ci 145,408 env steps in ~7 min of notebook 02 on a fresh clone;
+small ``benchmarks/hpo_profile.py --quick`` (546.5 env steps/s; full scale: no measurement, small's
+rate). Used for the first estimate only, when this scale's store has no finished stage yet."""
 
 
 def _duration(seconds: float) -> str:
