@@ -456,9 +456,6 @@ def _train_stage(
     set_random_seed(stage_seed(spec.seed, k))
     fast_numerics()
     venv = training_env(stage.env, spec.params, spec.seed, stage=k)
-    if k:
-        assert prev is not None and prev.checkpoint
-        _load_normalization(runs_root / prev.checkpoint, venv)  # carried through growth unchanged
     normalize = venv.normalize_obs if isinstance(venv, VecNormalize) else None
     tb = str(folder / "tb") if tensorboard else None
     evaluate = Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes, normalize)
@@ -468,6 +465,7 @@ def _train_stage(
                           tensorboard_log=tb, width=spec.width, device=device)
     else:
         assert prev is not None and prev.checkpoint
+        _load_normalization(runs_root / prev.checkpoint, venv)  # carried through growth unchanged
         # SB3 checkpoints are device-independent: tensors (Adam state included) are mapped to `device` on load
         model = PPO.load(runs_root / prev.checkpoint, env=venv, device=device, tensorboard_log=tb)
         if stage.grow:
@@ -541,9 +539,11 @@ def train(
     device = resolve_device(device)
     spec_dict = json.loads(spec.to_json())
     done = _read_sidecars(runs_root, spec)
-    # the first unreadable sidecar or unusable checkpoint invalidates its stage and every later one
-    bad = next((k for k in range(len(spec.stages)) if k not in done or not _checkpoint_ok(runs_root, done[k][0])),
-               None)
+    # the first unusable checkpoint, or a sidecar file past the readable ones (unreadable), invalidates its stage
+    # and every later one; a run that merely has stages left to train is left alone (no store write)
+    bad = next((k for k in sorted(done) if not _checkpoint_ok(runs_root, done[k][0])), None)
+    if bad is None and any(_sidecar(runs_root, spec, j).exists() for j in range(len(done), len(spec.stages))):
+        bad = len(done)  # done holds stages 0..len(done)-1: _read_sidecars stops at the first unreadable one
     if bad is not None:
         _drop_stages_from(runs_root, spec, bad, done, store)
     if store is not None:
