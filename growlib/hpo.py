@@ -35,7 +35,6 @@ names the budget of the last surrogate fit and ``_previous_entries`` caches it (
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -55,6 +54,8 @@ from smac.acquisition.maximizer.local_search import LocalSearch
 from smac.intensifier.successive_halving import SuccessiveHalving
 from smac.main.config_selector import ConfigSelector
 from smac.runhistory import StatusType, TrialInfo, TrialValue
+
+from growlib.ids import stable_id
 
 SMAC_VERSION = "2.4.1"
 """The SMAC version whose private intensifier / config-selector attributes this module relies on."""
@@ -316,8 +317,7 @@ def plain_config(config: Configuration | Mapping[str, Any]) -> dict[str, Any]:
 
 def config_id(config: Configuration | Mapping[str, Any]) -> str:
     """Stable id of a configuration: the first 16 hex digits of sha256 over its canonical JSON."""
-    canon = json.dumps(plain_config(config), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(canon.encode()).hexdigest()[:16]
+    return stable_id(plain_config(config))
 
 
 def _timed_call(trial_fn: TrialFn, config: dict[str, Any], budget: int, seed: int) -> tuple[TrialResult, float, float]:

@@ -45,6 +45,7 @@ from tqdm.auto import tqdm
 
 from growlib import checks
 from growlib.envs import HELDOUT_EPISODES, end_status, env_spec, is_minihack, make_env
+from growlib.ids import canonical_json, digest
 from growlib.morph import DEFAULT_NOISE, GROWTH_OPS, grow_agent
 from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp, training_env
 from growlib.perf import fast_numerics, resolve_device, rollout_flops_per_step, update_flops
@@ -158,13 +159,13 @@ class RunSpec:
 
     def to_json(self) -> str:
         """Canonical JSON (sorted keys, no whitespace)."""
-        return json.dumps(asdict(self), sort_keys=True, separators=(",", ":"))
+        return canonical_json(asdict(self))
 
     @property
     def key(self) -> str:
         """The run's identity: sha256 of the computation version and its canonical JSON (seed included),
         16 hex digits."""
-        return hashlib.sha256(f"v{COMPUTATION_VERSION}:{self.to_json()}".encode()).hexdigest()[:16]
+        return digest(f"v{COMPUTATION_VERSION}:{self.to_json()}")
 
     @classmethod
     def grown(
