@@ -276,8 +276,8 @@ def check_live_growth(obs: torch.Tensor, device: torch.device, rep: Report) -> N
     """grow_agent on a trained PPO agent on the device: outputs kept, Adam state on the device."""
     from growlib.envs import make_vec_env
     from growlib.morph import grow_agent, policy_outputs
-    from growlib.nets import PPOParams, build_ppo
-
+    from growlib.nets import build_ppo
+    from growlib.params import PPOParams
     params = PPOParams.for_env(ROOM, n_steps=64, n_envs=2, batch_size=64, n_epochs=2)
     model = build_ppo(ROOM, Arch.static(2, 64), params, seed=0, env=make_vec_env(ROOM, 2, "train", 0), width=64,
                       device=device)
@@ -299,17 +299,20 @@ def check_live_growth(obs: torch.Tensor, device: torch.device, rep: Report) -> N
 def compare_hpo(device: torch.device, rep: Report) -> None:
     """Part 3: one ci HPO on `device` and on the CPU; trial costs side by side."""
     from growlib import experiments as ex
+    from growlib import runner
     from growlib.hpo import run_hpo
+    from growlib.params import search_space
 
     exp = ex.experiment("deeper-room-random")
-    approach, prof = exp.approach("grown-d2"), ex.scale_profile("ci")
+    approach, profile = exp.approach("grown-d2"), ex.get_profile("ci")
     out = {}
     with tempfile.TemporaryDirectory(prefix="gpu_check_") as tmp:
         for name in dict.fromkeys((device.type, "cpu")):  # the CPU run once when --device cpu
             root = Path(tmp) / name
-            fn = ex.TrialFunction(approach, prof, str(root / "runs"), device=name)
+            fn = runner.TrialFunction(approach, profile, str(root / "runs"), device=name)
             t0 = time.perf_counter()
-            res = run_hpo(fn, ex.hpo_settings(approach, prof), root / "smac", approach.name, progress=False)
+            res = run_hpo(fn, search_space(), runner.hpo_settings(approach, profile), root / "smac", approach.name,
+                          progress=False)
             out[name] = (res, time.perf_counter() - t0)
             rep.note(f"{exp.name}/{approach.name} at ci on {name}: {len(res.records)} trials, "
                      f"{out[name][1]:.1f} s, incumbent cost {res.incumbent_cost}")

@@ -25,7 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from growlib.morph import grow_agent  # noqa: E402
-from growlib.nets import Arch, PPOParams, build_ppo  # noqa: E402
+from growlib.nets import Arch, build_ppo  # noqa: E402
+from growlib.params import PPOParams  # noqa: E402
 
 
 @dataclass(frozen=True)

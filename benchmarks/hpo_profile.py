@@ -2,7 +2,7 @@
 
 ``benchmarks/throughput.py`` measures one hand-picked PPO configuration; whether the study finishes is
 decided by the HPO's trial loop. This script runs a FIXED, SEEDED slice of the matrix (default scale
-``small``) the way the HPO's Dask workers do: ``experiments.TrialFunction(approach, scale, runs_root,
+``small``) the way the HPO's Dask workers do: ``runner.TrialFunction(approach, profile, runs_root,
 threads=1)`` called as ``fn(config, budget, 0)``, on `--workers` worker processes (spawned, one torch
 thread each, ``OMP_NUM_THREADS=1``) that take trials from one shared queue, in a scratch ``GROWLIB_ROOT``
 (a temporary folder per revision, deleted afterwards).
@@ -15,7 +15,7 @@ baseline trial (deeper-ant/static-d4, all its stages; queued first: it is the lo
 scale's PPO seeds (small: 2). ``--quick``: budget 1 only, no static trial, and ONE PPO seed per trial (the
 scale's profile with ``seeds=1``; seeds of a trial run one after the other, so per-step costs are those of
 a 2-seed trial; ``--seeds 2`` restores it): about 2.5 minutes per revision here. Configurations are
-``hpo.search_space(--seed).sample_configuration(n)`` (``hpo.plain_config``), drawn ONCE in this process
+``params.search_space(--seed).sample_configuration(n)`` (``ids.plain_config``), drawn ONCE in this process
 and handed identically to every revision measured; nothing is clipped (the revisions' spaces share bounds).
 
 Printed per revision: training env steps/s for the machine (``TrialResult.env_steps`` summed over the
@@ -24,12 +24,12 @@ imported growlib to the last trial's result: start-up is excluded, as Dask worke
 share of worker time (W x wall) spent in
 
 - ``build + env``: ``build_ppo`` and the training env (``training_env``, else ``make_vec_env``), as
-  ``growlib.train`` calls them, and ``train.Evaluator.__init__`` (the evaluation envs);
+  ``growlib.train`` calls them, and ``evaluation.Evaluator.__init__`` (the evaluation envs);
 - ``rollout``: SB3's ``collect_rollouts``; ``update``: ``PPO.train``;
-- ``evaluation``: ``train.Evaluator.__call__`` and the periodic evaluation's dormancy measurement
-  (``_StageCallback.evaluate_now``, ``train.dormancy``) -- they run inside SB3's callback during
+- ``evaluation``: ``evaluation.Evaluator.__call__`` and the periodic evaluation's dormancy measurement
+  (``evaluation.StageCallback.evaluate_now``, ``evaluation.dormancy``) -- they run inside SB3's callback during
   ``collect_rollouts`` and are subtracted from it;
-- ``checkpoint I/O``: ``BaseAlgorithm.save`` / ``PPO.load``, the checkpoint checksum (``train._sha256``),
+- ``checkpoint I/O``: ``BaseAlgorithm.save`` / ``PPO.load``, the checkpoint checksum (``checkpoints.sha256``),
   the VecNormalize statistics in the checkpoint and the stage sidecars (where a revision has them);
 - ``other``: the rest of a trial (SB3's learn setup, growth, FLOP counting, callbacks, config checks);
 - ``idle workers``: W x wall minus the time workers spent inside trials (mostly the queue's tail: with a
@@ -146,13 +146,12 @@ class Measured:
 
 def plan(families: list[str], trials: int, quick: bool, seed: int) -> list[Trial]:
     """The slice: configurations drawn once from the current tree's search space with `seed`."""
-    from growlib import hpo
-
+    _, _, search_space, plain_config = _api()
     grown = [g for g in GROWN if g[0] in families]
     static = [] if quick or STATIC[0] not in families else [STATIC]
     n = trials * len(grown) + len(static)
     # one draw of at least POOL configurations (see POOL)
-    configs = [hpo.plain_config(c) for c in hpo.search_space(seed).sample_configuration(max(n, POOL))]
+    configs = [plain_config(c) for c in search_space(seed).sample_configuration(max(n, POOL))]
     out: list[Trial] = []
     for fam, exp, app in static:  # first: the longest trial, as the HPO starts static baselines with the rest
         out.append(Trial(len(out), fam, exp, app, configs.pop(), 1))
@@ -229,12 +228,18 @@ def install_timers(timer: SelfTimer) -> list[str]:
     # growlib.train's own names: its functions look them up there at call time
     for name in ("build_ppo", "training_env", "make_vec_env"):
         patch(train, name, "build", "train")
-    patch(train.Evaluator, "__init__", "build", "Evaluator")
-    patch(train.Evaluator, "__call__", "eval", "Evaluator")
-    patch(train._StageCallback, "evaluate_now", "eval", "_StageCallback")
-    patch(train, "dormancy", "eval", "train")
-    for name in ("_sha256", "_save_normalization", "_load_normalization", "_write_sidecar", "_read_sidecars"):
-        patch(train, name, "checkpoint", "train")
+    try:
+        from growlib import checkpoints, evaluation
+    except ImportError:  # a revision from before issue 16's split of growlib.train
+        checkpoints = evaluation = train
+    patch(evaluation.Evaluator, "__init__", "build", "Evaluator")
+    patch(evaluation.Evaluator, "__call__", "eval", "Evaluator")
+    callback = getattr(evaluation, "StageCallback", None) or train._StageCallback
+    patch(callback, "evaluate_now", "eval", callback.__name__)
+    patch(evaluation, "dormancy", "eval", "evaluation")
+    for name in ("sha256", "save_normalization", "load_normalization", "write_sidecar", "read_sidecars",
+                 "_sha256", "_save_normalization", "_load_normalization", "_write_sidecar", "_read_sidecars"):
+        patch(checkpoints, name, "checkpoint", "checkpoints")
     return wrapped
 
 
@@ -252,6 +257,20 @@ def _import_growlib(root: str, scratch: str | None) -> Any:
     return growlib
 
 
+def _api() -> tuple[Any, Any, Any, Any]:
+    """This revision's (profile of a scale, TrialFunction, search space, plain_config): the layout of issue 16
+    (growlib.runner, growlib.params, growlib.ids), or the one before it (all in experiments / hpo)."""
+    from growlib import experiments
+
+    try:
+        from growlib import ids, params, runner
+    except ImportError:
+        from growlib import hpo
+
+        return experiments.scale_profile, experiments.TrialFunction, hpo.search_space, hpo.plain_config
+    return experiments.get_profile, runner.TrialFunction, params.search_space, ids.plain_config
+
+
 def _resolve(experiments: Any, name: str) -> Any:
     exp_name, app_name = name.split("/")
     try:
@@ -266,7 +285,9 @@ def preflight(root: str, names: list[str], configs: list[dict[str, Any]]) -> lis
         _import_growlib(root, None)
         from ConfigSpace import Configuration
 
-        from growlib import experiments, hpo
+        from growlib import experiments
+
+        search_space = _api()[2]
     except Exception as e:  # noqa: BLE001 - reported to the parent
         return [f"cannot import growlib: {type(e).__name__}: {e}"]
     problems = []
@@ -277,7 +298,7 @@ def preflight(root: str, names: list[str], configs: list[dict[str, Any]]) -> lis
             problems.append(str(e))
     for config in configs:
         try:
-            Configuration(hpo.search_space(), values=config)
+            Configuration(search_space(), values=config)
         except Exception as e:  # noqa: BLE001
             problems.append(f"configuration {config} is outside its search space: {e}")
     return problems
@@ -292,11 +313,12 @@ def worker(wid: int, root: str, scratch: str, scale: str, seeds: int | None, nam
 
         timer = SelfTimer()
         wrapped = install_timers(timer)
-        profile = experiments.scale_profile(scale)
+        get_profile, trial_function, _, _ = _api()
+        profile = get_profile(scale)
         if seeds is not None:
             profile = dataclasses.replace(profile, seeds=seeds)
         runs_root = str(paths.runs_dir(scale))
-        fns = {n: experiments.TrialFunction(_resolve(experiments, n), profile, runs_root, threads=1) for n in names}
+        fns = {n: trial_function(_resolve(experiments, n), profile, runs_root, threads=1) for n in names}
     except Exception as e:  # noqa: BLE001 - reported to the parent
         results.put(("error", wid, f"{type(e).__name__}: {e}"))
         return
@@ -464,10 +486,8 @@ def main() -> None:
     t_start = time.perf_counter()
 
     sys.path.insert(0, str(REPO))
-    from growlib.experiments import scale_profile
-
     try:
-        scale_seeds = scale_profile(args.scale).seeds
+        scale_seeds = _api()[0](args.scale).seeds
     except ValueError as e:
         ap.error(str(e))
     slice_ = plan(families, trials, args.quick, args.seed)

@@ -25,32 +25,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from growlib import experiments as ex  # noqa: E402
 from growlib.perf import configure_torch  # noqa: E402
-from growlib.train import EvalSpec, RunSpec, StageSpec, train  # noqa: E402
+from growlib.specs import EvalSpec, RunSpec, StageSpec  # noqa: E402
+from growlib.train import train  # noqa: E402
 
 CONFIG = {"learning_rate": 3e-4, "ent_coef": 0.01, "n_epochs": 10, "batch_size": 64}  # the SB3 defaults
 
 
-def shapes(scale: ex.Scale) -> dict[tuple[str, tuple[int, ...]], list[tuple[str, str, int]]]:
+def shapes(profile: ex.ScaleProfile) -> dict[tuple[str, tuple[int, ...]], list[tuple[str, str, int]]]:
     """(env, extractor sizes) -> [(experiment, approach, env steps of that shape per seed)]."""
     out: dict[tuple[str, tuple[int, ...]], list[tuple[str, str, int]]] = defaultdict(list)
     for e in ex.experiments():
         for a in e.approaches:
-            spec = ex.run_spec(a, CONFIG, 0, scale)
+            spec = ex.run_spec(a, CONFIG, 0, profile)
             total = sum(s.steps for s in spec.stages)
-            runs = 1 if a.fixed_from else scale.budget_per_seed / total  # runs per seed spent on the budget
+            runs = 1 if a.fixed_from else profile.budget_per_seed / total  # runs per seed spent on the budget
             for st, arch in zip(spec.stages, spec.archs, strict=True):
                 out[(st.env, arch.sizes)].append((e.name, a.name, round(runs * st.steps)))
     return out
 
 
-def measure(env: str, sizes: tuple[int, ...], steps: int, scale: ex.Scale, root: Path) -> float:
+def measure(env: str, sizes: tuple[int, ...], steps: int, profile: ex.ScaleProfile, root: Path) -> float:
     """Env steps/s of one real run of this shape (growlib's trainer, 1 thread)."""
     template = ex.run_spec(ex.experiment("deeper-ant" if env == ex.ANT else "deeper-room-random")
-                           .approach("static-d2"), CONFIG, 0, scale)
+                           .approach("static-d2"), CONFIG, 0, profile)
     from growlib.nets import Arch
 
     spec = RunSpec(Arch(sizes), (StageSpec(env, steps),), template.params, 0,
-                   EvalSpec(scale.eval_every, scale.eval_episodes, scale.final_episodes), width=template.width)
+                   EvalSpec(profile.eval_every, profile.eval_episodes, profile.final_episodes), width=template.width)
     t0 = time.perf_counter()
     result = train(spec, root, progress=False, tensorboard=True)
     return result.env_steps / (time.perf_counter() - t0)
@@ -63,20 +64,20 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--speedup", type=float, default=1.6, help="throughput of the workers over one")
     args = parser.parse_args()
-    scale = ex.scale_profile(args.scale)
+    profile = ex.get_profile(args.scale)
     configure_torch(1)
     per_family: dict[str, float] = defaultdict(float)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for (env, sizes), uses in sorted(shapes(scale).items()):
-            rate = measure(env, sizes, max(args.steps, scale.rollout), scale, Path(tmp))
+        for (env, sizes), uses in sorted(shapes(profile).items()):
+            rate = measure(env, sizes, max(args.steps, profile.rollout), profile, Path(tmp))
             for exp, _approach, steps in uses:
-                seconds = steps * scale.seeds / rate
+                seconds = steps * profile.seeds / rate
                 per_family[ex.experiment(exp).family] += seconds
-            rows.append((env, sizes, rate, sum(u[2] for u in uses) * scale.seeds))
+            rows.append((env, sizes, rate, sum(u[2] for u in uses) * profile.seeds))
             print(f"{env:20s} {str(sizes):28s} {rate:8.0f} steps/s  {rows[-1][3]:>11,d} env steps in the matrix",
                   flush=True)
-    print(f"\nscale={scale.name}: estimated wall time of the HPO matrix on {args.workers} workers "
+    print(f"\nscale={profile.name}: estimated wall time of the HPO matrix on {args.workers} workers "
           f"(x{args.speedup} of one)")
     total = 0.0
     for family, seconds in per_family.items():

@@ -44,7 +44,8 @@ from torch import nn  # noqa: E402
 
 from growlib import perf  # noqa: E402
 from growlib.envs import make_vec_env  # noqa: E402
-from growlib.nets import Arch, NetSpec, PPOParams, build_ppo  # noqa: E402
+from growlib.nets import Arch, NetSpec, build_ppo  # noqa: E402
+from growlib.params import PPOParams  # noqa: E402
 
 ROOM = "Room-Random-10x10"
 BATCHES = (32, 64, 128, 256)  # the tuned batch sizes (64 is the default)

@@ -14,7 +14,7 @@ with the crash cost SMAC was told and status ``crashed``). A budget pair passes 
   definition: DeepCAVE correlates even 2 configs) and growlib with ``min_common=2`` agrees as above;
   such pairs are labelled ``n<3`` and counted separately.
 A fixed-configuration ablation (``grown-dN-fixed``: the store's trials all have origin ``fixed: ...``, from
-``growlib.experiments.run_fixed``) has trials at several budgets but no HPO and no SMAC run folder; it is listed
+``growlib.runner.run_fixed``) has trials at several budgets but no HPO and no SMAC run folder; it is listed
 as skipped. Everything else fails, and so does an approach with more than one budget in the store that DeepCAVE
 did not load (or the other way round), or a run folder DeepCAVE failed to read.
 
@@ -62,7 +62,7 @@ def successful(trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def _fixed(df: pd.DataFrame) -> bool:
-    """Whether the approach's trials are a fixed-configuration ablation (``growlib.experiments.run_fixed``: one
+    """Whether the approach's trials are a fixed-configuration ablation (``growlib.runner.run_fixed``: one
     configuration through every stage, recorded as trials with origin ``fixed: ...``, no SMAC run)."""
     return "origin" in df and len(df) > 0 and df["origin"].astype(str).str.startswith("fixed").all()
 

@@ -1,7 +1,8 @@
 """Beyond the thesis: how much of the gain is growth and how much the schedule, dormant units,
 and the compute growing saves — tidy frames from a scale's store for notebook 09.
 
-The approaches compared at equal final size (see :func:`growlib.experiments._ablations`):
+The approaches compared at equal final size (:func:`ablation_set`, from the matrix's roles: see
+:meth:`growlib.experiments.Experiment.ablations` and :meth:`~growlib.experiments.Experiment.same_size_static`):
 
 - ``grown-dN``: grown, tuned by size-as-fidelity successive halving (the thesis's method);
 - ``mf-static-dN``: the same schedule with the final-size static network (no growth);
@@ -18,18 +19,20 @@ import numpy as np
 import pandas as pd
 
 from growlib import stats
-from growlib.experiments import experiment, scale_profile
+from growlib.experiments import Approach, Experiment, experiment, experiments, get_profile
 from growlib.results import incumbent_trial
 from growlib.store import Store
 
 
 def _store(scale: str, store: Store | None) -> Store:
-    from growlib.experiments import open_store
+    """`store`, or the scale's results store if None."""
+    from growlib.store import open_store
 
     return store if store is not None else open_store(scale)
 
 
 def _incumbent_keys(scale: str, experiment_name: str, approach: str, store: Store) -> list[str]:
+    """Run keys of the incumbent trial's runs (one per PPO seed)."""
     return list(incumbent_trial(scale, experiment_name, approach, store=store)["run_keys"])
 
 
@@ -53,7 +56,7 @@ def dormancy_curves(
     for a in _present(scale, experiment_name, approaches, st):
         mine = dormant[dormant["run_key"].isin(_incumbent_keys(scale, experiment_name, a, st))]
         per_seed = mine.groupby(["seed", "timestep"], as_index=False)["fraction"].mean()
-        out[a] = stats.mean_ci_over_seeds(per_seed, ["timestep"], "fraction", scale_profile(scale).bootstrap, 0.95, rng)
+        out[a] = stats.mean_ci_over_seeds(per_seed, ["timestep"], "fraction", get_profile(scale).bootstrap, 0.95, rng)
     return out
 
 
@@ -90,7 +93,7 @@ def flops_curves(
         df = pd.concat(rows)
         # seeds share the architecture schedule, so their FLOPs at one timestep agree
         df["flops"] = df.groupby("timestep")["flops"].transform("mean")
-        out[a] = stats.mean_ci_over_seeds(df, ["flops"], "return", scale_profile(scale).bootstrap, 0.95, rng)
+        out[a] = stats.mean_ci_over_seeds(df, ["flops"], "return", get_profile(scale).bootstrap, 0.95, rng)
     return out
 
 
@@ -138,7 +141,7 @@ def grown_vs_static(
     incumbents with stratified-bootstrap 95% CIs (seeds resampled, episodes pooled as in rliable's
     ``aggregate_iqm``), and the probability of improvement P(grown > other) across seeds with its CI."""
     st, rng = _store(scale, store), rng if rng is not None else np.random.default_rng(0)
-    n = scale_profile(scale).bootstrap
+    n = get_profile(scale).bootstrap
     rows = []
     for exp, grown, other in pairs:
         present = _present(scale, exp, (grown, other), st)
@@ -159,31 +162,39 @@ def grown_vs_static(
     return pd.DataFrame(rows)
 
 
-ABLATION_SETS: tuple[tuple[str, int], ...] = (("deeper-room-random", 4), ("deeper-ant", 4), ("deeper-ant", 8))
-"""(experiment, final depth) of every ablation set."""
+def _with_ablations(exp: Experiment) -> list[Approach]:
+    """Its grown approaches that have both ablations (:meth:`growlib.experiments.Experiment.ablations`)."""
+    return [a for a in exp.of_role("grown") if {b.role for b in exp.ablations(a.name)} == {"mf-static", "grown-fixed"}]
 
 
-def ablation_set(depth: int) -> list[str]:
-    """The four approaches compared at final depth `depth`: grown + SH, SH without growth,
-    growth without HPO, the static baseline."""
-    return [f"grown-d{depth}", f"mf-static-d{depth}", f"grown-d{depth}-fixed", f"static-d{depth}"]
+ABLATION_SETS: tuple[tuple[str, int], ...] = tuple(
+    (e.name, a.final_arch.depth) for e in experiments() for a in _with_ablations(e))
+"""(experiment, final depth) of every ablation set: each grown approach of the matrix with both ablations."""
+
+
+def ablation_set(depth: int, experiment_name: str | None = None) -> list[str]:
+    """The four approaches compared at final depth `depth` in `experiment_name` (default: the first ablation set
+    of that depth): grown + SH, SH without growth, growth without HPO, the static baseline of the same size."""
+    name = experiment_name or next((e for e, d in ABLATION_SETS if d == depth), None)
+    if name is None or (name, depth) not in ABLATION_SETS:
+        raise ValueError(f"no ablation set ({experiment_name or 'any experiment'}, final depth {depth}); "
+                         f"valid: {ABLATION_SETS}")
+    exp = experiment(name)
+    grown = next(a for a in _with_ablations(exp) if a.final_arch.depth == depth)
+    role = {b.role: b.name for b in exp.ablations(grown.name)}
+    static = exp.same_size_static(grown.name)
+    assert static is not None  # a grown-fixed ablation exists only beside its same-size static (Experiment.ablations)
+    return [grown.name, role["mf-static"], role["grown-fixed"], static.name]
 
 
 def equal_size_pairs() -> list[tuple[str, str, str]]:
-    """(experiment, grown approach, static approach of the same final size) across the matrix,
-    and, in the ablation sets, the grown approach against both ablations."""
-    from growlib.experiments import experiments
-
-    pairs = []
-    for e in experiments():
-        names = {a.name for a in e.approaches}
-        for a in e.approaches:
-            if a.grown and a.fixed_from is None:
-                static = a.name.replace("grown-", "static-")
-                if static in names:
-                    pairs.append((e.name, a.name, static))
+    """(experiment, grown approach, static approach of the same final size) across the matrix
+    (:meth:`growlib.experiments.Experiment.same_size_static`), and, in the ablation sets, the grown
+    approach against both ablations."""
+    pairs = [(e.name, a.name, s.name) for e in experiments() for a in e.of_role("grown")
+             if (s := e.same_size_static(a.name)) is not None]
     for exp, depth in ABLATION_SETS:
-        grown, mf, fixed, _ = ablation_set(depth)
+        grown, mf, fixed, _ = ablation_set(depth, exp)
         pairs += [(exp, grown, mf), (exp, grown, fixed)]
     return pairs
 
@@ -197,20 +208,61 @@ def saving(table: pd.DataFrame, grown: str, static: str, column: str = "run_flop
     return float(1.0 - t.loc[grown, column] / t.loc[static, column])
 
 
-def _verdict(r: pd.Series, better: str, worse: str) -> str:
-    """A difference is claimed only when the bootstrap CI of P(improvement) excludes 0.5 and the
-    rank test across seeds agrees (p < 0.05): with 2 seeds the bootstrap CI collapses to [1, 1] on
-    a clean sweep, which the exact test (p = 1/3) does not support."""
-    seeds = int(r["seeds"])
-    if seeds < 2:
-        return "1 seed: no CI"
-    lo, hi, p = r.p_improvement_lo, r.p_improvement_hi, r.rank_test_p
-    if lo <= 0.5 <= hi:
-        return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
-    side = better if lo > 0.5 else worse
-    if p < 0.05:
-        return side
-    return f"{side} on every seed pair, but not significant ({seeds} seeds: rank test p = {p:.2f})"
+_COLUMNS = ["experiment", "depth", "question", "measure", "value", "lo", "hi", "answer"]
+"""Columns of :func:`answers`."""
+
+
+def _improvement_rows(versus: pd.DataFrame, exp: str, depth: int, names: list[str]) -> list[dict[str, object]]:
+    """The rows of one ablation set that `versus` (indexed by experiment, grown, other) answers by P(improvement)."""
+    grown, mf, fixed, static = names
+    rows = []
+    for other, question, better, worse in (
+        (static, "gain over the static baseline", "grown beats static", "static beats grown"),
+        (mf, "growth (same schedule, grown vs not)", "growth helps", "growth hurts"),
+        (fixed, "multi-fidelity schedule (same growth, HPO vs fixed config)", "the schedule helps",
+         "the schedule hurts"),
+    ):
+        if (exp, grown, other) not in versus.index:
+            continue
+        r = versus.loc[(exp, grown, other)]
+        rows.append({"experiment": exp, "depth": depth, "question": question, "measure": f"P({grown} > {other})",
+                     "value": r.p_improvement, "lo": r.p_improvement_lo, "hi": r.p_improvement_hi,
+                     "answer": stats.verdict(r.p_improvement_lo, r.p_improvement_hi, r.rank_test_p,
+                                                   int(r["seeds"]), better, worse)})
+    return rows
+
+
+def _dormancy_rows(scale: str, exp: str, depth: int, grown: str, static: str, store: Store | None,
+                   rng: np.random.Generator | None) -> list[dict[str, object]]:
+    """The dormant-unit row of one ablation set: the grown and static incumbents' last shares, tau = 0.1."""
+    dorm = dormancy_curves(scale, exp, [grown, static], store=store, rng=rng)
+    if len(dorm) != 2:
+        return []
+    g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]
+    fewer = "grown has fewer" if g.hi < s.lo else "grown has more" if g.lo > s.hi else "no clear difference"
+    fewer = fewer if min(g.n_seeds, s.n_seeds) >= 2 else f"{fewer} (1 seed: no CI)"
+    return [{"experiment": exp, "depth": depth, "question": "dormant units at the end (tau 0.1)",
+             "measure": f"{grown} [{static}: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]",
+             "value": g["mean"], "lo": g.lo, "hi": g.hi, "answer": fewer}]
+
+
+def _compute_rows(compute: pd.DataFrame, exp: str, depth: int, names: list[str]) -> list[dict[str, object]]:
+    """The compute rows of one ablation set: the FLOPs growing saves in one run with the same configuration
+    (``grown-dN-fixed`` vs ``static-dN``: growth alone) and in the whole HPO."""
+    grown, _, fixed, static = names
+    c = compute[compute["experiment"] == exp]
+    rows: list[dict[str, object]] = []
+    one_run = saving(c, fixed, static)  # same configuration (the static incumbent's): growth alone
+    if not np.isnan(one_run):
+        rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (one run, same config)",
+                     "measure": f"1 - FLOPs({fixed}) / FLOPs({static})", "value": one_run, "lo": np.nan,
+                     "hi": np.nan, "answer": f"{100 * one_run:.0f}% of the training FLOPs"})
+    whole = saving(c, grown, static, "hpo_flops")
+    if not np.isnan(whole):
+        rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (whole HPO)",
+                     "measure": f"1 - FLOPs(HPO {grown}) / FLOPs(HPO {static})", "value": whole, "lo": np.nan,
+                     "hi": np.nan, "answer": f"{100 * whole:.0f}% of the HPO's training FLOPs"})
+    return rows
 
 
 def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: Store | None = None,
@@ -225,37 +277,8 @@ def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: S
     rows = []
     v = versus.set_index(["experiment", "grown", "other"])
     for exp, depth in ABLATION_SETS:
-        grown, mf, fixed, static = ablation_set(depth)
-        for other, question, better, worse in (
-            (static, "gain over the static baseline", "grown beats static", "static beats grown"),
-            (mf, "growth (same schedule, grown vs not)", "growth helps", "growth hurts"),
-            (fixed, "multi-fidelity schedule (same growth, HPO vs fixed config)", "the schedule helps",
-             "the schedule hurts"),
-        ):
-            if (exp, grown, other) not in v.index:
-                continue
-            r = v.loc[(exp, grown, other)]
-            rows.append({"experiment": exp, "depth": depth, "question": question, "measure": f"P({grown} > {other})",
-                         "value": r.p_improvement, "lo": r.p_improvement_lo, "hi": r.p_improvement_hi,
-                         "answer": _verdict(r, better, worse)})
-        dorm = dormancy_curves(scale, exp, [grown, static], store=store, rng=rng)
-        if len(dorm) == 2:
-            g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]
-            fewer = "grown has fewer" if g.hi < s.lo else "grown has more" if g.lo > s.hi else "no clear difference"
-            fewer = fewer if min(g.n_seeds, s.n_seeds) >= 2 else f"{fewer} (1 seed: no CI)"
-            rows.append({"experiment": exp, "depth": depth, "question": "dormant units at the end (tau 0.1)",
-                         "measure": f"{grown} [{static}: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]",
-                         "value": g["mean"], "lo": g.lo, "hi": g.hi, "answer": fewer})
-        c = compute[compute["experiment"] == exp]
-        one_run = saving(c, fixed, static)  # same configuration (the static incumbent's): growth alone
-        if not np.isnan(one_run):
-            rows.append({"experiment": exp, "depth": depth,
-                         "question": "compute saved by growing (one run, same config)",
-                         "measure": f"1 - FLOPs({fixed}) / FLOPs({static})", "value": one_run, "lo": np.nan,
-                         "hi": np.nan, "answer": f"{100 * one_run:.0f}% of the training FLOPs"})
-        whole = saving(c, grown, static, "hpo_flops")
-        if not np.isnan(whole):
-            rows.append({"experiment": exp, "depth": depth, "question": "compute saved by growing (whole HPO)",
-                         "measure": f"1 - FLOPs(HPO {grown}) / FLOPs(HPO {static})", "value": whole, "lo": np.nan,
-                         "hi": np.nan, "answer": f"{100 * whole:.0f}% of the HPO's training FLOPs"})
-    return pd.DataFrame(rows, columns=["experiment", "depth", "question", "measure", "value", "lo", "hi", "answer"])
+        names = ablation_set(depth, exp)
+        rows += _improvement_rows(v, exp, depth, names)
+        rows += _dormancy_rows(scale, exp, depth, names[0], names[3], store, rng)
+        rows += _compute_rows(compute, exp, depth, names)
+    return pd.DataFrame(rows, columns=_COLUMNS)

@@ -2,15 +2,20 @@
 and the valid range, raised when a spec is built (before any run folder or store row exists).
 
 Used by the frozen dataclasses' ``__post_init__`` (:class:`growlib.nets.PPOParams`,
-:class:`growlib.train.RunSpec` / ``StageSpec`` / ``EvalSpec``) and the search-space check of a
-configuration (:func:`growlib.hpo.check_config`).
+:class:`growlib.specs.RunSpec` / ``StageSpec`` / ``EvalSpec``) and the search-space check of a
+configuration (:func:`check_config`).
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping
 from typing import Any
+
+from ConfigSpace import ConfigurationSpace
+
+from growlib.ids import plain_value
 
 
 def _is_int(value: Any) -> bool:
@@ -54,3 +59,21 @@ def instance(owner: str, name: str, value: Any, kind: type) -> None:
     """`value` is a `kind`."""
     if not isinstance(value, kind):
         raise ValueError(f"{owner}.{name} must be a {kind.__name__}, got {type(value).__name__} {value!r}")
+
+
+def check_config(config: Mapping[str, Any], space: ConfigurationSpace, complete: bool = True) -> None:
+    """Raise one clear ValueError if `config` is not a configuration of `space`: an unknown name, a value
+    outside its range or choices, or (when `complete`) a missing name."""
+    names = list(space.keys())
+    unknown = sorted(set(config) - set(names))
+    if unknown:
+        raise ValueError(f"config has names outside the search space: {unknown}; valid: {', '.join(names)}")
+    for name in names:
+        if name not in config:
+            if complete:
+                raise ValueError(f"config lacks {name!r} (the search space tunes {', '.join(names)})")
+            continue
+        hp, value = space[name], plain_value(config[name])
+        if isinstance(value, bool) or not hp.legal_value(value):
+            where = f"choices {list(hp.choices)}" if hasattr(hp, "choices") else f"range [{hp.lower}, {hp.upper}]"
+            raise ValueError(f"config {name}={value!r} is outside the search space ({where})")

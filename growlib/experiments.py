@@ -6,39 +6,33 @@ SMAC under the same budget of env interactions per seed. The full profile uses t
 numbers (../shared/reference/PROTOCOL.md); ``small`` and ``ci`` shrink every axis at once:
 steps per stage, PPO rollout, seeds, configurations per rung, the env-interaction budget,
 evaluation frequency and episodes, bootstrap resamples and the MiniHack network width
-(Ant's network is small already and keeps its width). :func:`run_experiment` runs an
-experiment's HPOs and records every trial and run in the scale's SQLite store.
+(Ant's network is small already and keeps its width).
+
+Pure data: what each approach trains at a scale (:func:`run_spec`), its rung schedule and trial count, and
+which approaches are compared with which (:meth:`Experiment.same_size_static`, :meth:`Experiment.ablations`).
+:mod:`growlib.runner` runs it.
 """
 
 from __future__ import annotations
 
-import json
-import logging
 import math
-import time
-from collections.abc import Collection, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from tqdm.auto import tqdm
-
 from growlib import paths
 from growlib.envs import is_minihack
-from growlib.hpo import HPOResult, HPOSettings, TrialRecord, TrialResult, check_config, config_id, run_hpo
-from growlib.nets import Arch, PPOParams, default_width
-from growlib.perf import check_device, configure_torch
-from growlib.progress import MEASURED_STEPS_PER_S, MatrixProgress, store_rate
-from growlib.store import Store, TrialRow
-from growlib.train import EvalSpec, RunResult, RunSpec, StageSpec, load_result, record, train
-
-log = logging.getLogger(__name__)
+from growlib.nets import Arch, default_width
+from growlib.params import PPOParams
+from growlib.specs import EvalSpec, RunSpec, StageSpec
+from growlib.tuning import rung_sizes
 
 ROOM10, MONSTER10, ROOM15, ANT = "Room-Random-10x10", "Room-Monster-10x10", "Room-Random-15x15", "Ant"
 
 
 @dataclass(frozen=True)
-class Scale:
-    """One scale profile: how much every axis of the protocol shrinks."""
+class ScaleProfile:
+    """One scale profile: how much every axis of the protocol shrinks (its fields are documented here, once)."""
 
     name: str
     """``ci``, ``small`` or ``full``."""
@@ -101,23 +95,24 @@ class Scale:
         return tuple(b - a for a, b in zip((0, *ends[:-1]), ends, strict=True))
 
 
-SCALES: dict[str, Scale] = {
-    "full": Scale(name="full", step_divisor=1, n_steps=2048, n_envs=5, seeds=5, n0=10, min_trials=10,
+PROFILES: dict[str, ScaleProfile] = {
+    "full": ScaleProfile(name="full", step_divisor=1, n_steps=2048, n_envs=5, seeds=5, n0=10, min_trials=10,
                   budget_per_seed=100_000_000, eval_every=25_000, eval_episodes=10, final_episodes=10,
                   width_divisor=1, bootstrap=10_000),
-    "small": Scale(name="small", step_divisor=64, n_steps=256, n_envs=4, seeds=2, n0=4, min_trials=4,
+    "small": ScaleProfile(name="small", step_divisor=64, n_steps=256, n_envs=4, seeds=2, n0=4, min_trials=4,
                    budget_per_seed=128_000, eval_every=4096, eval_episodes=5, final_episodes=5,
                    width_divisor=4, bootstrap=2000),
-    "ci": Scale(name="ci", step_divisor=1000, n_steps=64, n_envs=2, seeds=1, n0=3, min_trials=3,
+    "ci": ScaleProfile(name="ci", step_divisor=1000, n_steps=64, n_envs=2, seeds=1, n0=3, min_trials=3,
                 budget_per_seed=4096, eval_every=512, eval_episodes=2, final_episodes=3,
                 width_divisor=16, bootstrap=200),
 }
 """The scale profiles (see the README for what each reproduces and how long it takes)."""
 
 
-def scale_profile(name: str) -> Scale:
-    """The profile of scale `name` (one clear error for an unknown one)."""
-    return SCALES[paths.check_scale(name)]
+def get_profile(scale: str) -> ScaleProfile:
+    """The profile of the scale called `scale` (one clear error for an unknown one). Throughout growlib a
+    ``scale`` is such a name, a ``profile`` the object."""
+    return PROFILES[paths.check_scale(scale)]
 
 
 @dataclass(frozen=True)
@@ -154,6 +149,32 @@ class Approach:
         """Number of stages (the rungs of a multi-fidelity approach)."""
         return len(self.stage_steps)
 
+    @property
+    def top_budget(self) -> int:
+        """The budget its incumbent is chosen on: the last rung (multi-fidelity), 1 (single-fidelity)."""
+        return self.n_stages if self.multi_fidelity else 1
+
+    @property
+    def final_arch(self) -> Arch:
+        """The extractor after its last growth (Net2WiderNet doubles, as :class:`growlib.specs.RunSpec` does)."""
+        arch = self.arch
+        for _ in range(self.n_stages - 1 if self.grown else 0):
+            arch = arch.deeper() if self.op == "deeper" else arch.wider(2)
+        return arch
+
+    @property
+    def role(self) -> str:
+        """``grown`` (tuned by size-as-fidelity), ``static`` (the single-fidelity baseline), ``mf-static`` (the
+        schedule without growth) or ``grown-fixed`` (growth with a baseline's incumbent, no HPO)."""
+        if self.grown:
+            return "grown-fixed" if self.fixed_from is not None else "grown"
+        return "mf-static" if self.multi_fidelity else "static"
+
+    def switches(self) -> tuple[int, ...]:
+        """Full-scale env steps at which its environment changes (a curriculum's switch)."""
+        ends = [sum(self.stage_steps[: i + 1]) for i in range(self.n_stages)]
+        return tuple(ends[i - 1] for i in range(1, self.n_stages) if self.envs[i] != self.envs[i - 1])
+
 
 @dataclass(frozen=True)
 class Experiment:
@@ -166,7 +187,7 @@ class Experiment:
     env: str
     """The environment of the first stage (curricula switch later)."""
     approaches: tuple[Approach, ...]
-    """Grown approaches first, then static baselines."""
+    """Grown approaches first, then static baselines, then the beyond-thesis ablations."""
     thesis_ids: tuple[str, ...] = field(default=())
     """Figures and tables of the thesis this experiment regenerates."""
 
@@ -177,6 +198,30 @@ class Experiment:
                 return a
         valid = ", ".join(a.name for a in self.approaches)
         raise ValueError(f"unknown approach {name!r} of {self.name}; valid: {valid}")
+
+    def of_role(self, role: str) -> tuple[Approach, ...]:
+        """Its approaches of one :attr:`Approach.role`, in matrix order."""
+        return tuple(a for a in self.approaches if a.role == role)
+
+    def same_size_static(self, name: str) -> Approach | None:
+        """The static baseline of the final size of approach `name`, on the same curriculum (the thesis's
+        "static network of the same size"); None when the matrix has none."""
+        a = self.approach(name)
+        return next((s for s in self.of_role("static")
+                     if s.arch == a.final_arch and s.switches() == a.switches() and s.envs[-1] == a.envs[-1]), None)
+
+    def ablations(self, name: str) -> tuple[Approach, ...]:
+        """The beyond-thesis ablations of grown approach `name`: the same schedule without growth (``mf-static``)
+        and the same growth with its same-size baseline's incumbent (``grown-fixed``); empty when it has none."""
+        a = self.approach(name)
+        static = self.same_size_static(name)
+        mf = [m for m in self.of_role("mf-static")
+              if (m.arch, m.stage_steps, m.envs) == (a.final_arch, a.stage_steps, a.envs)]
+        same = (a.arch, a.stage_steps, a.envs, a.op)
+        source = None if static is None else static.name
+        fixed = [f for f in self.of_role("grown-fixed") if (f.arch, f.stage_steps, f.envs, f.op) == same
+                 and source is not None and f.fixed_from == source]
+        return (*mf, *fixed)
 
 
 TRAIN_STEPS = 2_000_000
@@ -302,232 +347,6 @@ def experiments(family: str | None = None) -> list[Experiment]:
     return [e for e in EXPERIMENTS.values() if family is None or e.family == family]
 
 
-# --- from an approach at a scale to runs and trials ------------------------------------------
-
-
-def _scaled_width(width: int, env: str, scale: Scale) -> int:
-    """A full-scale network width at `scale`: MiniHack widths shrink, Ant keeps its (small) ones."""
-    return max(1, width // scale.width_divisor) if is_minihack(env) else width
-
-
-def ppo_params(env: str, config: dict[str, Any], scale: Scale) -> PPOParams:
-    """PPO hyperparameters: the protocol's fixed values for `env`, the scale's rollout, `config`'s tuned ones.
-
-    A batch size larger than the scale's rollout is clipped to it (ci only: SB3 needs batch <= rollout).
-    """
-    check_config(config, complete=False)  # values outside the search space are refused
-    tuned = {k: config[k] for k in ("learning_rate", "ent_coef", "n_epochs", "batch_size") if k in config}
-    tuned = {**tuned, "n_epochs": int(tuned.get("n_epochs", 10)), "batch_size": int(tuned.get("batch_size", 64))}
-    tuned["batch_size"] = min(tuned["batch_size"], scale.rollout)
-    return PPOParams.for_env(env, n_steps=scale.n_steps, n_envs=scale.n_envs, **tuned)
-
-
-def run_spec(approach: Approach, config: dict[str, Any], seed: int, scale: Scale) -> RunSpec:
-    """The run of one configuration and PPO seed of `approach` at `scale` (stage ends rounded by
-    :meth:`Scale.boundaries`, so equal full-scale steps are equal steps at every scale)."""
-    env = approach.envs[0]
-    stages = tuple(
-        StageSpec(name, steps, approach.op if i else None)
-        for i, (name, steps) in enumerate(zip(approach.envs, scale.stage_steps(approach.stage_steps), strict=True))
-    )
-    return RunSpec(
-        arch=Arch(tuple(_scaled_width(w, env, scale) for w in approach.arch.sizes)),
-        stages=stages,
-        params=ppo_params(env, config, scale),
-        seed=seed,
-        evaluation=EvalSpec(scale.eval_every, scale.eval_episodes, scale.final_episodes),
-        width=_scaled_width(default_width(env), env, scale),
-    )
-
-
-@dataclass(frozen=True)
-class TrialFunction:
-    """The HPO's target for one approach: trains a configuration's seeds through `budget` stages.
-
-    A multi-fidelity trial at budget b continues each seed's run from its checkpoint of stage
-    b-1 (grown once by the run's schedule); a single-fidelity trial trains all stages. PPO
-    seeds are 0..seeds-1 for every configuration (SMAC's trial seed is not used), so that
-    configurations are compared on the same seeds. Picklable, for Dask workers; it writes
-    only its run folders, never the store.
-    """
-
-    approach: Approach
-    """What to train."""
-    scale: Scale
-    """At which scale."""
-    runs_root: str
-    """Folder of the run folders (shared by driver and workers)."""
-    threads: int | None = None
-    """Torch threads of the process running the trial (None: leave as is; 1 per Dask worker)."""
-    device: str = "cpu"
-    """``auto`` | ``cpu`` | ``cuda``: where the trial's networks live, resolved on the process running it (a GPU
-    worker sees its own GPU as ``cuda``); not part of any run key."""
-
-    def __post_init__(self) -> None:
-        check_device(self.device)  # a typo fails on the driver, before any trial is sent out
-
-    def runs(self, config: dict[str, Any], budget: int) -> list[tuple[RunSpec, int]]:
-        """(run spec, stages to train) of every seed of a trial."""
-        upto = budget if self.approach.multi_fidelity else self.approach.n_stages
-        return [(run_spec(self.approach, config, s, self.scale), upto) for s in range(self.scale.seeds)]
-
-    def __call__(self, config: dict[str, Any], budget: int, smac_seed: int) -> TrialResult:
-        check_config(config)  # a configuration outside the search space is refused before anything runs
-        runs = self.runs(config, budget)
-        client = _worker_client()
-        if client is None:  # in this process, one seed after the other
-            results = [_train_seed(spec, self.runs_root, upto, self.threads, self.device) for spec, upto in runs]
-        else:
-            # on a Dask worker each seed is a task of its own: a one-configuration rung keeps every worker busy;
-            # the trial's own task secedes from its worker slot while it waits (worker_client)
-            with client as c:
-                futures = [c.submit(_train_seed, spec, self.runs_root, upto, self.threads, self.device, pure=False)
-                           for spec, upto in runs]
-                results = c.gather(futures)
-        # a multi-fidelity trial spends only its own stage; a single-fidelity one all stages
-        steps = sum(_trial_steps(r, self.approach.multi_fidelity) for r in results)
-        status = "diverged" if any(r.status == "diverged" for r in results) else "ok"
-        costs = tuple(r.cost for r in results)
-        return TrialResult(sum(costs) / len(costs), costs, steps, status)
-
-
-def _train_seed(spec: RunSpec, runs_root: str, upto: int, threads: int | None, device: str) -> RunResult:
-    """One PPO seed of a trial, where it is scheduled (`threads`: torch threads of that process)."""
-    if threads is not None:
-        configure_torch(threads)
-    return train(spec, runs_root, upto=upto, progress=False, device=device)
-
-
-def _worker_client() -> Any | None:
-    """``distributed.worker_client()`` when this runs inside a Dask worker's task, else None."""
-    try:
-        from distributed import get_worker, worker_client
-    except ImportError:
-        return None
-    try:
-        get_worker()
-    except ValueError:  # not on a worker
-        return None
-    return worker_client()
-
-
-def _trial_steps(result: RunResult, multi_fidelity: bool) -> int:
-    stages = result.stages[-1:] if multi_fidelity else result.stages
-    return sum(s.step_end - s.step_start for s in stages)
-
-
-
-
-def _record_trial(store: Store, exp: Experiment, fn: TrialFunction, rec: TrialRecord) -> None:
-    """Driver side: record a finished trial and its runs (read back from their run folders)."""
-    keys = []
-    for spec, upto in fn.runs(rec.config, rec.budget):
-        record(store, spec, load_result(spec, fn.runs_root, upto))
-        keys.append(spec.key)
-    r = rec.result
-    # a crashed trial's cost (NaN) is stored as the crash cost SMAC was told; its status says crashed
-    cost = r.cost if math.isfinite(r.cost) else hpo_settings(fn.approach, fn.scale).crash_cost
-    store.write_trial(TrialRow(
-        exp.name, fn.approach.name, rec.index, rec.config_id, json.dumps(rec.config, sort_keys=True), rec.budget,
-        rec.bracket, rec.seed, rec.origin, rec.surrogate_budget, cost, json.dumps(r.seed_costs), r.env_steps,
-        rec.wall_time, r.status, json.dumps(keys),
-    ))
-
-
-def open_store(scale: str) -> Store:
-    """The scale's results store."""
-    return Store(paths.db_path(scale))
-
-
-def rung_schedule(m: int, scale: Scale) -> tuple[int, ...]:
-    """Configurations per rung: floor(n0 / eta**i) for i < m, at least 1 (full scale: the thesis's
-    [10, 7, 5, 4], [10, 7], [10, 7, 5, 4, 3, 2, 2, 1])."""
-    return tuple(max(1, math.floor(scale.n0 / scale.eta**i + 1e-9)) for i in range(m))
-
-
-def static_trials(approach: Approach, scale: Scale) -> int:
-    """Trials a single-fidelity approach gets at `scale`: its env budget per seed over one trial's
-    steps, to the nearest (full scale: 100M / 2,007,040 = 50, the thesis's 50 trials)."""
-    return max(1, round(scale.budget_per_seed / scale.boundaries(approach.stage_steps)[-1]))
-
-
-def hpo_settings(approach: Approach, scale: Scale) -> HPOSettings:
-    """SMAC settings of one approach at `scale`.
-
-    A static baseline tells SMAC its real number of trials, so that SMAC's default initial design is
-    its own ``max_ratio`` (25%) share of them (full scale: 12 of 50 trials; it was 32 of 50 when
-    SMAC was told 10,000). A grown approach refits its surrogate once per bracket, before the
-    bracket's first rung is drawn (``retrain_after`` = the first rung's size), so that no
-    configuration of a bracket comes from a fit older than the previous bracket's results.
-    """
-    mf = approach.multi_fidelity
-    schedule = rung_schedule(approach.n_stages, scale) if mf else None
-    return HPOSettings(
-        facade="multi_fidelity" if mf else approach.facade,
-        schedule=schedule,
-        min_trials=scale.min_trials,
-        env_budget_per_seed=scale.budget_per_seed,
-        n_seeds=scale.seeds,
-        max_trials=HPOSettings.max_trials if mf else static_trials(approach, scale),
-        seed=0,
-        retrain_after=schedule[0] if schedule else None,
-        static_batch=scale.static_batch,
-    )
-
-
-def run_approach(
-    exp: Experiment, approach: Approach, scale: str, n_workers: int = 1, dask_client: Any | str | None = None,
-    progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None,
-) -> HPOResult:
-    """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped).
-
-    Trials run in this process, or on Dask when `n_workers` > 1 or a client / scheduler address
-    is given (one torch thread per worker). Only this process writes the store. `device` (``auto`` |
-    ``cpu`` | ``cuda``) is where each trial's networks live, resolved where the trial runs.
-    """
-    prof = scale_profile(scale)
-    store = open_store(scale)
-    parallel = n_workers > 1 or dask_client is not None
-    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)), threads=1 if parallel else None, device=device)
-    job = f"{exp.name}/{approach.name}"
-
-    def on_trial(rec: TrialRecord) -> None:
-        _record_trial(store, exp, fn, rec)
-        if report is not None:
-            report.trial(job, rec.result.env_steps, rec.replayed)
-
-    result = run_hpo(
-        fn, hpo_settings(approach, prof), paths.smac_dir(scale) / exp.name, approach.name,
-        on_trial=on_trial, n_workers=n_workers, dask_client=dask_client, progress=progress,
-    )
-    if report is not None:
-        report.finished(job, len(result.records), result.incumbent_cost, result.env_steps_per_seed)
-    return result
-
-
-def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str, Any],
-              progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None) -> HPOResult:
-    """Train one fixed configuration through every stage of `approach` (no HPO); every stage is
-    recorded as a trial at its budget, so that it plots beside the tuned approaches."""
-    prof = scale_profile(scale)
-    store = open_store(scale)
-    fn = TrialFunction(approach, prof, str(paths.runs_dir(scale)), device=device)
-    records = []
-    for budget in tqdm(range(1, approach.n_stages + 1), desc=f"{exp.name}/{approach.name}", disable=not progress):
-        t0 = time.time()
-        res = fn(config, budget, 0)
-        rec = TrialRecord(budget - 1, config, config_id(config), budget, 0, res, t0, time.time(), 0,
-                          f"fixed: incumbent of {approach.fixed_from}", None)
-        _record_trial(store, exp, fn, rec)
-        records.append(rec)
-        if report is not None:
-            report.trial(f"{exp.name}/{approach.name}", res.env_steps, False)
-    result = HPOResult(tuple(records), config, records[-1].result.cost,
-                       sum(r.result.env_steps_per_seed for r in records), False, paths.runs_dir(scale))
-    if report is not None:
-        report.finished(f"{exp.name}/{approach.name}", len(records), result.incumbent_cost,
-                        result.env_steps_per_seed)
-    return result
 
 
 def tuned_in(exp: Experiment, approach: Approach) -> tuple[Experiment, Approach]:
@@ -541,117 +360,47 @@ def tuned_in(exp: Experiment, approach: Approach) -> tuple[Experiment, Approach]
     return source, shared
 
 
-def _selected(exps: list[Experiment], approaches: Collection[str] | None) -> dict[str, list[Approach]]:
-    """Per experiment, its approaches named in `approaches` (all when None), plus the static
-    baselines whose incumbents the selected fixed-configuration ablations train with."""
-    if approaches is None:
-        return {e.name: list(e.approaches) for e in exps}
-    known = {a.name for e in exps for a in e.approaches}
-    unknown = sorted(set(approaches) - known)
-    if unknown:
-        raise ValueError(f"no experiment of {[e.name for e in exps]} has the approaches {unknown}")
-    out = {}
-    for e in exps:
-        named = [a for a in e.approaches if a.name in approaches]
-        wanted = {a.name for a in named} | {a.fixed_from for a in named if a.fixed_from}
-        out[e.name] = [a for a in e.approaches if a.name in wanted]
-    return out
+# --- from an approach at a scale profile to runs and rungs -----------------------------------
 
 
-def run_matrix(
-    names: list[str], scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
-    approaches: Collection[str] | None = None, device: str = "cpu",
-) -> dict[tuple[str, str], HPOResult]:
-    """Tune every approach of the experiments `names` at `scale` (or only those named in
-    `approaches`, e.g. to answer one question at a larger scale first), then train the
-    fixed-configuration ablations with the incumbents they name.
-
-    An approach that shares another experiment's HPO (``hpo_of``) is tuned there, once.
-    Serial in this process when ``n_workers == 1`` and no `scheduler`; otherwise every approach's
-    HPO is driven by its own thread here while all trials share ONE Dask cluster: a LocalCluster
-    of `n_workers` single-thread processes, or the cluster at `scheduler` (e.g. dask-jobqueue's
-    SLURMCluster, see the README). Each approach's trials are the same either way. `device` (``auto`` |
-    ``cpu`` | ``cuda``) is where every trial's networks live, resolved on the worker running it (one worker per
-    GPU, see the README's *GPU workers*); it is how runs are executed, not part of their keys.
-    """
-    check_device(device)
-    exps = [experiment(n) for n in names]
-    chosen = _selected(exps, approaches)
-    jobs = list({(t[0].name, t[1].name): t for t in (tuned_in(e, a) for e in exps for a in chosen[e.name]
-                                                      if a.fixed_from is None)}.values())
-    fixed = [(e, a) for e in exps for a in chosen[e.name] if a.fixed_from is not None]
-    report = _announce(exps, jobs, fixed, scale, n_workers) if progress else None
-    if n_workers <= 1 and not scheduler:
-        out = {(e.name, a.name): run_approach(e, a, scale, progress=progress, device=device, report=report)
-               for e, a in jobs}
-    else:
-        out = _run_parallel(jobs, scale, n_workers, scheduler, progress, device, report)
-    for e in exps:
-        for a in chosen[e.name]:
-            if a.hpo_of is not None:
-                out[(e.name, a.name)] = out[(a.hpo_of, a.name)]
-            elif a.fixed_from is not None:
-                incumbent = out[(e.name, a.fixed_from)].incumbent
-                if incumbent is None:
-                    raise RuntimeError(f"{e.name}/{a.fixed_from} has no incumbent to train {a.name} with")
-                out[(e.name, a.name)] = run_fixed(e, a, scale, incumbent, progress, device, report)
-    return out
+def _scaled_width(width: int, env: str, profile: ScaleProfile) -> int:
+    """A full-scale network width at `profile`: MiniHack widths shrink, Ant keeps its (small) ones."""
+    return max(1, width // profile.width_divisor) if is_minihack(env) else width
 
 
-def _announce(exps: list[Experiment], jobs: list[tuple[Experiment, Approach]],
-              fixed: list[tuple[Experiment, Approach]], scale: str, n_workers: int) -> MatrixProgress:
-    """The matrix's progress reporter, after its first line: what will run and how long it should take."""
-    prof = scale_profile(scale)
-    totals = {f"{e.name}/{a.name}": hpo_settings(a, prof).env_budget_total for e, a in jobs}
-    totals |= {f"{e.name}/{a.name}": prof.boundaries(a.stage_steps)[-1] * prof.seeds for e, a in fixed}
-    report = MatrixProgress(scale, totals, n_workers)
-    stages = open_store(scale).frame("stages")
-    measured = store_rate(list(zip(stages["step_end"] - stages["step_start"], stages["wall_s"], strict=True)),
-                          n_workers) if len(stages) else None
-    rate, source = (measured, "this store's finished stages") if measured else (
-        MEASURED_STEPS_PER_S[scale], "measured here on 2026-12-16, 2 workers")
-    shipped = paths.ROOT / "results" / scale
-    covered = f"shipped results in {shipped} are not used yet" if shipped.is_dir() else "no shipped results"
-    what = f"{len(exps)} experiment(s), {len(jobs)} HPO(s) + {len(fixed)} fixed-configuration run(s)"
-    report.announce(what, rate, source, covered)
-    return report
+def run_spec(approach: Approach, config: dict[str, Any], seed: int, profile: ScaleProfile) -> RunSpec:
+    """The run of one configuration and PPO seed of `approach` at `profile` (stage ends rounded by
+    :meth:`ScaleProfile.boundaries`, so equal full-scale steps are equal steps at every scale)."""
+    env = approach.envs[0]
+    stages = tuple(
+        StageSpec(name, steps, approach.op if i else None)
+        for i, (name, steps) in enumerate(zip(approach.envs, profile.stage_steps(approach.stage_steps), strict=True))
+    )
+    return RunSpec(
+        arch=Arch(tuple(_scaled_width(w, env, profile) for w in approach.arch.sizes)),
+        stages=stages,
+        params=PPOParams.from_config(env, config, n_steps=profile.n_steps, n_envs=profile.n_envs),
+        seed=seed,
+        evaluation=EvalSpec(profile.eval_every, profile.eval_episodes, profile.final_episodes),
+        width=_scaled_width(default_width(env), env, profile),
+    )
 
 
-def _run_parallel(jobs: list[tuple[Experiment, Approach]], scale: str, n_workers: int, scheduler: str | None,
-                  progress: bool, device: str = "cpu", report: MatrixProgress | None = None,
-                  ) -> dict[tuple[str, str], HPOResult]:
-    from concurrent.futures import ThreadPoolExecutor
-
-    from distributed import Client, LocalCluster
-
-    cluster = None if scheduler else LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                                  dashboard_address=None)
-    client = Client(scheduler or cluster)
-    workers = max(n_workers, len(client.scheduler_info().get("workers", {})))
-    try:
-        with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
-            futures = {(e.name, a.name): pool.submit(run_approach, e, a, scale, workers, client, progress, device,
-                                                     report) for e, a in jobs}
-            return {k: f.result() for k, f in futures.items()}
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+def rung_schedule(approach: Approach, profile: ScaleProfile) -> tuple[int, ...]:
+    """Configurations per rung of a multi-fidelity approach at `profile` (:func:`growlib.tuning.rung_sizes` of its
+    stages, the profile's n0 and eta; full scale: the thesis's [10, 7, 5, 4], [10, 7], [10, 7, 5, 4, 3, 2, 2, 1])."""
+    return rung_sizes(approach.n_stages, profile.n0, profile.eta)
 
 
-def run_experiment(
-    name: str, scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
-    device: str = "cpu",
-) -> dict[str, HPOResult]:
-    """Tune every approach of experiment `name` at `scale`; returns the HPO result per approach."""
-    return {a: r for (_, a), r in run_matrix([name], scale, n_workers, scheduler, progress, device=device).items()}
+def static_trials(approach: Approach, profile: ScaleProfile) -> int:
+    """Trials a single-fidelity approach gets at `profile`: its env budget per seed over one trial's
+    steps, to the nearest (full scale: 100M / 2,007,040 = 50, the thesis's 50 trials)."""
+    return max(1, round(profile.budget_per_seed / profile.boundaries(approach.stage_steps)[-1]))
 
 
-def timeline(approach: Approach, scale: Scale) -> dict[str, tuple[int, ...]]:
-    """The approach's growth and env-switch timesteps at `scale` (vertical lines in plots)."""
-    at = scale.boundaries(approach.stage_steps)[:-1]
+def timeline(approach: Approach, profile: ScaleProfile) -> dict[str, tuple[int, ...]]:
+    """The approach's growth and env-switch timesteps at `profile` (vertical lines in plots)."""
+    at = profile.boundaries(approach.stage_steps)[:-1]
     grow = tuple(at) if approach.grown else ()
     switch = tuple(t for i, t in enumerate(at, 1) if approach.envs[i] != approach.envs[i - 1])
     return {"growth": grow, "switch": switch}
-
-

@@ -33,7 +33,7 @@ import math
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
@@ -194,6 +194,35 @@ class GrowthReport:
     """Parameter count of the whole policy after."""
 
 
+def _grown_optimizer(policy: Any, old_opt: torch.optim.Optimizer, mlp: GrowableMLP, grown: GrowableMLP,
+                     old_state: dict[str, dict[str, torch.Tensor]], maps: Any) -> torch.optim.Optimizer:
+    """A fresh optimizer over the grown policy's parameters (same class, kwargs and current lr) that keeps every
+    old parameter's Adam state: heads and preprocessing as they were, old extractor layers copied (deeper) or
+    carried to the split units (wider, `maps`)."""
+    lr = old_opt.param_groups[0]["lr"]
+    new_opt = policy.optimizer_class(policy.parameters(), lr=lr, **policy.optimizer_kwargs)
+    grown_names = dict(grown.named_parameters())
+    mlp_ids = {id(p) for p in mlp.parameters()}
+    for p in old_opt.param_groups[0]["params"]:
+        if id(p) not in mlp_ids and p in old_opt.state:
+            new_opt.state[p] = old_opt.state[p]  # heads, preprocessing: same tensors, same state
+    for name, state in old_state.items():
+        if not state:
+            continue
+        target = grown_names[name]
+        if maps is None:  # deeper: old layers copied verbatim
+            new_opt.state[target] = {k: v.clone() for k, v in state.items()}
+            continue
+        i = int(name.split(".")[1])  # "layers.<i>.weight|bias"
+        rows, cols = _layer_maps(maps, i)
+        carried = {"step": state["step"].clone()}
+        for key, power in (("exp_avg", 1), ("exp_avg_sq", 2)):
+            row_scale, col_scale = _moment_scales(power)
+            carried[key] = _remap(state[key], rows, cols, row_scale, col_scale).contiguous()
+        new_opt.state[target] = carried
+    return new_opt
+
+
 def grow_agent(
     model: PPO,
     op: Op,
@@ -225,29 +254,7 @@ def grow_agent(
     extractor: GrowableExtractor = policy.features_extractor  # type: ignore[assignment]
     extractor.mlp = grown
 
-    # A fresh optimizer over the grown parameters, same class / kwargs / current lr.
-    lr = old_opt.param_groups[0]["lr"]
-    new_opt = policy.optimizer_class(policy.parameters(), lr=lr, **policy.optimizer_kwargs)
-    grown_names = dict(grown.named_parameters())
-    mlp_ids = {id(p) for p in mlp.parameters()}
-    for p in old_opt.param_groups[0]["params"]:
-        if id(p) not in mlp_ids and p in old_opt.state:
-            new_opt.state[p] = old_opt.state[p]  # heads, preprocessing: same tensors, same state
-    for name, state in old_state.items():
-        if not state:
-            continue
-        target = grown_names[name]
-        if maps is None:  # deeper: old layers copied verbatim
-            new_opt.state[target] = {k: v.clone() for k, v in state.items()}
-            continue
-        i = int(name.split(".")[1])  # "layers.<i>.weight|bias"
-        rows, cols = _layer_maps(maps, i)
-        carried = {"step": state["step"].clone()}
-        for key, power in (("exp_avg", 1), ("exp_avg_sq", 2)):
-            row_scale, col_scale = _moment_scales(power)
-            carried[key] = _remap(state[key], rows, cols, row_scale, col_scale).contiguous()
-        new_opt.state[target] = carried
-    policy.optimizer = new_opt
+    policy.optimizer = _grown_optimizer(policy, old_opt, mlp, grown, old_state, maps)
 
     # Record the architecture where SB3's save() reads it.
     sizes = list(grown.arch.sizes)

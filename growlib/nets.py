@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import nn
 
-from growlib import checks
 from growlib.perf import adam_kwargs, resolve_device
 
 try:  # absent only on a torch-only machine (benchmarks/gpu_check.py), which uses just the pure-torch networks
@@ -27,6 +26,7 @@ try:  # absent only on a torch-only machine (benchmarks/gpu_check.py), which use
     from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
     from growlib.envs import env_spec, is_minihack, make_vec_env
+    from growlib.params import PPOParams
 except ModuleNotFoundError as missing:
     if (missing.name or "").split(".")[0] not in ("gymnasium", "stable_baselines3"):
         raise
@@ -203,75 +203,6 @@ class GrowableExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         return self.mlp(self.pre(observations))
-
-
-@dataclass(frozen=True)
-class PPOParams:
-    """PPO hyperparameters: the four tuned ones first, then the protocol's fixed values.
-
-    The fixed values are the thesis's (4.2.2): "the default values provided by Stable-Baselines3 for
-    MiniHack and well-performing defaults reported by Raffin, 2020 for Ant", i.e. rl-baselines3-zoo's
-    Ant entry: SB3's defaults with ``VecNormalize`` on observations and rewards. (The authors' code
-    differed: MiniHack without advantage normalisation; Ant with vf_coef 0.001 and no VecNormalize.)
-    """
-
-    learning_rate: float = 3e-4
-    """Adam step size (tuned: uniform [1e-4, 1e-2], Table 4.1)."""
-    ent_coef: float = 0.0
-    """Entropy bonus (tuned: uniform [0, 0.3])."""
-    n_epochs: int = 10
-    """Epochs per update (tuned: int [5, 20])."""
-    batch_size: int = 64
-    """Minibatch size (tuned: {32, 64, 128, 256})."""
-    n_steps: int = 2048
-    """Rollout length per env per update."""
-    n_envs: int = 5
-    """Parallel training envs."""
-    gamma: float = 0.99
-    """Discount."""
-    gae_lambda: float = 0.95
-    """GAE lambda."""
-    clip_range: float = 0.2
-    """PPO clip."""
-    max_grad_norm: float = 0.5
-    """Gradient clipping."""
-    vf_coef: float = 0.5
-    """Value loss weight."""
-    normalize_advantage: bool = True
-    """Advantage normalisation (SB3's default)."""
-    normalize_env: bool = False
-    """``VecNormalize`` on observations and rewards (Ant: True). Its statistics are part of the agent: saved in
-    every checkpoint, carried through growth, frozen in evaluations."""
-
-    def __post_init__(self) -> None:
-        own = "PPOParams"
-        checks.real(own, "learning_rate", self.learning_rate, 0.0, lo_open=True)
-        checks.real(own, "ent_coef", self.ent_coef, 0.0)
-        checks.integer(own, "n_epochs", self.n_epochs, 1)
-        checks.integer(own, "n_steps", self.n_steps, 1)
-        checks.integer(own, "n_envs", self.n_envs, 1)
-        # SB3 normalises advantages within a minibatch (batch 1: NaN std) and needs batch <= rollout
-        checks.integer(own, "batch_size", self.batch_size, 2, max(2, self.n_steps * self.n_envs))
-        checks.real(own, "gamma", self.gamma, 0.0, 1.0, lo_open=True)
-        checks.real(own, "gae_lambda", self.gae_lambda, 0.0, 1.0)
-        checks.real(own, "clip_range", self.clip_range, 0.0, lo_open=True)
-        checks.real(own, "max_grad_norm", self.max_grad_norm, 0.0, lo_open=True)
-        checks.real(own, "vf_coef", self.vf_coef, 0.0)
-        checks.flag(own, "normalize_advantage", self.normalize_advantage)
-        checks.flag(own, "normalize_env", self.normalize_env)
-
-    @classmethod
-    def for_env(cls, env_name: str, **overrides: Any) -> PPOParams:
-        """The protocol's fixed values for `env_name` (thesis 4.2.2), with `overrides` applied."""
-        base = cls() if is_minihack(env_name) else cls(normalize_env=True)
-        return replace(base, **overrides)
-
-    def sb3_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments for ``stable_baselines3.PPO``."""
-        kw = asdict(self)
-        kw.pop("n_envs")
-        kw.pop("normalize_env")
-        return kw
 
 
 def default_width(env_name: str) -> int:

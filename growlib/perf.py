@@ -10,7 +10,7 @@ What is here and why (numbers from ``benchmarks/throughput.py`` and its profiles
   element-wise kernels per tensor: 40% of a Room minibatch); the multi-tensor ("foreach") path is
   bit-identical to it, the fused one differs in the last bit (~1e-7 relative per step: the same
   algorithm, another rounding order) and took 0.9 ms instead of 6 ms per Room minibatch. Since
-  computation version 2 (``growlib.train.COMPUTATION_VERSION``) runs use the fused path.
+  computation version 2 (``growlib.specs.COMPUTATION_VERSION``) runs use the fused path.
 - :func:`fast_numerics`: denormals flushed to zero. Adam's second moments decay into subnormal
   floats, whose ``sqrt`` ran 23x slower than on normal ones (7 ms vs 0.3 ms per 425k elements); a
   subnormal moment (< 1.2e-38) is below anything that can change a parameter at eps 1e-5.

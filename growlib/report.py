@@ -1,29 +1,24 @@
-"""What regenerates each thesis figure / table, the index of those files, and the comparison with
-the thesis's headline numbers.
+"""What regenerates each thesis figure / table, and the index of those files (the comparison with the thesis's
+headline numbers is :mod:`growlib.comparison`'s).
 
 :data:`ARTIFACTS` is the one place that says which figure or table of the thesis shows what: its
 kind (optimization process, training process, ...), the experiment and the approaches it
 draws, the file stem under :func:`growlib.paths.figures_dir` and the notebook that writes it.
 The analysis notebooks loop over :func:`artifacts` of their kind; :func:`index_frame` maps every
 thesis id of the inventory (the ``thesis_ids`` of :mod:`growlib.experiments`) to its files.
-
-:data:`THESIS_REFERENCE` holds the thesis's headline numbers, typed in from PROTOCOL.md's
-"Headline results" (which reads them off the thesis's figures and tables). They are REFERENCE
-values to compare against in :func:`comparison`, never results of this study.
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from growlib import results
-from growlib.experiments import EXPERIMENTS, scale_profile
+from growlib.experiments import EXPERIMENTS, Approach, experiment
 from growlib.paths import figures_dir
 from growlib.store import Store
 
@@ -104,51 +99,78 @@ class Artifact:
         return [base.with_name(base.name + s) for s in SUFFIXES[self.kind]]
 
 
-def _a(ids: str | tuple[str, ...], kind: str, exp: str | tuple[str, ...], approaches: tuple[str, ...],
-       part: str = "", note: str = "") -> Artifact:
-    return Artifact((ids,) if isinstance(ids, str) else ids, kind, (exp,) if isinstance(exp, str) else exp,
-                    approaches, part, note)
-
-
 DR, DM, WR, WM, ANT, CUR = ("deeper-room-random", "deeper-room-monster", "wider-room-random",
                             "wider-room-monster", "deeper-ant", "curriculum")
-_DEEPER = ("grown-d2", "grown-d4", "static-d1", "static-d2", "static-d4")
-_WIDER = ("grown-w1024", "grown-w4096", "static-d1", "static-w1024", "static-w4096")
 THESIS_APPROACHES: dict[str, tuple[str, ...]] = {
-    DR: _DEEPER, DM: _DEEPER, WR: _WIDER, WM: _WIDER,
-    ANT: ("grown-d4", "grown-d8", "static-d2", "static-d4", "static-d8"),
-    CUR: ("grown-d2-mid", "grown-d4-mid", "grown-d4-end", "static-d1-mid", "static-d1-end", "static-d2-mid",
-          "static-d4-mid", "static-d4-end"),
+    e.name: tuple(a.name for a in e.approaches if a.role in ("grown", "static")) for e in EXPERIMENTS.values()
 }
-"""The approaches the thesis compares per experiment (the matrix may hold more, e.g. ablations)."""
+"""The approaches the thesis compares per experiment: its grown and static ones (not the matrix's ablations)."""
+
+
+def _same_curriculum(a: Approach, b: Approach) -> bool:
+    """True if both switch environment at the same steps and end on the same one."""
+    return a.switches() == b.switches() and a.envs[-1] == b.envs[-1]
+
+
+def training_approaches(experiment_name: str, grown: str) -> tuple[str, ...]:
+    """What a training figure shows: grown approach `grown`, the thesis's "Baseline 1" (the static depth-1
+    network on the same curriculum: ``static-d1``, or the curriculum's ``static-d1-<switch>``; Ant has none)
+    and the static network of the grown one's final size (:meth:`~growlib.experiments.Experiment.same_size_static`)."""
+    exp = experiment(experiment_name)
+    a = exp.approach(grown)
+    baseline_1 = next((s for s in exp.of_role("static") if s.arch.depth == 1 and _same_curriculum(s, a)), None)
+    return (a.name, *dict.fromkeys(s.name for s in (baseline_1, exp.same_size_static(grown)) if s is not None))
+
+
+def _same_size(experiment_name: str, grown: str) -> str:
+    """The static approach of the final size of `grown` (one clear error where the matrix has none)."""
+    static = experiment(experiment_name).same_size_static(grown)
+    if static is None:
+        raise ValueError(f"{experiment_name}/{grown} has no static baseline of its final size")
+    return static.name
+
+
+def _a(ids: str | tuple[str, ...], kind: str, exp: str | tuple[str, ...], approaches: tuple[str, ...] = (),
+       part: str = "", note: str = "") -> Artifact:
+    """An artifact; without `approaches` it shows those the thesis compares in its experiments."""
+    exps = (exp,) if isinstance(exp, str) else exp
+    shown = approaches or tuple(dict.fromkeys(a for e in exps for a in THESIS_APPROACHES[e]))
+    return Artifact((ids,) if isinstance(ids, str) else ids, kind, exps, shown, part, note)
+
+
+def _training(ids: str | tuple[str, ...], exp: str, grown: str, note: str = "") -> Artifact:
+    """The training figure of grown approach `grown` of `exp` (:func:`training_approaches`)."""
+    return _a(ids, "training", exp, training_approaches(exp, grown), note=note)
+
+
 ARTIFACTS: tuple[Artifact, ...] = (
     # optimization process: every approach of the experiment in one plot
-    _a("Fig 5.1", "optimization", DR, THESIS_APPROACHES[DR], note="caption says Monster; the text says Room Random"),
-    _a("Fig 5.2", "optimization", DM, THESIS_APPROACHES[DM]),
-    _a("Fig 5.7", "optimization", WR, THESIS_APPROACHES[WR]),
-    _a("Fig 5.8", "optimization", WM, THESIS_APPROACHES[WM]),
-    _a("Fig 5.14", "optimization", ANT, THESIS_APPROACHES[ANT],
-       note="caption says Net2WiderNet; the Ant experiment is Net2DeeperNet"),
-    _a("Fig 5.19", "optimization", CUR, THESIS_APPROACHES[CUR]),
-    # incumbent training process: the grown incumbent against static baselines, as each caption lists
-    _a("Fig 5.3", "training", DR, ("grown-d2", "static-d1", "static-d2")),
-    _a("Fig A.1", "training", DR, ("grown-d4", "static-d1", "static-d4")),
-    _a("Fig 5.4", "training", DM, ("grown-d2", "static-d1", "static-d2")),
-    _a("Fig 5.5", "training", DM, ("grown-d4", "static-d1", "static-d4")),
-    _a(("Fig 5.9", "Fig A.3"), "training", WR, ("grown-w1024", "static-d1", "static-w1024"),
-       note="5.9's caption says Monster and 'depths'; the text and A.3 say Room Random, widths"),
-    _a(("Fig 5.10", "Fig A.4"), "training", WR, ("grown-w4096", "static-d1", "static-w4096"),
-       note="5.10's caption says Monster; its heading and A.4 say Room Random, width 4096"),
-    _a("Fig 5.11", "training", WM, ("grown-w1024", "static-d1", "static-w1024")),
-    _a("Fig 5.12", "training", WM, ("grown-w4096", "static-d1", "static-w4096")),
-    _a("Fig 5.15", "training", ANT, ("grown-d4", "static-d4")),
-    _a("Fig 5.16", "training", ANT, ("grown-d8", "static-d8")),
-    _a("Fig 5.20", "training", CUR, ("grown-d2-mid", "static-d1-mid", "static-d2-mid")),
-    _a("Fig 5.21", "training", CUR, ("grown-d4-mid", "static-d1-mid", "static-d4-mid")),
-    _a("Fig 5.22", "training", CUR, ("grown-d4-end", "static-d1-end", "static-d4-end")),
+    _a("Fig 5.1", "optimization", DR, note="caption says Monster; the text says Room Random"),
+    _a("Fig 5.2", "optimization", DM),
+    _a("Fig 5.7", "optimization", WR),
+    _a("Fig 5.8", "optimization", WM),
+    _a("Fig 5.14", "optimization", ANT, note="caption says Net2WiderNet; the Ant experiment is Net2DeeperNet"),
+    _a("Fig 5.19", "optimization", CUR),
+    # incumbent training process: one grown incumbent against its baselines (training_approaches)
+    _training("Fig 5.3", DR, "grown-d2"),
+    _training("Fig A.1", DR, "grown-d4"),
+    _training("Fig 5.4", DM, "grown-d2"),
+    _training("Fig 5.5", DM, "grown-d4"),
+    _training(("Fig 5.9", "Fig A.3"), WR, "grown-w1024",
+              note="5.9's caption says Monster and 'depths'; the text and A.3 say Room Random, widths"),
+    _training(("Fig 5.10", "Fig A.4"), WR, "grown-w4096",
+              note="5.10's caption says Monster; its heading and A.4 say Room Random, width 4096"),
+    _training("Fig 5.11", WM, "grown-w1024"),
+    _training("Fig 5.12", WM, "grown-w4096"),
+    _training("Fig 5.15", ANT, "grown-d4"),
+    _training("Fig 5.16", ANT, "grown-d8"),
+    _training("Fig 5.20", CUR, "grown-d2-mid"),
+    _training("Fig 5.21", CUR, "grown-d4-mid"),
+    _training("Fig 5.22", CUR, "grown-d4-end"),
     _a("Fig 5.17", "action_size", ANT, ("grown-d8",)),
-    _a("Fig A.2", "death_share", DM, ("static-d2",), part="a"),
-    _a("Fig A.2", "death_share", DM, ("static-d4",), part="b"),
+    # "Net2Deeper Baseline agent with depth 2 / 4": the statics of the grown approaches' final sizes
+    _a("Fig A.2", "death_share", DM, (_same_size(DM, "grown-d2"),), part="a"),
+    _a("Fig A.2", "death_share", DM, (_same_size(DM, "grown-d4"),), part="b"),
     # budget rank correlation of each multi-fidelity approach
     _a("Tab A.1", "correlation", DR, ("grown-d4",), part="a"),
     _a("Tab A.1", "correlation", DR, ("grown-d2",), part="b"),
@@ -164,10 +186,10 @@ ARTIFACTS: tuple[Artifact, ...] = (
     _a("Tab A.11", "correlation", CUR, ("grown-d4-mid",)),
     _a("Tab A.12", "correlation", CUR, ("grown-d4-end",)),
     # incumbent hyperparameters
-    _a("Tab A.3", "hyperparameters", (DR, DM), _DEEPER),
-    _a("Tab A.6", "hyperparameters", (WR, WM), _WIDER),
-    _a("Tab A.9", "hyperparameters", ANT, THESIS_APPROACHES[ANT]),
-    _a("Tab A.13", "hyperparameters", CUR, THESIS_APPROACHES[CUR]),
+    _a("Tab A.3", "hyperparameters", (DR, DM)),
+    _a("Tab A.6", "hyperparameters", (WR, WM)),
+    _a("Tab A.9", "hyperparameters", ANT),
+    _a("Tab A.13", "hyperparameters", CUR),
     # weights of the incumbent's final checkpoint, PPO seed 0 (the thesis's "first worker")
     _a("Fig 5.6", "weights", DR, ("grown-d4",)),
     _a("Fig A.5", "weights", DR, ("grown-d2",)),
@@ -205,9 +227,17 @@ def available(items: Sequence[Artifact], scale: str, *, store: Store | None = No
             or (a.experiment, a.approaches[0]) in done]
 
 
+def artifact_frame(items: Sequence[Artifact], scale: str) -> pd.DataFrame:
+    """A table of artifacts (ids, kind, experiments, approaches, files, note) for a notebook's summary."""
+    return pd.DataFrame([{"ids": " = ".join(a.ids) + (f" ({a.part})" if a.part else ""), "kind": a.kind,
+                          "experiments": ", ".join(a.experiments), "approaches": ", ".join(a.approaches),
+                          "files": ", ".join(f.name for f in a.files(scale)), "note": a.note} for a in items])
+
+
 # --- the inventory and its index ------------------------------------------------------------
 
 def _id_key(thesis_id: str) -> tuple[int, str, int, int]:
+    """Sort key of a thesis id: figures before tables, chapter 5 before the appendix, then by number."""
     kind, number = thesis_id.split()
     chapter, item = number.split(".")
     return (0 if kind == "Fig" else 1, "" if chapter.isdigit() else chapter, int(chapter) if chapter.isdigit() else 0,
@@ -271,165 +301,3 @@ def index_markdown(index: pd.DataFrame) -> str:
         lines.append(f"| {r.thesis_id} | {r.experiment} | {r.notebook} | {links} | {'yes' if r.exists else 'NO'} |")
     notes = [f"- {' = '.join(a.ids)}: {a.note}" for a in ARTIFACTS if a.note]
     return "\n".join([*lines, "", "## How captions were read", "", *notes, ""])
-
-
-# --- the comparison with the thesis's headline results --------------------------------------
-
-THESIS_REFERENCE: dict[str, object] = {
-    # PROTOCOL.md, "Headline results to compare against (thesis; cost = -return, lower is better)":
-    # "Ant, 100M interactions: grown depth 8 about -1875, grown depth 4 about -1450; static 2/4/8
-    #  about -1150/-1105/-1090."  (read off thesis Fig 5.14)
-    "ant_cost": {"grown-d8": -1875.0, "grown-d4": -1450.0, "static-d2": -1150.0, "static-d4": -1105.0,
-                 "static-d8": -1090.0},
-    # "Room Random 10x10: static depth 1 solves it (-1.0); grown 4 about -0.66, grown 2 about -0.52;
-    #  static 2 about +0.22, static 4 about +0.33."  (read off thesis Fig 5.1)
-    "room_random_cost": {"static-d1": -1.0, "grown-d4": -0.66, "grown-d2": -0.52, "static-d2": 0.22,
-                         "static-d4": 0.33},
-    # "Paper: grown beats static of the same size by up to 72% on Ant, 48% on MiniHack Room."
-    "max_gain": {"deeper-ant": 0.72, "deeper-room": 0.48},
-    # "Budget correlations (Net2Deeper) 0.58-0.94; Net2Wider much lower on Room Random (0.10-0.49)."
-    #  (thesis Tab A.1, A.2 and A.4a)
-    "correlation_range": {"deeper-room": (0.58, 0.94), "wider-room-random": (0.10, 0.49)},
-}
-"""The thesis's headline numbers (REFERENCE values, quoted from PROTOCOL.md; never results)."""
-
-_SAME_SIZE = {"deeper-ant": (("grown-d4", "static-d4"), ("grown-d8", "static-d8")),
-              "deeper-room-random": (("grown-d2", "static-d2"), ("grown-d4", "static-d4")),
-              "deeper-room-monster": (("grown-d2", "static-d2"), ("grown-d4", "static-d4"))}
-
-
-def _fmt_range(lo: float, hi: float) -> str:
-    return f"{lo:.2f} to {hi:.2f}"
-
-
-def _off_diagonal(matrices: Iterable[pd.DataFrame]) -> np.ndarray:
-    vals = [m.to_numpy(float)[~np.eye(len(m), dtype=bool)] for m in matrices]
-    flat = np.concatenate(vals) if vals else np.array([])
-    return flat[np.isfinite(flat)]
-
-
-def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generator | None = None) -> pd.DataFrame:
-    """Each headline result of the thesis beside this study's at `scale`.
-
-    Columns: ``headline`` (the claim), ``quantity``, ``thesis`` (reference value, as text),
-    ``this_study`` (point estimate), ``ci_lo``, ``ci_hi`` (95% bootstrap CI over PPO seeds of the
-    incumbent's per-seed costs; NaN where not applicable), ``n_seeds``, ``agrees`` (``yes`` / ``no``
-    / ``n/a``), ``criterion`` (how agreement is judged) and ``scale``. Costs are the incumbents'
-    (best configuration on the highest budget; -mean final return). A cost agrees when its CI
-    contains the thesis value (with one seed the CI has zero width); an ordering agrees when the
-    point estimates are ordered as in the thesis (qualified ``CIs overlap`` when they do, ``1
-    seed: no CI`` at ci scale); the largest relative gain agrees when it is within +-50% of the
-    thesis's (``sign only`` when grown wins by another margin); correlations agree when this
-    study's range of off-diagonal entries overlaps the thesis's.
-    """
-    rng = rng if rng is not None else np.random.default_rng(0)
-    seeds = scale_profile(scale).seeds
-    ref = THESIS_REFERENCE
-    rows: list[dict[str, object]] = []
-    est: dict[tuple[str, str], tuple[float, float, float]] = {}
-
-    def estimate(exp: str, approach: str) -> tuple[float, float, float] | None:
-        if (exp, approach) not in est:
-            try:
-                est[(exp, approach)] = tuple(results.seed_cost_estimate(scale, exp, approach, store=store, rng=rng))
-            except LookupError:
-                return None
-        return est[(exp, approach)]
-
-    def row(headline: str, quantity: str, thesis: str, value: float, lo: float, hi: float, agrees: str,
-            criterion: str) -> None:
-        rows.append({"headline": headline, "quantity": quantity, "thesis": thesis, "this_study": value,
-                     "ci_lo": lo, "ci_hi": hi, "n_seeds": seeds, "agrees": agrees, "criterion": criterion,
-                     "scale": scale})
-
-    for exp, key, headline in (("deeper-ant", "ant_cost", "Ant: incumbent cost after the full budget"),
-                               ("deeper-room-random", "room_random_cost", "Room Random 10x10: incumbent cost")):
-        for approach, value in ref[key].items():  # type: ignore[attr-defined]
-            e = estimate(exp, approach)
-            if e is None:
-                row(headline, f"{exp}/{approach} cost", f"{value:+.2f}", np.nan, np.nan, np.nan, "n/a",
-                    "no trials")
-                continue
-            inside = e[1] <= value <= e[2]
-            row(headline, f"{exp}/{approach} cost", f"{value:+.2f}", *e, "yes" if inside else "no",
-                "95% CI over seeds contains the thesis value")
-    def ordered(first: tuple[float, float, float], second: tuple[float, float, float], thesis_first: bool) -> str:
-        """``yes``/``no``: the point estimates order as in the thesis; qualified when not significant."""
-        verdict = "yes" if (first[0] < second[0]) == thesis_first else "no"
-        if seeds == 1:
-            return verdict + " (1 seed: no CI)"
-        overlap = first[1] <= second[2] and second[1] <= first[2]
-        return verdict + (" (CIs overlap)" if overlap else "")
-
-    for exp, pairs in _SAME_SIZE.items():
-        for grown, static in pairs:
-            g, s = estimate(exp, grown), estimate(exp, static)
-            thesis_first = not (exp == "deeper-room-monster" and grown == "grown-d4")  # Fig 5.2: d4 does not win
-            claim = "grown < static" if thesis_first else "grown >= static (Fig 5.2: growth to 4 does not win)"
-            quantity = f"{exp}: cost({grown}) - cost({static})"
-            if g is None or s is None:
-                row("Grown beats static of the same size", quantity, claim, np.nan, np.nan, np.nan, "n/a",
-                    "no trials")
-                continue
-            row("Grown beats static of the same size", quantity, claim, g[0] - s[0], np.nan, np.nan,
-                ordered(g, s, thesis_first), "same ordering of the incumbents' mean costs")
-    room = {a: estimate("deeper-room-random", a) for a in ref["room_random_cost"]}  # type: ignore[attr-defined]
-    others = [e for a, e in room.items() if a != "static-d1" and e is not None]
-    if room["static-d1"] is None or not others:
-        row("Room Random 10x10: static depth 1 is the best approach", "cost(static-d1) - min(cost of the others)",
-            "static-d1 best", np.nan, np.nan, np.nan, "n/a", "no trials")
-    else:
-        best_other = min(others, key=lambda e: e[0])
-        row("Room Random 10x10: static depth 1 is the best approach", "cost(static-d1) - min(cost of the others)",
-            "static-d1 best", room["static-d1"][0] - best_other[0], np.nan, np.nan,
-            ordered(room["static-d1"], best_other, True), "static-d1 has the lowest mean cost")
-    for family, value in ref["max_gain"].items():  # type: ignore[attr-defined]
-        gains = []
-        for exp in [e for e in _SAME_SIZE if e.startswith(family)]:
-            for grown, static in _SAME_SIZE[exp]:
-                g, s = estimate(exp, grown), estimate(exp, static)
-                if g is not None and s is not None and s[0] != 0:
-                    gains.append((s[0] - g[0]) / abs(s[0]))
-        best = max(gains) if gains else np.nan
-        verdict = ("n/a" if not gains else "no" if best <= 0 else
-                   "yes" if abs(best - value) <= 0.5 * value else "sign only")
-        row("Largest gain of grown over static of the same size", f"{family}: max (cost_s - cost_g) / |cost_s|",
-            f"{value:.0%}", best, np.nan, np.nan, verdict,
-            "yes: grown wins by a gain within +-50% of the thesis's; sign only: grown wins by a different margin")
-    matrices = {
-        "deeper-room": [results.budget_correlation(scale, e, a, store=store) for e in ("deeper-room-random",
-                        "deeper-room-monster") for a in ("grown-d2", "grown-d4")],
-        "wider-room-random": [results.budget_correlation(scale, "wider-room-random", "grown-w4096", store=store)],
-    }
-    means = {}
-    for family, (lo, hi) in ref["correlation_range"].items():  # type: ignore[attr-defined]
-        vals = _off_diagonal(matrices[family])
-        means[family] = float(vals.mean()) if len(vals) else np.nan
-        if len(vals) == 0:
-            row("Budget rank correlations", f"{family}: off-diagonal Spearman range", _fmt_range(lo, hi), np.nan,
-                np.nan, np.nan, "n/a", "too few configurations on both budgets (needs >= 3)")
-            continue
-        overlap = vals.min() <= hi and lo <= vals.max()
-        row("Budget rank correlations", f"{family}: off-diagonal Spearman (mean; range in CI columns)",
-            _fmt_range(lo, hi), means[family], float(vals.min()), float(vals.max()), "yes" if overlap else "no",
-            "this study's range overlaps the thesis's")
-    d, w = means["deeper-room"], means["wider-room-random"]
-    row("Budget rank correlations", "mean(Net2Wider Room Random) - mean(Net2Deeper Room)", "Net2Wider lower",
-        w - d, np.nan, np.nan, "n/a" if np.isnan(d) or np.isnan(w) else ("yes" if w < d else "no"),
-        "same ordering of the mean correlations")
-    return pd.DataFrame(rows)
-
-
-def summary_line(table: pd.DataFrame) -> str:
-    """One sentence counting the verdicts of a :func:`comparison` table."""
-    counts = table["agrees"].str.split(" (", regex=False).str[0].value_counts()
-    return (f"scale={table['scale'].iloc[0]}: {counts.get('yes', 0)} of {len(table)} comparisons agree with the "
-            f"thesis, {counts.get('sign only', 0)} in sign only, {counts.get('no', 0)} disagree, "
-            f"{counts.get('n/a', 0)} cannot be judged.")
-
-
-def artifact_frame(items: Sequence[Artifact], scale: str) -> pd.DataFrame:
-    """A table of artifacts (ids, kind, experiments, approaches, files, note) for a notebook's summary."""
-    return pd.DataFrame([{"ids": " = ".join(a.ids) + (f" ({a.part})" if a.part else ""), "kind": a.kind,
-                          "experiments": ", ".join(a.experiments), "approaches": ", ".join(a.approaches),
-                          "files": ", ".join(f.name for f in a.files(scale)), "note": a.note} for a in items])

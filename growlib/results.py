@@ -18,8 +18,9 @@ import numpy as np
 import pandas as pd
 
 from growlib import stats
-from growlib.experiments import EXPERIMENTS, Approach, experiment, open_store, run_spec, scale_profile, timeline
-from growlib.store import Store
+from growlib.experiments import EXPERIMENTS, Approach, experiment, get_profile, run_spec, timeline
+from growlib.store import Store, open_store
+from growlib.tuning import incumbent_index
 
 HYPERPARAMETERS: dict[str, str] = {
     "batch_size": "Batch Size", "ent_coef": "Entropy", "learning_rate": "Learning Rate", "n_epochs": "Epochs",
@@ -64,21 +65,25 @@ def tuned(scale: str, *, store: Store | None = None) -> set[tuple[str, str]]:
     return set(zip(df["experiment"], df["approach"], strict=True))
 
 
-def _best(df: pd.DataFrame) -> pd.Series:
-    """The trial with the lowest finite cost on the highest budget of `df` (earliest on ties)."""
-    top = df[df["budget"] == df["budget"].max()]
-    finite = top[np.isfinite(top["cost"].astype(float))]
-    return (finite if len(finite) else top).sort_values(["cost", "trial"], kind="stable").iloc[0]
+def _best(df: pd.DataFrame) -> pd.Series | None:
+    """The incumbent's row among one approach's trials `df` (in trial order), by :func:`growlib.tuning.incumbent_index`
+    on the approach's highest budget; None when no trial qualifies."""
+    exp, name = df["experiment"].iloc[0], df["approach"].iloc[0]
+    top = experiment(exp).approach(name).top_budget
+    i = incumbent_index(df["budget"].tolist(), df["status"].tolist(), df["cost"].astype(float).tolist(), top)
+    return None if i is None else df.iloc[i]
 
 
 def incumbents(scale: str, experiment_name: str | None = None, *, store: Store | None = None) -> pd.DataFrame:
     """One row per (experiment, approach): the best configuration on the approach's highest budget,
     its cost, the number of trials and the env interactions spent per seed."""
-    seeds = scale_profile(scale).seeds
+    seeds = get_profile(scale).seeds
     rows = []
     for (exp, approach), df in trials(scale, experiment_name, store=store).groupby(["experiment", "approach"],
                                                                                   sort=False):
         best = _best(df)
+        if best is None:
+            continue
         rows.append({
             "experiment": exp, "approach": approach, "cost": best["cost"], "budget": int(best["budget"]),
             "trials": len(df), "env_steps_per_seed": int(df["env_steps"].sum() / seeds),
@@ -88,13 +93,16 @@ def incumbents(scale: str, experiment_name: str | None = None, *, store: Store |
 
 
 def incumbent_trial(scale: str, experiment_name: str, approach: str, *, store: Store | None = None) -> pd.Series:
-    """The incumbent's trial row of one approach: lowest finite cost on the highest budget reached
+    """The incumbent's trial row of one approach: lowest finite cost on its highest budget, crashed trials excluded
     (the earliest such trial on ties), with its ``seed_costs`` and ``run_keys`` parsed."""
     df = trials(scale, experiment_name, store=store)
     df = df[df["approach"] == experiment(experiment_name).approach(approach).name]
     if df.empty:
         raise LookupError(f"no trials of {experiment_name}/{approach} at scale={scale}")
-    return _best(df)
+    best = _best(df)
+    if best is None:
+        raise LookupError(f"no trial of {experiment_name}/{approach} at scale={scale} finished its highest budget")
+    return best
 
 
 def optimization_trajectories(
@@ -105,7 +113,7 @@ def optimization_trajectories(
     thesis's x-axis; a trial's ``env_steps`` sum over seeds). The incumbent is taken on the
     approach's own highest budget (its number of stages), so before the first trial reaches it the
     cost is NaN. Keys are approach names in the experiment's order."""
-    exp, seeds = experiment(experiment_name), scale_profile(scale).seeds
+    exp, seeds = experiment(experiment_name), get_profile(scale).seeds
     df = trials(scale, experiment_name, store=store)
     out = {}
     for a in exp.approaches:
@@ -162,7 +170,7 @@ def training_curves(
     then the mean over seeds with a 95% bootstrap CI of the scale's resamples). Keys in the order
     of `approaches`; an approach without trials is left out. `rng` defaults to ``default_rng(0)``."""
     rng = rng if rng is not None else np.random.default_rng(0)
-    n = scale_profile(scale).bootstrap
+    n = get_profile(scale).bootstrap
     evals = incumbent_evaluations(scale, experiment_name, approaches, store=store)
     return {a: stats.training_curve(evals[evals["approach"] == a], n, rng=rng)
             for a in approaches if (evals["approach"] == a).any()}
@@ -172,8 +180,8 @@ def timelines(experiment_name: str, approaches: Sequence[str], scale: str) -> tu
                                                                                     tuple[int, ...]]:
     """Growth timesteps per approach and the distinct difficulty-switch timesteps of `approaches`
     at `scale` (the vertical lines of a training-process figure)."""
-    exp, prof = experiment(experiment_name), scale_profile(scale)
-    lines = {a: timeline(exp.approach(a), prof) for a in approaches}
+    exp, profile = experiment(experiment_name), get_profile(scale)
+    lines = {a: timeline(exp.approach(a), profile) for a in approaches}
     switch = tuple(sorted({t for line in lines.values() for t in line["switch"]}))
     return {a: line["growth"] for a, line in lines.items()}, switch
 
@@ -182,7 +190,7 @@ def budget_labels(approach: Approach, scale: str) -> list[str]:
     """A label per budget (stage) of `approach` as the thesis's correlation tables name them:
     ``Depth d`` (Net2DeeperNet), ``Width w`` (Net2WiderNet: hidden width at this scale), with the
     environment appended where a curriculum switches it (``Budget b (Room 15x15)``)."""
-    spec = run_spec(approach, {}, 0, scale_profile(scale))
+    spec = run_spec(approach, {}, 0, get_profile(scale))
     if len(set(approach.envs)) > 1:
         return [f"Budget {b} ({ENV_SHORT.get(env, env)})" for b, env in enumerate(approach.envs, 1)]
     if approach.op == "wider":
@@ -278,4 +286,4 @@ def seed_cost_estimate(
     bootstrap CI over seeds (the scale's resamples; one seed gives a zero-width interval)."""
     rng = rng if rng is not None else np.random.default_rng(0)
     costs = np.asarray(incumbent_trial(scale, experiment_name, approach, store=store)["seed_costs"], dtype=float)
-    return stats.bootstrap_ci(costs, np.mean, scale_profile(scale).bootstrap, rng=rng)
+    return stats.bootstrap_ci(costs, np.mean, get_profile(scale).bootstrap, rng=rng)

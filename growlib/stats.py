@@ -378,3 +378,37 @@ def dormant_fraction(activations: npt.ArrayLike, tau: float) -> float:
     if layer_mean == 0:
         return 1.0
     return float(np.mean(per_unit / layer_mean <= tau))
+
+
+def verdict(p_lo: float, p_hi: float, rank_p: float, seeds: int, better: str, worse: str) -> str:
+    """THE rule by which the study claims a difference between two approaches: only when the bootstrap CI
+    [`p_lo`, `p_hi`] of P(improvement) excludes 0.5 and the rank test across seeds agrees (`rank_p` < 0.05);
+    with 2 seeds the bootstrap CI collapses to [1, 1] on a clean sweep, which the exact test (p = 1/3) does not
+    support. Returns `better`, `worse`, or why neither is claimed (`seeds`: the fewer seeds of the two)."""
+    if seeds < 2:
+        return "1 seed: no CI"
+    if p_lo <= 0.5 <= p_hi:
+        return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
+    side = better if p_lo > 0.5 else worse
+    if rank_p < 0.05:
+        return side
+    return f"{side} on every seed pair, but not significant ({seeds} seeds: rank test p = {rank_p:.2f})"
+
+
+def improvement_ci(x: npt.ArrayLike, y: npt.ArrayLike, statistic: Callable[..., Any] = iqm, n_resamples: int = 2000,
+                   confidence: float = 0.95, *, rng: np.random.Generator) -> Estimate:
+    """The relative improvement of `x` over `y` in %, ``100 * (s(x) - s(y)) / |s(y)|`` for the statistic `s`
+    of each sample (higher is better), with a percentile bootstrap CI resampling `x` and `y` independently."""
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if xa.size == 0 or ya.size == 0:
+        raise ValueError("improvement_ci needs two non-empty samples")
+
+    def rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        sa, sb = np.asarray(statistic(a, axis=-1), float), np.asarray(statistic(b, axis=-1), float)
+        return 100.0 * (sa - sb) / np.abs(sb)
+
+    xs = xa[rng.integers(0, xa.size, (n_resamples, xa.size))]
+    ys = ya[rng.integers(0, ya.size, (n_resamples, ya.size))]
+    reps = rel(xs, ys)
+    lo, hi = _percentile_interval(reps, confidence)
+    return Estimate(float(rel(xa[None], ya[None])[0]), lo, hi)

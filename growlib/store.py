@@ -23,6 +23,8 @@ from typing import Any
 
 import pandas as pd
 
+from growlib import paths
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     run_key    TEXT PRIMARY KEY,          -- hash of the run spec's canonical JSON (seed included)
@@ -412,3 +414,8 @@ class Store:
         if run_keys is not None:
             df = df[df["run_key"].isin(list(run_keys))]
         return df.reset_index(drop=True)
+
+
+def open_store(scale: str) -> Store:
+    """The results store of the scale called `scale` (``data/<scale>/results.sqlite``)."""
+    return Store(paths.db_path(scale))

@@ -38,7 +38,8 @@ from stable_baselines3 import PPO
 from growlib import plots
 from growlib.envs import collect_observations, make_vec_env
 from growlib.morph import action_kl, grow_agent, morphism_deviations, net2deeper, net2wider, policy_outputs
-from growlib.nets import Arch, GrowableMLP, PPOParams, build_ppo
+from growlib.nets import Arch, GrowableMLP, build_ppo
+from growlib.params import PPOParams
 from growlib.paths import data_dir, figures_dir
 
 out, room = figures_dir(scale), "Room-Random-10x10"

@@ -18,11 +18,11 @@
 # same scale (finished trials are never recomputed; an interrupted HPO continues).
 # **Writes:** `data/<scale>/results.sqlite` (runs, stages, evaluation episodes, trials),
 # `data/<scale>/runs/<run key>/` (checkpoints, TensorBoard logs), `data/<scale>/smac/` (SMAC's own
-# run folders, which DeepCAVE reads), and `tab_incumbents.{csv,tex}` in `figures_dir(scale)`.
+# run folders, which DeepCAVE reads). It writes no figure (notebook 03 writes `tab_incumbents`), so a plotting
+# change never reruns it.
 #
 # In JupyterLab (`make lab`) this file opens as a notebook and the `parameters` cell defaults to `scale="ci"`;
-# `make` passes `-p scale $(SCALE)` (default `small`). The incumbents table is shown inline under its cell as
-# well as saved (CSV + LaTeX) to `figures_dir(scale)`; at `scale="ci"` one family takes minutes, every family
+# `make` passes `-p scale $(SCALE)` (default `small`). The incumbents table is shown inline under its cell; at `scale="ci"` one family takes minutes, every family
 # 6-14 min here.
 
 # %% tags=["parameters"]
@@ -35,12 +35,11 @@ device: str = "cpu"  # cpu | cuda | auto: where each trial's networks live (envs
 
 # %%
 from growlib import experiments as ex
-from growlib import plots, results
-from growlib.paths import figures_dir
+from growlib import results, runner
 
 matrix = ex.experiments(family or None)
 only = [a.strip() for a in approaches.split(",") if a.strip()] or None
-profile = ex.scale_profile(scale)
+profile = ex.get_profile(scale)
 n_runs = (sum(len(e.approaches) for e in matrix) if only is None
           else f"only {', '.join(only)} (and the baselines they need)")
 print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}")
@@ -51,8 +50,8 @@ print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}"
 # approach's HPO runs concurrently and all their trials share one Dask cluster.
 
 # %%
-hpo = ex.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None, approaches=only,
-                    device=device)
+hpo = runner.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None,
+                        approaches=only, device=device)
 
 # %% [markdown]
 # ## Incumbents
@@ -60,6 +59,4 @@ hpo = ex.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, schedu
 
 # %%
 table = results.incumbents(scale)
-table = table[table["experiment"].isin([e.name for e in matrix])]
-plots.table_to_files(table, figures_dir(scale) / "tab_incumbents", caption=f"Incumbents per approach (scale={scale})")
-table
+table[table["experiment"].isin([e.name for e in matrix])]

@@ -16,7 +16,7 @@
 #
 # **Reads:** the trials of every approach in `data/<scale>/results.sqlite` (written by notebook 02).
 # **Writes** to `growlib.paths.figures_dir(scale)`: one `fig_5_<n>_optimization_<experiment>.{png,pdf}` per
-# experiment (the stems are `growlib.report.artifacts("optimization")`).
+# experiment (the stems are `growlib.report.artifacts("optimization")`), and `tab_incumbents.{csv,tex}`.
 #
 # The incumbent is the best configuration on the approach's highest budget so far (cost = −mean final
 # return over the PPO seeds; lower is better); env interactions are counted per PPO seed, as in the thesis.
@@ -49,6 +49,9 @@ plt.show()
 
 # %% [markdown]
 # ## The final incumbent of every approach
+# The best configuration of each approach on its highest budget (cost = −mean final return; lower is better).
 
 # %%
-results.incumbents(scale)
+table = results.incumbents(scale)
+plots.table_to_files(table, figures_dir(scale) / "tab_incumbents", caption=f"Incumbents per approach (scale={scale})")
+table

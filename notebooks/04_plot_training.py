@@ -35,10 +35,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from growlib import plots, report, results, stats
-from growlib.experiments import scale_profile
+from growlib.experiments import get_profile
 from growlib.paths import figures_dir
 
-rng, n_boot = np.random.default_rng(0), scale_profile(scale).bootstrap
+rng, n_boot = np.random.default_rng(0), get_profile(scale).bootstrap
 report.artifact_frame(report.available(report.artifacts("training"), scale), scale)
 
 # %%

@@ -31,7 +31,7 @@ scale: str = "ci"  # ci | small | full
 # %%
 import pandas as pd
 
-from growlib import plots, report
+from growlib import comparison, plots, report
 from growlib.paths import figures_dir
 
 pd.set_option("display.max_colwidth", 80)
@@ -44,13 +44,13 @@ index
 
 # %% [markdown]
 # ## The thesis's headline results beside this study's
-# The thesis column holds REFERENCE values (`growlib.report.THESIS_REFERENCE`, quoted from PROTOCOL.md).
+# The thesis column holds REFERENCE values (`growlib.comparison.THESIS_REFERENCE`, quoted from PROTOCOL.md).
 # Below full scale the runs are far shorter than the thesis's 100M interactions per seed, so most costs
 # cannot agree; the orderings are the meaningful check there, and with one seed (ci) CIs have zero width.
 
 # %%
-table = report.comparison(scale)
+table = comparison.comparison(scale)
 plots.table_to_files(table.set_index("quantity"), figures_dir(scale) / "comparison",
                      caption=f"Thesis headline results vs this study (scale={scale})")
-print(report.summary_line(table))
+print(comparison.summary_line(table))
 table

@@ -50,7 +50,7 @@ out, rng = figures_dir(scale), np.random.default_rng(0)
 
 # %%
 for exp, depth in ab.ABLATION_SETS:
-    names = ab.ablation_set(depth)
+    names = ab.ablation_set(depth, exp)
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 3.8), layout="constrained")
     plots.optimization_process(results.optimization_trajectories(scale, exp, names), ax=left)
     growth, switch = results.timelines(exp, names, scale)
@@ -63,7 +63,7 @@ for exp, depth in ab.ABLATION_SETS:
 
 # %%
 for exp, depth in ab.ABLATION_SETS:
-    names = ab.ablation_set(depth)
+    names = ab.ablation_set(depth, exp)
     growth, _ = results.timelines(exp, names, scale)
     ax = plots.training_process(ab.dormancy_curves(scale, exp, names, rng=rng), growth,
                                 ylabel="Dormant extractor units (share, τ=0.1)")
@@ -76,7 +76,7 @@ for exp, depth in ab.ABLATION_SETS:
 # %%
 tables = []
 for exp, depth in ab.ABLATION_SETS:
-    names = ab.ablation_set(depth)
+    names = ab.ablation_set(depth, exp)
     ax = plots.return_vs_flops(ab.flops_curves(scale, exp, names, rng=rng))
     ax.set_title(f"{exp}, final depth {depth}")
     plots.save(ax, out / f"beyond_flops_{exp}_d{depth}", scale)

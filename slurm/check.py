@@ -190,13 +190,14 @@ def _peak_rss_mb() -> float:
 def drive(mode: str, args: argparse.Namespace) -> dict:
     """One HPO in this process (its GROWLIB_ROOT set by the caller): mode local, slurm or scancel."""
     from growlib import experiments as ex
+    from growlib import runner
 
     exp = ex.experiment(args.experiment)
     approach = exp.approach(args.approach)
     out: dict = {"mode": mode, "growlib_root": os.environ["GROWLIB_ROOT"]}
     t0 = time.perf_counter()
     if mode == "local":
-        ex.run_approach(exp, approach, args.scale, n_workers=N_WORKERS, progress=False)
+        runner.run_approach(exp, approach, args.scale, n_workers=N_WORKERS, progress=False)
     else:
         from dask_jobqueue import SLURMCluster
         from distributed import Client
@@ -222,7 +223,7 @@ def drive(mode: str, args: argparse.Namespace) -> dict:
                 out["scancel"] = _hpo_with_a_killed_job(ex, exp, approach, args.scale, cluster, client,
                                                         args.scancel_signal)
             else:
-                ex.run_approach(exp, approach, args.scale, n_workers=N_WORKERS, dask_client=client, progress=False)
+                runner.run_approach(exp, approach, args.scale, n_workers=N_WORKERS, dask_client=client, progress=False)
             try:
                 out["worker_peak_rss_mb"] = sorted(round(v, 1) for v in client.run(_peak_rss_mb).values())
             except Exception as e:
@@ -241,8 +242,10 @@ def _hpo_with_a_killed_job(ex, exp, approach, scale: str, cluster, client, sig: 
     box: dict = {}
 
     def target() -> None:
+        from growlib import runner
+
         try:
-            ex.run_approach(exp, approach, scale, n_workers=N_WORKERS, dask_client=client, progress=False)
+            runner.run_approach(exp, approach, scale, n_workers=N_WORKERS, dask_client=client, progress=False)
             box["hpo"] = "finished"
         except BaseException as e:  # reported, not raised: the point is to see what happens
             box["hpo"] = f"raised {type(e).__name__}: {e}"

@@ -8,7 +8,7 @@ import pytest
 
 from growlib import ablations as ab
 from growlib import experiments as ex
-from growlib import paths
+from growlib import paths, runner
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +18,7 @@ def tiny_study(tmp_path_factory):
     mp.setattr(paths, "ROOT", root)
     exp = ex.experiment("deeper-room-random")
     for name in ("grown-d2", "static-d2"):
-        ex.run_approach(exp, exp.approach(name), "ci", progress=False)
+        runner.run_approach(exp, exp.approach(name), "ci", progress=False)
     yield exp.name
     mp.undo()
 
@@ -57,7 +57,7 @@ def test_grown_vs_static_statistics(tiny_study):
     row = df.iloc[0]
     assert row.iqm_grown_lo <= row.iqm_grown <= row.iqm_grown_hi and 0 <= row.p_improvement <= 1
     returns = ab.final_returns("ci", tiny_study, "grown-d2")
-    assert returns.shape == (ex.scale_profile("ci").seeds, ex.scale_profile("ci").final_episodes)
+    assert returns.shape == (ex.get_profile("ci").seeds, ex.get_profile("ci").final_episodes)
 
 
 def test_answers_cover_the_three_questions():
@@ -84,3 +84,44 @@ def _empty_store():
     from growlib.store import Store
 
     return Store(tempfile.mkdtemp() + "/empty.sqlite")
+
+
+TODAY_PAIRS = [  # equal_size_pairs() before the refactor (its static names were built by "grown-" -> "static-")
+    ("deeper-room-random", "grown-d2", "static-d2"), ("deeper-room-random", "grown-d4", "static-d4"),
+    ("deeper-room-monster", "grown-d2", "static-d2"), ("deeper-room-monster", "grown-d4", "static-d4"),
+    ("wider-room-random", "grown-w1024", "static-w1024"), ("wider-room-random", "grown-w4096", "static-w4096"),
+    ("wider-room-monster", "grown-w1024", "static-w1024"), ("wider-room-monster", "grown-w4096", "static-w4096"),
+    ("deeper-ant", "grown-d4", "static-d4"), ("deeper-ant", "grown-d8", "static-d8"),
+    ("curriculum", "grown-d2-mid", "static-d2-mid"), ("curriculum", "grown-d4-mid", "static-d4-mid"),
+    ("curriculum", "grown-d4-end", "static-d4-end"),
+    ("deeper-room-random", "grown-d4", "mf-static-d4"), ("deeper-room-random", "grown-d4", "grown-d4-fixed"),
+    ("deeper-ant", "grown-d4", "mf-static-d4"), ("deeper-ant", "grown-d4", "grown-d4-fixed"),
+    ("deeper-ant", "grown-d8", "mf-static-d8"), ("deeper-ant", "grown-d8", "grown-d8-fixed"),
+]
+
+
+def test_sets_and_pairs_derived_from_the_matrix_are_todays():
+    assert ab.ABLATION_SETS == (("deeper-room-random", 4), ("deeper-ant", 4), ("deeper-ant", 8))
+    assert ab.ablation_set(4) == ["grown-d4", "mf-static-d4", "grown-d4-fixed", "static-d4"]
+    assert ab.ablation_set(8) == ab.ablation_set(8, "deeper-ant") == ["grown-d8", "mf-static-d8", "grown-d8-fixed",
+                                                                       "static-d8"]
+    assert ab.ablation_set(4, "deeper-ant") == ab.ablation_set(4, "deeper-room-random")
+    assert ab.equal_size_pairs() == TODAY_PAIRS
+    for exp, depth in ab.ABLATION_SETS:  # the roles say which is which
+        grown, mf, fixed, static = (ex.experiment(exp).approach(n) for n in ab.ablation_set(depth, exp))
+        assert (grown.role, mf.role, fixed.role, static.role) == ("grown", "mf-static", "grown-fixed", "static")
+        assert fixed.fixed_from == static.name and grown.final_arch == mf.arch == static.arch
+    with pytest.raises(ValueError, match="no ablation set"):
+        ab.ablation_set(2)
+    with pytest.raises(ValueError, match="no ablation set"):
+        ab.ablation_set(8, "deeper-room-random")
+
+
+def test_dormancy_row_of_a_pair(tiny_study):
+    got = ab._dormancy_rows("ci", tiny_study, 2, "grown-d2", "static-d2", None, np.random.default_rng(0))
+    dorm = ab.dormancy_curves("ci", tiny_study, ["grown-d2", "static-d2"], rng=np.random.default_rng(0))
+    g, s = dorm["grown-d2"].iloc[-1], dorm["static-d2"].iloc[-1]
+    assert len(got) == 1 and got[0]["answer"].endswith("(1 seed: no CI)")  # ci: one seed
+    assert got[0]["measure"] == f"grown-d2 [static-d2: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]"
+    assert (got[0]["value"], got[0]["lo"], got[0]["hi"]) == (g["mean"], g.lo, g.hi)
+    assert ab._dormancy_rows("ci", tiny_study, 4, "grown-d4", "static-d4", None, None) == []  # no trials

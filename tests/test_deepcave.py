@@ -45,7 +45,10 @@ def _noise(cid: str, budget: int) -> float:
 def test_deepcave_reads_growlib_hpo_folders_and_agrees(tmp_path):
     """A real growlib.hpo run (SMAC 2.4.1, journal beside SMAC's files, crashed and diverged trials) on a noisy
     synthetic target: DeepCAVE loads it and its Budget Correlation plugin equals growlib's on every pair."""
-    from growlib.hpo import HPOSettings, TrialResult, config_id, run_hpo
+    from growlib.hpo import run_hpo
+    from growlib.ids import config_id
+    from growlib.params import search_space
+    from growlib.tuning import HPOSettings, TrialResult
 
     def target(cfg: dict, budget: int, seed: int) -> TrialResult:
         cid = config_id(cfg)
@@ -57,14 +60,14 @@ def test_deepcave_reads_growlib_hpo_folders_and_agrees(tmp_path):
 
     out_dir = tmp_path / "smac" / "synthetic"
     s = HPOSettings(schedule=(10, 6, 4), min_trials=5, n_seeds=1, env_budget_per_seed=100 * 40)
-    res = run_hpo(target, s, out_dir, "grown", progress=False)
-    static = run_hpo(target, HPOSettings(facade="blackbox", n_seeds=1, max_trials=8, env_budget_per_seed=100 * 4),
-                     out_dir, "static", progress=False)
+    res = run_hpo(target, search_space(), s, out_dir, "grown", progress=False)
+    static_settings = HPOSettings(facade="blackbox", n_seeds=1, max_trials=8, env_budget_per_seed=100 * 4)
+    static = run_hpo(target, search_space(), static_settings, out_dir, "static", progress=False)
     # as the store keeps them: a crashed trial with the crash cost SMAC was told (finite), status "crashed"
     rows = [{"experiment": "synthetic", "approach": a, "config_id": r.config_id, "budget": r.budget,
              "cost": s.crash_cost if r.result.status == "crashed" else r.result.cost, "status": r.result.status,
              "origin": r.origin} for a, h in (("grown", res), ("static", static)) for r in h.records]
-    # a fixed-configuration ablation (growlib.experiments.run_fixed): trials on every budget, no SMAC run
+    # a fixed-configuration ablation (growlib.runner.run_fixed): trials on every budget, no SMAC run
     rows += [{"experiment": "synthetic", "approach": "grown-fixed", "config_id": "c0", "budget": b, "cost": -b,
               "status": "ok", "origin": "fixed: incumbent of static"} for b in (1, 2, 3)]
     trials = pd.DataFrame(rows)
@@ -111,9 +114,9 @@ def test_deepcave_check_on_ci_hpo():
 def test_deepcave_check_on_a_tiny_ci_store(tmp_path):
     """The same make targets on a store this test builds: the ci HPO of deeper-ant/grown-d4 (4 budgets,
     ~1-2 min on 2 workers) in a scratch GROWLIB_ROOT."""
-    code = ("from growlib import experiments as ex\n"
+    code = ("from growlib import experiments as ex, runner\n"
             "e = ex.experiment('deeper-ant')\n"
-            "ex.run_approach(e, e.approach('grown-d4'), 'ci', n_workers=2, progress=False)\n")
+            "runner.run_approach(e, e.approach('grown-d4'), 'ci', n_workers=2, progress=False)\n")
     env = {**os.environ, "GROWLIB_ROOT": str(tmp_path), "OMP_NUM_THREADS": "1"}
     subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, check=True, timeout=900)
     out = _make_check(tmp_path / "data" / "ci", tmp_path)

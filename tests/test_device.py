@@ -17,11 +17,14 @@ import torch
 from stable_baselines3 import PPO
 
 from growlib import experiments as ex
+from growlib import runner
 from growlib.envs import make_vec_env
 from growlib.morph import grow_agent
-from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp
+from growlib.nets import Arch, build_ppo, extractor_mlp
+from growlib.params import PPOParams
 from growlib.perf import DEVICES, resolve_device, rollout_flops_per_step, update_flops
-from growlib.train import EvalSpec, RunSpec, StageSpec, train
+from growlib.specs import EvalSpec, RunSpec, StageSpec
+from growlib.train import train
 
 pytestmark = pytest.mark.filterwarnings("ignore:You are trying to run PPO on the GPU")  # SB3, for meta
 
@@ -177,16 +180,16 @@ def test_flop_accounting_on_the_device():
 def test_device_is_not_part_of_a_run_key():
     assert "device" not in {f.name for f in dataclasses.fields(RunSpec)}
     exp = ex.experiment("deeper-room-random")
-    approach, prof = exp.approach("grown-d2"), ex.scale_profile("ci")
-    fns = [ex.TrialFunction(approach, prof, "runs", device=d) for d in DEVICES]
+    approach, profile = exp.approach("grown-d2"), ex.get_profile("ci")
+    fns = [runner.TrialFunction(approach, profile, "runs", device=d) for d in DEVICES]
     keys = {tuple(spec.key for spec, _ in fn.runs(CONFIG, 2)) for fn in fns}
     assert len(keys) == 1
     assert pickle.loads(pickle.dumps(fns[2])) == fns[2] and fns[2].device == "cuda"  # Dask ships it as is
-    assert ex.TrialFunction(approach, prof, "runs").device == "cpu"
+    assert runner.TrialFunction(approach, profile, "runs").device == "cpu"
     with pytest.raises(ValueError, match="unknown device 'gpu'"):
-        ex.TrialFunction(approach, prof, "runs", device="gpu")
+        runner.TrialFunction(approach, profile, "runs", device="gpu")
     with pytest.raises(ValueError, match="unknown device 'gpu'"):  # before any HPO starts
-        ex.run_matrix(["deeper-room-random"], "ci", device="gpu")
+        runner.run_matrix(["deeper-room-random"], "ci", device="gpu")
 
 
 def _tiny_spec() -> RunSpec:

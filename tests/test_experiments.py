@@ -8,18 +8,20 @@ import math
 import pytest
 
 from growlib import experiments as ex
-from growlib import paths
+from growlib import paths, runner
 from growlib.nets import Arch
+from growlib.params import PPOParams
 from growlib.store import Store
+from growlib.tuning import rung_sizes
 
-FULL = ex.scale_profile("full")
+FULL = ex.get_profile("full")
 
 
 def test_full_scale_is_the_thesis_protocol():
     assert (FULL.seeds, FULL.n0, FULL.eta, FULL.min_trials) == (5, 10, 1.3, 10)
     assert FULL.budget_per_seed == 100_000_000 and FULL.eval_every == 25_000
     assert (FULL.eval_episodes, FULL.final_episodes, FULL.n_steps, FULL.n_envs) == (10, 10, 2048, 5)
-    assert [ex.rung_schedule(m, FULL) for m in (2, 4, 8)] == [(10, 7), (10, 7, 5, 4), (10, 7, 5, 4, 3, 2, 2, 1)]
+    assert [rung_sizes(m, FULL.n0, FULL.eta) for m in (2, 4, 8)] == [(10, 7), (10, 7, 5, 4), (10, 7, 5, 4, 3, 2, 2, 1)]
     room = ex.experiment("deeper-room-random")
     g4 = room.approach("grown-d4")
     assert g4.multi_fidelity and g4.op == "deeper" and g4.arch == Arch((512,)) and g4.stage_steps == (500_000,) * 4
@@ -57,15 +59,15 @@ def test_baselines_train_at_least_as_long_and_switch_with_their_grown_counterpar
     """4.2.2: baselines get "equal to or greater" interactions than the grown agent; the curriculum's baselines
     switch to 15x15 on the step where the grown agent does (PROTOCOL.md: "baselines switch at the same
     timestep"). Whole rollouts made a full static trial 1,996,800 steps against 2,007,040 for 4 grown stages."""
-    prof = ex.scale_profile(scale)
+    profile = ex.get_profile(scale)
     for e in ex.experiments():
         grown = [a for a in e.approaches if a.grown]
         for static in (a for a in e.approaches if not a.multi_fidelity):
-            total = ex.run_spec(static, {}, 0, prof).total_steps
+            total = ex.run_spec(static, {}, 0, profile).total_steps
             for g in grown:
-                assert total >= ex.run_spec(g, {}, 0, prof).total_steps, (scale, e.name, static.name, g.name)
+                assert total >= ex.run_spec(g, {}, 0, profile).total_steps, (scale, e.name, static.name, g.name)
     cur = ex.experiment("curriculum")
-    line = {a.name: ex.timeline(a, prof)["switch"] for a in cur.approaches}
+    line = {a.name: ex.timeline(a, profile)["switch"] for a in cur.approaches}
     assert line["static-d1-mid"] == line["static-d2-mid"] == line["static-d4-mid"] == line["grown-d2-mid"]
     assert line["grown-d4-mid"] == line["grown-d2-mid"]
     assert line["static-d1-end"] == line["static-d4-end"] == line["grown-d4-end"]
@@ -78,12 +80,12 @@ def test_static_baselines_tell_smac_their_real_trial_count(scale, trials, design
     max_ratio (25%) share of that: 12 at full. Told 10,000 trials, SMAC made it 8 per hyperparameter = 32 of 50."""
     from smac import BlackBoxFacade, Scenario
 
-    from growlib.hpo import search_space
+    from growlib.params import search_space
 
-    prof = ex.scale_profile(scale)
+    profile = ex.get_profile(scale)
     for e in ex.experiments():
         for a in e.approaches:
-            settings = ex.hpo_settings(a, prof)
+            settings = runner.hpo_settings(a, profile)
             if a.multi_fidelity:
                 assert settings.retrain_after == settings.rungs[0]  # one surrogate fit per bracket
                 continue
@@ -120,7 +122,7 @@ def test_curriculum_switches_where_the_protocol_says():
 
 @pytest.mark.parametrize("scale", ["ci", "small"])
 def test_smaller_scales_shrink_every_axis(scale):
-    s = ex.scale_profile(scale)
+    s = ex.get_profile(scale)
     for field in ("seeds", "n0", "min_trials", "budget_per_seed", "eval_every", "eval_episodes", "final_episodes",
                   "bootstrap", "n_steps"):
         assert getattr(s, field) < getattr(FULL, field), field
@@ -131,7 +133,7 @@ def test_smaller_scales_shrink_every_axis(scale):
             assert all(st.steps % s.rollout == 0 for st in spec.stages)
             assert spec.params.batch_size <= s.rollout
             if a.multi_fidelity:  # the grown approach and the static baseline compare at equal budgets
-                assert ex.hpo_settings(a, s).env_budget_per_seed == s.budget_per_seed
+                assert runner.hpo_settings(a, s).env_budget_per_seed == s.budget_per_seed
     assert ex.run_spec(ex.experiment("deeper-ant").approach("static-d2"), {}, 0, s).arch == Arch((64, 64))
 
 
@@ -147,14 +149,14 @@ def test_bad_names_raise_one_clear_error():
     with pytest.raises(ValueError, match="unknown approach 'grown-d3'.*grown-d2, grown-d4"):
         ex.experiment("deeper-room-random").approach("grown-d3")
     with pytest.raises(ValueError, match="unknown scale 'medium'"):
-        ex.scale_profile("medium")
+        ex.get_profile("medium")
     with pytest.raises(ValueError, match="unknown family"):
         ex.experiments("deepest")
 
 
 def test_tuned_config_reaches_ppo():
     cfg = {"learning_rate": 0.005, "ent_coef": 0.1, "n_epochs": 7, "batch_size": 128}
-    p = ex.ppo_params("Ant", cfg, FULL)
+    p = PPOParams.from_config("Ant", cfg, n_steps=FULL.n_steps, n_envs=FULL.n_envs)
     assert (p.learning_rate, p.ent_coef, p.n_epochs, p.batch_size) == (0.005, 0.1, 7, 128)
     assert p.normalize_advantage and p.normalize_env and p.vf_coef == 0.5 and p.n_envs == 5
 
@@ -165,9 +167,9 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     exp = ex.experiment("deeper-room-random")
     approach = exp.approach("grown-d2")
-    result = ex.run_approach(exp, approach, "ci", progress=False)
-    ci = ex.scale_profile("ci")
-    schedule = ex.rung_schedule(2, ci)
+    result = runner.run_approach(exp, approach, "ci", progress=False)
+    ci = ex.get_profile("ci")
+    schedule = ex.rung_schedule(approach, ci)
     budgets = [r.budget for r in result.records]
     assert 2 in budgets and budgets == ([1] * schedule[0] + [2] * schedule[1])[: len(budgets)]  # the budget ends it
     assert result.budget_exhausted and result.incumbent is not None
@@ -182,7 +184,7 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     assert promoted.env_steps == ci.stage_steps(approach.stage_steps)[1] * ci.seeds  # only the new stage is spent
     assert math.isclose(result.incumbent_cost, trials[trials.budget == 2].cost.min())
     assert (result.run_dir / "runhistory.json").is_file()
-    again = ex.run_approach(exp, approach, "ci", progress=False)
+    again = runner.run_approach(exp, approach, "ci", progress=False)
     assert [r.replayed for r in again.records] == [True] * len(result.records)
     assert again.incumbent_cost == result.incumbent_cost and len(store.frame("trials")) == len(trials)
 
@@ -206,7 +208,7 @@ def test_fixed_configuration_ablation_trains_every_stage(tmp_path, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     exp = ex.experiment("deeper-room-random")
     config = {"learning_rate": 0.001, "ent_coef": 0.01, "n_epochs": 5, "batch_size": 64}
-    result = ex.run_fixed(exp, exp.approach("grown-d4-fixed"), "ci", config, progress=False)
+    result = runner.run_fixed(exp, exp.approach("grown-d4-fixed"), "ci", config, progress=False)
     trials = Store(paths.db_path("ci")).frame("trials")
     assert trials.budget.tolist() == [1, 2, 3, 4] and set(trials.config_id) == {result.records[0].config_id}
     assert trials.origin.str.startswith("fixed: incumbent of static-d4").all()
@@ -214,35 +216,35 @@ def test_fixed_configuration_ablation_trains_every_stage(tmp_path, monkeypatch):
 
 
 def test_a_crashed_trial_is_recorded_with_the_crash_cost_smac_saw(tmp_path, monkeypatch):
-    from growlib.hpo import TrialRecord, TrialResult
+    from growlib.tuning import TrialRecord, TrialResult
 
-    monkeypatch.setattr(ex, "record", lambda *a, **k: None)  # no run folders: only the trial row matters
-    monkeypatch.setattr(ex, "load_result", lambda *a, **k: None)
+    monkeypatch.setattr(runner, "record", lambda *a, **k: None)  # no run folders: only the trial row matters
+    monkeypatch.setattr(runner, "load_result", lambda *a, **k: None)
     exp = ex.experiment("deeper-room-random")
-    fn = ex.TrialFunction(exp.approach("grown-d2"), ex.scale_profile("ci"), str(tmp_path / "runs"))
+    fn = runner.TrialFunction(exp.approach("grown-d2"), ex.get_profile("ci"), str(tmp_path / "runs"))
     result = TrialResult(math.nan, (math.nan,), 0, "crashed")
     rec = TrialRecord(0, {"learning_rate": 1e-3}, "c0", 1, 0, result, 0.0, 1.0, 0, "Initial Design", None)
     store = Store(tmp_path / "s.sqlite")
-    ex._record_trial(store, exp, fn, rec)
+    runner._record_trial(store, exp, fn, rec)
     row = store.frame("trials").iloc[0]
     assert row.status == "crashed"
-    assert row.cost == ex.hpo_settings(fn.approach, fn.scale).crash_cost
+    assert row.cost == runner.hpo_settings(fn.approach, fn.profile).crash_cost
 
 
 def test_run_matrix_can_run_only_some_approaches(monkeypatch):
     # a fixed-configuration ablation pulls in the baseline whose incumbent it trains with; the
     # other approaches of the experiments are left alone
     calls = []
-    monkeypatch.setattr(ex, "run_approach", lambda e, a, *args, **kw: calls.append((e.name, a.name)) or
+    monkeypatch.setattr(runner, "run_approach", lambda e, a, *args, **kw: calls.append((e.name, a.name)) or
                         type("R", (), {"incumbent": {"lr": 1e-3}})())
-    monkeypatch.setattr(ex, "run_fixed", lambda e, a, scale, config, progress, *args, **kw:
+    monkeypatch.setattr(runner, "run_fixed", lambda e, a, scale, config, progress, *args, **kw:
                         calls.append((e.name, a.name, config)))
-    ex.run_matrix(["deeper-room-random", "deeper-ant"], "ci", approaches=["grown-d8", "grown-d4-fixed"])
+    runner.run_matrix(["deeper-room-random", "deeper-ant"], "ci", approaches=["grown-d8", "grown-d4-fixed"])
     assert calls == [("deeper-room-random", "static-d4"), ("deeper-ant", "grown-d8"), ("deeper-ant", "static-d4"),
                      ("deeper-room-random", "grown-d4-fixed", {"lr": 1e-3}),
                      ("deeper-ant", "grown-d4-fixed", {"lr": 1e-3})]
     with pytest.raises(ValueError, match=r"approaches \['grown-d16'\]"):
-        ex.run_matrix(["deeper-ant"], "ci", approaches=["grown-d16"])
+        runner.run_matrix(["deeper-ant"], "ci", approaches=["grown-d16"])
 
 
 def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(tmp_path):
@@ -252,13 +254,13 @@ def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(t
 
     from distributed import Client, LocalCluster
 
-    prof = replace(ex.scale_profile("ci"), seeds=2)
+    profile = replace(ex.get_profile("ci"), seeds=2)
     approach = ex.experiment("deeper-ant").approach("static-d2")
     config = {"learning_rate": 0.001, "ent_coef": 0.01, "n_epochs": 5, "batch_size": 64}
-    serial = ex.TrialFunction(approach, prof, str(tmp_path / "serial"), threads=1)(config, 1, 0)
+    serial = runner.TrialFunction(approach, profile, str(tmp_path / "serial"), threads=1)(config, 1, 0)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
-        fn = ex.TrialFunction(approach, prof, str(tmp_path / "dask"), threads=1)
+        fn = runner.TrialFunction(approach, profile, str(tmp_path / "dask"), threads=1)
         parallel = client.submit(fn, config, 1, 0, pure=False).result()
         tasks = client.run_on_scheduler(lambda dask_scheduler: [k for k in dask_scheduler.task_prefixes])
     assert parallel == serial

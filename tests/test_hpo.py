@@ -18,16 +18,12 @@ from pathlib import Path
 
 import pytest
 
-from growlib.hpo import (
-    JOURNAL_NAME,
-    HPOSettings,
-    TrialRecord,
-    TrialResult,
-    config_id,
-    run_hpo,
-    rung_sizes,
-    search_space,
-)
+from growlib.hpo import JOURNAL_NAME, run_hpo
+from growlib.ids import config_id
+from growlib.params import search_space
+from growlib.tuning import HPOSettings, TrialRecord, TrialResult, incumbent_index, rung_sizes
+
+SPACE = search_space()
 
 REPO = Path(__file__).resolve().parent.parent
 STEPS = 1000  # env steps per seed of one synthetic trial
@@ -81,10 +77,11 @@ def budget_for(n_trials: int) -> int:
 
 
 def test_rung_sizes_known_answers():
-    assert rung_sizes(4) == [10, 7, 5, 4]
-    assert rung_sizes(2) == [10, 7]
-    assert rung_sizes(8) == [10, 7, 5, 4, 3, 2, 2, 1]
-    assert rung_sizes(3, n0=8, eta=2) == [8, 4, 2]  # exact powers survive float error
+    assert rung_sizes(4) == (10, 7, 5, 4)
+    assert rung_sizes(2) == (10, 7)
+    assert rung_sizes(8) == (10, 7, 5, 4, 3, 2, 2, 1)
+    assert rung_sizes(3, n0=8, eta=2) == (8, 4, 2)  # exact powers survive float error
+    assert rung_sizes(8, n0=4) == (4, 3, 2, 1, 1, 1, 1, 1)  # at least one configuration per rung (small, m = 8)
     assert HPOSettings(n_rungs=4).rungs == (10, 7, 5, 4)
     assert HPOSettings(n_rungs=8).budgets == tuple(range(1, 9))  # linear, not geometric
     assert HPOSettings(facade="blackbox").budgets == (1,)
@@ -96,7 +93,7 @@ def mf_run(tmp_path_factory):
     target = OrderedTarget(slope=+0.05)  # cost RISES with budget: the across-budget best sits on budget 1
     seen: list[TrialRecord] = []
     s = settings(n_rungs=4, env_budget_per_seed=budget_for(3 * 26 + 12))
-    res = run_hpo(target, s, tmp_path_factory.mktemp("mf"), "grown", on_trial=seen.append, progress=True)
+    res = run_hpo(target, SPACE, s, tmp_path_factory.mktemp("mf"), "grown", on_trial=seen.append, progress=True)
     return s, res, target, seen
 
 
@@ -172,7 +169,7 @@ def test_a_new_fit_budget_refits_even_with_as_many_points(tmp_path, monkeypatch)
     real_train = RandomForest.train
     monkeypatch.setattr(RandomForest, "train", lambda self, X, Y: fits.append(X.shape[0]) or real_train(self, X, Y))
     s = settings(schedule=(4, 3, 2, 1), min_trials=2, env_budget_per_seed=budget_for(3 * 10))
-    res = run_hpo(OrderedTarget(), s, tmp_path, "grown", progress=False)
+    res = run_hpo(OrderedTarget(), SPACE, s, tmp_path, "grown", progress=False)
     budgets = []
     for b in range(1, 3):
         start = min(r.index for r in res.records if r.bracket == b)
@@ -181,6 +178,13 @@ def test_a_new_fit_budget_refits_even_with_as_many_points(tmp_path, monkeypatch)
         budgets.append(expected)
     assert budgets == [3, 4]
     assert fits == [2, 2]  # one fit per BO bracket, though both have 2 points
+
+
+def test_the_incumbent_rule_skips_crashed_and_lower_budgets_and_keeps_the_earliest_tie():
+    budgets, statuses = [2, 1, 2, 2, 2], ["ok", "ok", "crashed", "diverged", "ok"]
+    assert incumbent_index(budgets, statuses, [0.5, -9.0, -5.0, 0.2, 0.2], top=2) == 3
+    assert incumbent_index(budgets, statuses, [math.nan, -9.0, -5.0, math.inf, 0.7], top=2) == 4
+    assert incumbent_index([1], ["crashed"], [1000.0], top=1) is None
 
 
 def test_incumbent_is_best_on_highest_budget(mf_run):
@@ -204,14 +208,14 @@ def test_smac_output_folder_has_real_times(mf_run, tmp_path):
 
 def test_stop_mid_bracket_after_the_trial_nearest_the_budget(tmp_path):
     s = settings(n_rungs=4, env_budget_per_seed=budget_for(12) + STEPS // 2 + 1)  # the 13th lands nearer
-    res = run_hpo(OrderedTarget(), s, tmp_path, "grown", progress=False)
+    res = run_hpo(OrderedTarget(), SPACE, s, tmp_path, "grown", progress=False)
     assert len(res.records) == 13 and res.budget_exhausted
     assert [r.budget for r in res.records] == [1] * 10 + [2] * 3
     assert res.env_steps_per_seed == 13 * STEPS
     assert res.incumbent is None  # no trial reached budget m
     # just short of the budget by less than half a trial: stop at 12 rather than overshoot
     s = settings(n_rungs=4, env_budget_per_seed=budget_for(12) + STEPS // 2 - 1)
-    res = run_hpo(OrderedTarget(), s, tmp_path / "short", "grown", progress=False)
+    res = run_hpo(OrderedTarget(), SPACE, s, tmp_path / "short", "grown", progress=False)
     assert len(res.records) == 12 and res.budget_exhausted
 
 
@@ -222,7 +226,7 @@ def test_crashed_trials_are_told_and_demoted(tmp_path):
         return result(base_cost(cfg))
 
     s = settings(schedule=(6, 3), min_trials=4, crash_cost=50.0, env_budget_per_seed=budget_for(9))
-    res = run_hpo(target, s, tmp_path, "grown", progress=False)
+    res = run_hpo(target, SPACE, s, tmp_path, "grown", progress=False)
     assert [r.budget for r in res.records] == [1] * 6 + [2] * 3
     promoted = {r.config_id for r in res.records if r.budget == 2}
     crashed = {r.config_id for r in res.records if r.result.status == "crashed"}
@@ -236,7 +240,10 @@ def test_crashed_trials_are_told_and_demoted(tmp_path):
 SCRIPT = textwrap.dedent(
     """
     import json, math, os, sys, time
-    from growlib.hpo import HPOSettings, TrialResult, config_id, run_hpo
+    from growlib.hpo import run_hpo
+    from growlib.ids import config_id
+    from growlib.params import search_space
+    from growlib.tuning import HPOSettings, TrialResult
     out, calls, dump = sys.argv[1], sys.argv[2], sys.argv[3]
     def target(cfg, budget, seed):
         with open(calls, "a") as f:
@@ -245,7 +252,7 @@ SCRIPT = textwrap.dedent(
         c = (math.log10(cfg["learning_rate"]) + 3) ** 2 + cfg["ent_coef"] + cfg["batch_size"] / 1000 - 0.1 * budget
         return TrialResult(c, (c, c), 2000)
     s = HPOSettings(schedule=(6, 4, 2), min_trials=5, n_seeds=2, env_budget_per_seed=1000 * 27)
-    res = run_hpo(target, s, out, "grown", progress=False)
+    res = run_hpo(target, search_space(), s, out, "grown", progress=False)
     rows = [[r.index, r.config_id, r.budget, r.seed, r.result.cost, r.replayed] for r in res.records]
     json.dump(rows, open(dump, "w"))
     """
@@ -290,9 +297,9 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
 
 def test_resume_with_other_settings_raises(tmp_path):
     s = settings(schedule=(4, 2), min_trials=3, env_budget_per_seed=budget_for(3))
-    run_hpo(OrderedTarget(), s, tmp_path, "grown", progress=False)
+    run_hpo(OrderedTarget(), SPACE, s, tmp_path, "grown", progress=False)
     with pytest.raises(ValueError, match="other settings"):
-        run_hpo(OrderedTarget(), settings(schedule=(4, 3), min_trials=3), tmp_path, "grown", progress=False)
+        run_hpo(OrderedTarget(), SPACE, settings(schedule=(4, 3), min_trials=3), tmp_path, "grown", progress=False)
     # a larger budget is fine: the run continues (replaying its 3 trials, adding 3)
     calls = []
 
@@ -300,7 +307,7 @@ def test_resume_with_other_settings_raises(tmp_path):
         calls.append(budget)
         return result(base_cost(cfg))
 
-    more = run_hpo(target, replace(s, env_budget_per_seed=budget_for(6)), tmp_path, "grown")
+    more = run_hpo(target, SPACE, replace(s, env_budget_per_seed=budget_for(6)), tmp_path, "grown")
     assert [r.replayed for r in more.records] == [True] * 3 + [False] * 3 and calls == [1, 2, 2]
 
 
@@ -328,7 +335,7 @@ def test_two_dask_workers_give_the_same_trials_as_one(tmp_path):
     target = uneven_target
     running = _RUNNING
     s = settings(schedule=(6, 4, 2), min_trials=5, env_budget_per_seed=budget_for(12 + 4))
-    serial = run_hpo(target, s, tmp_path / "one", "grown", progress=False)
+    serial = run_hpo(target, SPACE, s, tmp_path / "one", "grown", progress=False)
     driver = threading.get_ident()
     callers: set[int] = set()
     # processes=False (threads): a LocalCluster of processes costs seconds to start on 2 cores; same code path
@@ -337,7 +344,7 @@ def test_two_dask_workers_give_the_same_trials_as_one(tmp_path):
             running[1] = 0
             par = run_hpo(
                 target,
-                s,
+                SPACE, s,
                 tmp_path / "two",
                 "grown",
                 n_workers=2,
@@ -364,7 +371,7 @@ def test_static_baselines(tmp_path, facade):
         return result(base_cost(cfg))
 
     s = settings(facade=facade, max_trials=20, env_budget_per_seed=budget_for(7))  # 5 initial + 2 BO
-    res = run_hpo(target, s, tmp_path, f"static-{facade}", progress=False)
+    res = run_hpo(target, SPACE, s, tmp_path, f"static-{facade}", progress=False)
     assert budgets == [1] * 7 and len(res.records) == 7 and res.budget_exhausted
     assert len({r.config_id for r in res.records}) == 7  # one evaluation per config (deterministic, 1 call)
     origins = [r.origin for r in res.records]
@@ -398,7 +405,8 @@ def test_search_space_is_the_protocol_s():
         ({"env_budget_per_seed": 0}, "env_budget_per_seed must be > 0"),
         ({"n_seeds": -1}, "n_seeds must be > 0"),
         ({"schedule": (3, 5)}, "non-increasing"),
-        ({"n_rungs": 12}, "would hold no configuration"),
+        ({"n_rungs": 0}, "m >= 1"),
+        ({"n0": 0}, "n0 >= 1"),
         ({"eta": 1.0}, "eta > 1"),
         ({"max_trials": 5}, "max_trials"),
         ({"crash_cost": float("inf")}, "crash_cost"),
@@ -413,23 +421,23 @@ def test_bad_settings_raise_one_line(kw, match):
 def test_bad_run_arguments_raise(tmp_path):
     s = settings(schedule=(2, 1), min_trials=2, env_budget_per_seed=budget_for(1))
     with pytest.raises(ValueError, match="approach"):
-        run_hpo(OrderedTarget(), s, tmp_path, "../escape")
+        run_hpo(OrderedTarget(), SPACE, s, tmp_path, "../escape")
     with pytest.raises(ValueError, match="n_workers"):
-        run_hpo(OrderedTarget(), s, tmp_path, "grown", n_workers=0)
+        run_hpo(OrderedTarget(), SPACE, s, tmp_path, "grown", n_workers=0)
     with pytest.raises(ValueError, match="status"):
         TrialResult(0.0, (0.0,), 10, "lost")
     foreign = tmp_path / "foreign" / "0"
     foreign.mkdir(parents=True)
     (foreign / "runhistory.json").write_text("{}")
     with pytest.raises(ValueError, match="not a growlib.hpo run"):
-        run_hpo(OrderedTarget(), s, tmp_path, "foreign", progress=False)
+        run_hpo(OrderedTarget(), SPACE, s, tmp_path, "foreign", progress=False)
 
 
 @pytest.mark.timeout(30)
 def test_exhausted_search_space_stops_cleanly(tmp_path, monkeypatch):
     import growlib.hpo as hpo
 
-    real = hpo._make_smac
+    real = hpo.make_smac
 
     def few_configs(*args, **kwargs):  # a SMAC whose config selector gives up after 5 asks (mid-rung)
         facade = real(*args, **kwargs)
@@ -444,6 +452,6 @@ def test_exhausted_search_space_stops_cleanly(tmp_path, monkeypatch):
         facade.ask = ask_five
         return facade
 
-    monkeypatch.setattr(hpo, "_make_smac", few_configs)
-    res = run_hpo(OrderedTarget(), settings(schedule=(6, 3), min_trials=4), tmp_path, "grown", progress=False)
+    monkeypatch.setattr(hpo, "make_smac", few_configs)
+    res = run_hpo(OrderedTarget(), SPACE, settings(schedule=(6, 3), min_trials=4), tmp_path, "grown", progress=False)
     assert len(res.records) == 5 and not res.budget_exhausted

@@ -25,7 +25,8 @@ from growlib.morph import (
     policy_outputs,
     widen_maps,
 )
-from growlib.nets import Arch, GrowableMLP, PPOParams, build_ppo, extractor_mlp
+from growlib.nets import Arch, GrowableMLP, build_ppo, extractor_mlp
+from growlib.params import PPOParams
 
 ROOM = "Room-Random-10x10"
 SMALL = {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 2}  # 128 steps per update

@@ -6,7 +6,8 @@ import torch
 from torch import nn
 
 from growlib import perf
-from growlib.nets import Arch, CharsEncoder, NetSpec, PPOParams, build_ppo
+from growlib.nets import Arch, CharsEncoder, NetSpec, build_ppo
+from growlib.params import PPOParams
 
 
 def test_configure_torch_sets_threads() -> None:

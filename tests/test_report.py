@@ -4,13 +4,14 @@ points to the right files, and the comparison judges a synthetic store with know
 from __future__ import annotations
 
 import json
+from math import nan
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from growlib import report
-from growlib.experiments import EXPERIMENTS, experiment
+from growlib import comparison, report
+from growlib.experiments import EXPERIMENTS, FAMILIES, experiment
 from growlib.paths import ROOT
 from growlib.store import Store, TrialRow
 
@@ -92,8 +93,9 @@ def test_index_frame_and_markdown(tmp_path, monkeypatch):
     assert all(f"| {i} |" in md for i in report.inventory()) and "| NO |" in md
 
 
-def _trial(store: Store, approach: str, trial: int, config: str, budget: int, seed_costs: list[float]) -> None:
-    store.write_trial(TrialRow("deeper-room-random", approach, trial, config, json.dumps({"batch_size": 32}), budget,
+def _trial(store: Store, approach: str, trial: int, config: str, budget: int, seed_costs: list[float],
+           experiment_name: str = "deeper-room-random") -> None:
+    store.write_trial(TrialRow(experiment_name, approach, trial, config, json.dumps({"batch_size": 32}), budget,
                                0, 0, "random", None, float(np.mean(seed_costs)), json.dumps(seed_costs), 100, 1.0,
                                "ok", json.dumps([])))
 
@@ -105,7 +107,7 @@ def test_comparison_known_answers(tmp_path):
         _trial(st, "grown-d2", i, c, b, [cost - 0.1, cost + 0.1])  # budget-1 vs 2 rho = 0.5
     _trial(st, "static-d2", 0, "E", 1, [0.2, 0.4])
     _trial(st, "static-d1", 0, "F", 1, [-1.0, -1.0])
-    table = report.comparison("small", store=st)  # small: 2 seeds
+    table = comparison.comparison("small", store=st)  # small: 2 seeds
     assert set(table["agrees"].str.split(" ").str[0]) <= {"yes", "no", "n/a", "sign"}
     rows = table.set_index("quantity")
     assert rows.loc["deeper-room-random/static-d1 cost", "agrees"] == "yes"  # CI [-1, -1] holds -1.0
@@ -121,12 +123,169 @@ def test_comparison_known_answers(tmp_path):
     corr = rows.loc["deeper-room: off-diagonal Spearman (mean; range in CI columns)"]
     assert corr["this_study"] == pytest.approx(0.5) and corr["agrees"] == "no"  # 0.5 is outside 0.58-0.94
     assert rows.loc["wider-room-random: off-diagonal Spearman range", "agrees"] == "n/a"
-    assert report.summary_line(table) == ("scale=small: 4 of 22 comparisons agree with the thesis, 1 in sign only, "
+    assert comparison.summary_line(table) == ("scale=small: 4 of 22 comparisons agree with the thesis, 1 in sign only, "
                                           "2 disagree, 15 cannot be judged.")
 
 
 def test_reference_values_are_the_protocols():
-    ref = report.THESIS_REFERENCE
+    ref = comparison.THESIS_REFERENCE
     assert ref["ant_cost"] == {"grown-d8": -1875.0, "grown-d4": -1450.0, "static-d2": -1150.0, "static-d4": -1105.0,
                                "static-d8": -1090.0}
     assert ref["room_random_cost"]["static-d1"] == -1.0 and ref["correlation_range"]["deeper-room"] == (0.58, 0.94)
+
+
+# --- pins of what the refactor derived from the matrix (today's values, computed before it) -----------------
+
+TODAY_STEMS = [
+    "fig_5_1_optimization_deeper-room-random", "fig_5_2_optimization_deeper-room-monster",
+    "fig_5_7_optimization_wider-room-random", "fig_5_8_optimization_wider-room-monster",
+    "fig_5_14_optimization_deeper-ant", "fig_5_19_optimization_curriculum",
+    "fig_5_3_training_deeper-room-random_grown-d2", "fig_a_1_training_deeper-room-random_grown-d4",
+    "fig_5_4_training_deeper-room-monster_grown-d2", "fig_5_5_training_deeper-room-monster_grown-d4",
+    "fig_5_9_training_wider-room-random_grown-w1024", "fig_5_10_training_wider-room-random_grown-w4096",
+    "fig_5_11_training_wider-room-monster_grown-w1024", "fig_5_12_training_wider-room-monster_grown-w4096",
+    "fig_5_15_training_deeper-ant_grown-d4", "fig_5_16_training_deeper-ant_grown-d8",
+    "fig_5_20_training_curriculum_grown-d2-mid", "fig_5_21_training_curriculum_grown-d4-mid",
+    "fig_5_22_training_curriculum_grown-d4-end", "fig_5_17_action_size_deeper-ant_grown-d8",
+    "fig_a_2a_death_share_deeper-room-monster_static-d2", "fig_a_2b_death_share_deeper-room-monster_static-d4",
+    "tab_a_1a_correlation_deeper-room-random_grown-d4", "tab_a_1b_correlation_deeper-room-random_grown-d2",
+    "tab_a_2a_correlation_deeper-room-monster_grown-d4", "tab_a_2b_correlation_deeper-room-monster_grown-d2",
+    "tab_a_4a_correlation_wider-room-random_grown-w4096", "tab_a_4b_correlation_wider-room-random_grown-w1024",
+    "tab_a_5a_correlation_wider-room-monster_grown-w4096", "tab_a_5b_correlation_wider-room-monster_grown-w1024",
+    "tab_a_7_correlation_deeper-ant_grown-d4", "tab_a_8_correlation_deeper-ant_grown-d8",
+    "tab_a_10_correlation_curriculum_grown-d2-mid", "tab_a_11_correlation_curriculum_grown-d4-mid",
+    "tab_a_12_correlation_curriculum_grown-d4-end", "tab_a_3_hyperparameters_deeper-room-random+deeper-room-monster",
+    "tab_a_6_hyperparameters_wider-room-random+wider-room-monster", "tab_a_9_hyperparameters_deeper-ant",
+    "tab_a_13_hyperparameters_curriculum", "fig_5_6_weights_deeper-room-random_grown-d4",
+    "fig_a_5_weights_deeper-room-random_grown-d2", "fig_a_6_weights_deeper-room-monster_grown-d2",
+    "fig_a_7_weights_deeper-room-monster_grown-d4", "fig_5_13_weights_wider-room-random_grown-w4096",
+    "fig_a_8_weights_wider-room-random_grown-w1024", "fig_a_9_weights_wider-room-monster_grown-w1024",
+    "fig_a_10_weights_wider-room-monster_grown-w4096", "fig_5_18_weights_deeper-ant_grown-d8",
+    "fig_a_11_weights_deeper-ant_grown-d4", "fig_5_23_weights_curriculum_grown-d2-mid",
+    "fig_a_12_weights_curriculum_grown-d4-mid", "fig_a_13_weights_curriculum_grown-d4-end",
+]
+"""Every artifact's file stem, in ARTIFACTS order, as the literals before the refactor gave them."""
+
+_DEEPER = ("grown-d2", "grown-d4", "static-d1", "static-d2", "static-d4")
+_WIDER = ("grown-w1024", "grown-w4096", "static-d1", "static-w1024", "static-w4096")
+TODAY_THESIS_APPROACHES = {
+    "deeper-room-random": _DEEPER, "deeper-room-monster": _DEEPER, "wider-room-random": _WIDER,
+    "wider-room-monster": _WIDER, "deeper-ant": ("grown-d4", "grown-d8", "static-d2", "static-d4", "static-d8"),
+    "curriculum": ("grown-d2-mid", "grown-d4-mid", "grown-d4-end", "static-d1-mid", "static-d1-end", "static-d2-mid",
+                   "static-d4-mid", "static-d4-end"),
+}
+"""THESIS_APPROACHES as it was typed in before the refactor."""
+
+TODAY_SHOWN = {  # (first thesis id, part): approaches, as the training and death-share literals were
+    ("Fig 5.3", ""): ("grown-d2", "static-d1", "static-d2"), ("Fig A.1", ""): ("grown-d4", "static-d1", "static-d4"),
+    ("Fig 5.4", ""): ("grown-d2", "static-d1", "static-d2"), ("Fig 5.5", ""): ("grown-d4", "static-d1", "static-d4"),
+    ("Fig 5.9", ""): ("grown-w1024", "static-d1", "static-w1024"),
+    ("Fig 5.10", ""): ("grown-w4096", "static-d1", "static-w4096"),
+    ("Fig 5.11", ""): ("grown-w1024", "static-d1", "static-w1024"),
+    ("Fig 5.12", ""): ("grown-w4096", "static-d1", "static-w4096"),
+    ("Fig 5.15", ""): ("grown-d4", "static-d4"), ("Fig 5.16", ""): ("grown-d8", "static-d8"),
+    ("Fig 5.20", ""): ("grown-d2-mid", "static-d1-mid", "static-d2-mid"),
+    ("Fig 5.21", ""): ("grown-d4-mid", "static-d1-mid", "static-d4-mid"),
+    ("Fig 5.22", ""): ("grown-d4-end", "static-d1-end", "static-d4-end"),
+    ("Fig A.2", "a"): ("static-d2",), ("Fig A.2", "b"): ("static-d4",),
+}
+
+
+def test_derived_approach_lists_are_todays_literals():
+    assert [a.stem for a in report.ARTIFACTS] == TODAY_STEMS
+    assert report.THESIS_APPROACHES == TODAY_THESIS_APPROACHES
+    shown = dict(TODAY_SHOWN)
+    for a in report.ARTIFACTS:
+        if a.kind in ("optimization", "hyperparameters"):
+            assert a.approaches == tuple(dict.fromkeys(n for e in a.experiments for n in TODAY_THESIS_APPROACHES[e]))
+        elif a.kind in ("training", "death_share"):
+            assert a.approaches == shown.pop((a.ids[0], a.part)), a
+        else:
+            assert len(a.approaches) == 1
+    assert not shown
+
+
+def test_training_figures_follow_the_thesis_rule():
+    # the grown approach, "Baseline 1" (static depth 1 on the same curriculum) and its same-size static
+    assert report.training_approaches("curriculum", "grown-d4-end") == ("grown-d4-end", "static-d1-end",
+                                                                        "static-d4-end")
+    assert report.training_approaches("deeper-ant", "grown-d8") == ("grown-d8", "static-d8")  # Ant has no depth 1
+    with pytest.raises(ValueError, match="unknown approach"):
+        report.training_approaches("deeper-ant", "grown-d16")
+
+
+def test_reference_names_exist_in_the_matrix():
+    ref = comparison.THESIS_REFERENCE
+    for exp, key in (("deeper-ant", "ant_cost"), ("deeper-room-random", "room_random_cost")):
+        roles = {experiment(exp).approach(name).role for name in ref[key]}  # raises on a misspelt name
+        assert roles == {"grown", "static"}
+    assert set(ref["max_gain"]) <= set(FAMILIES)
+    assert set(ref["correlation_range"]) <= set(FAMILIES) | set(EXPERIMENTS)
+    assert set(comparison.CORRELATION_TABLES) == set(ref["correlation_range"])
+    labels = {(i, i + a.part) for a in report.ARTIFACTS if a.kind == "correlation" for i in a.ids}
+    for tables in comparison.CORRELATION_TABLES.values():
+        assert all(any(t in label for label in labels) for t in tables), tables
+    for exp, grown in comparison.GROWN_DOES_NOT_WIN:
+        assert experiment(exp).approach(grown).role == "grown" and experiment(exp).family in ref["max_gain"]
+
+
+_RICH = {  # experiment: {approach: budgets}, every approach the comparison reads
+    "deeper-ant": {"grown-d4": 4, "grown-d8": 8, "static-d2": 1, "static-d4": 1, "static-d8": 1},
+    "deeper-room-random": {"grown-d2": 2, "grown-d4": 4, "static-d1": 1, "static-d2": 1, "static-d4": 1},
+    "deeper-room-monster": {"grown-d2": 2, "grown-d4": 4, "static-d2": 1, "static-d4": 1},
+    "wider-room-random": {"grown-w4096": 4},
+}
+
+
+def _rich_store(path: Path) -> Store:
+    """Four configurations per budget of every approach of _RICH, five seed costs each, from a formula."""
+    st = Store(path)
+    for exp, approaches in _RICH.items():
+        unit = 1000.0 if exp == "deeper-ant" else 0.1
+        for k, (approach, budgets) in enumerate(approaches.items()):
+            for t, (c, b) in enumerate((c, b) for b in range(1, budgets + 1) for c in range(4)):
+                cost = unit * (((3 * c + 2 * b + k) % 5) - 2 - 0.5 * b - k)
+                _trial(st, approach, t, "ABCD"[c], b, [cost + unit * (c + 1) * d / 4 for d in (-2, -1, 0, 1, 3)], exp)
+    return st
+
+
+TODAY_RICH_COMPARISON = [  # (quantity, this_study, ci_lo, ci_hi, agrees) of the code before the refactor
+    ("deeper-ant/grown-d8 cost", -6900.0, -7600.0, -6100.0, "no"),
+    ("deeper-ant/grown-d4 cost", -2900.0, -3600.0, -2197.5000000000136, "no"),
+    ("deeper-ant/static-d2 cost", -4350.0, -5400.0, -3150.0, "no"),
+    ("deeper-ant/static-d4 cost", -5450.0, -5800.0, -5050.0, "no"),
+    ("deeper-ant/static-d8 cost", -6300.0, -7700.0, -4700.0, "no"),
+    ("deeper-room-random/static-d1 cost", -0.43499999999999994, -0.54, -0.31500000000000006, "no"),
+    ("deeper-room-random/grown-d4 cost", -0.485, -0.5900000000000001, -0.365, "no"),
+    ("deeper-room-random/grown-d2 cost", -0.28500000000000003, -0.39000000000000007, -0.16500000000000004, "no"),
+    ("deeper-room-random/static-d2 cost", -0.5450000000000002, -0.5800000000000001, -0.5050000000000001, "no"),
+    ("deeper-room-random/static-d4 cost", -0.63, -0.7700000000000001, -0.47000000000000003, "no"),
+    ("deeper-ant: cost(grown-d4) - cost(static-d4)", 2550.0, nan, nan, "no"),
+    ("deeper-ant: cost(grown-d8) - cost(static-d8)", -600.0, nan, nan, "yes (CIs overlap)"),
+    ("deeper-room-random: cost(grown-d2) - cost(static-d2)", 0.2600000000000001, nan, nan, "no"),
+    ("deeper-room-random: cost(grown-d4) - cost(static-d4)", 0.14500000000000002, nan, nan, "no (CIs overlap)"),
+    ("deeper-room-monster: cost(grown-d2) - cost(static-d2)", 0.1499999999999999, nan, nan, "no (CIs overlap)"),
+    ("deeper-room-monster: cost(grown-d4) - cost(static-d4)", 0.060000000000000164, nan, nan, "yes (CIs overlap)"),
+    ("cost(static-d1) - min(cost of the others)", 0.19500000000000006, nan, nan, "no (CIs overlap)"),
+    ("deeper-ant: max (cost_s - cost_g) / |cost_s|", 0.09523809523809523, nan, nan, "sign only"),
+    ("deeper-room: max (cost_s - cost_g) / |cost_s|", -0.11009174311926632, nan, nan, "no"),
+    ("deeper-room: off-diagonal Spearman (mean; range in CI columns)", -0.14285714285714288, -0.6000000000000001, 1.0,
+     "yes"),
+    ("wider-room-random: off-diagonal Spearman (mean; range in CI columns)", -0.06666666666666665,
+     -0.6000000000000001, 1.0, "yes"),
+    ("mean(Net2Wider Room Random) - mean(Net2Deeper Room)", 0.07619047619047623, nan, nan, "no"),
+]
+
+
+def test_comparison_is_todays_on_a_rich_store(tmp_path):
+    """Every row, in order, as before the refactor: the CIs pin the order in which estimates draw from the rng."""
+    table = comparison.comparison("small", store=_rich_store(tmp_path / "results.sqlite"))
+    assert list(table.columns) == ["headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds",
+                                   "agrees", "criterion", "scale"]
+    got = list(table[["quantity", "this_study", "ci_lo", "ci_hi", "agrees"]].itertuples(index=False, name=None))
+    assert [(q, a) for q, *_, a in got] == [(q, a) for q, *_, a in TODAY_RICH_COMPARISON]
+    for row, pinned in zip(got, TODAY_RICH_COMPARISON, strict=True):
+        assert row[1:4] == pytest.approx(pinned[1:4], rel=1e-9, nan_ok=True), row
+    assert set(table["n_seeds"]) == {2} and set(table["scale"]) == {"small"}
+    assert comparison.summary_line(table) == ("scale=small: 4 of 22 comparisons agree with the thesis, 1 in sign only, "
+                                          "17 disagree, 0 cannot be judged.")

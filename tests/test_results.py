@@ -148,8 +148,8 @@ def test_incumbent_checkpoint_and_seed_costs(store):
 
 
 def test_extractor_weights_of_a_saved_agent(tmp_path):
-    from growlib.nets import Arch, PPOParams, build_ppo, extractor_mlp
-
+    from growlib.nets import Arch, build_ppo, extractor_mlp
+    from growlib.params import PPOParams
     room = "Room-Random-10x10"
     model = build_ppo(room, Arch((8, 4)), PPOParams.for_env(room, n_envs=1, n_steps=16, batch_size=16), width=16)
     model.save(tmp_path / "agent.zip")

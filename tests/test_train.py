@@ -10,6 +10,7 @@ import sys
 import textwrap
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +18,13 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 
+from growlib.evaluation import Evaluator, worst_return
 from growlib.morph import grow_agent
-from growlib.nets import Arch, PPOParams
+from growlib.nets import Arch
+from growlib.params import PPOParams
+from growlib.specs import EvalSpec, RunSpec, StageSpec
 from growlib.store import Store
-from growlib.train import EvalSpec, Evaluator, RunSpec, StageSpec, record, train, worst_return
+from growlib.train import load_result, record, train
 
 ROOM = "Room-Random-10x10"
 TINY = PPOParams.for_env(ROOM, n_steps=64, n_envs=2, batch_size=64, n_epochs=2)
@@ -57,7 +61,8 @@ def test_spec_identity_and_validation():
 def test_growth_mid_run_keeps_timesteps_and_returns(tmp_path):
     spec = tiny_spec(n_stages=2, op="deeper")
     store = Store(tmp_path / "r.sqlite")
-    result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    result = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, result)
     s0, s1 = result.stages
     assert result.status == "ok"
     assert s0.step_start == 0 and s1.step_start == s0.step_end  # one continuous timestep axis
@@ -75,12 +80,15 @@ def test_growth_mid_run_keeps_timesteps_and_returns(tmp_path):
 def test_finished_runs_are_not_recomputed(tmp_path):
     spec = tiny_spec(n_stages=2)
     store = Store(tmp_path / "r.sqlite")
-    first = train(spec, store.runs_root, upto=1, store=store, progress=False, tensorboard=False)
+    first = train(spec, store.runs_root, upto=1, progress=False, tensorboard=False)
+    record(store, spec, first)
     assert len(first.stages) == 1 and store.run_status(spec.key) == "running"
-    full = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    full = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, full)
     assert full.stages[0] == first.stages[0]  # stage 0 reused, not retrained
     t0 = time.perf_counter()
-    again = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    again = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, again)
     assert again == full and time.perf_counter() - t0 < 2.0
     assert store.run_status(spec.key) == "finished"
 
@@ -88,7 +96,8 @@ def test_finished_runs_are_not_recomputed(tmp_path):
 def test_curriculum_switches_env_at_stage(tmp_path):
     spec = tiny_spec(n_stages=2, op=None, envs=[ROOM, "Room-Random-15x15"])
     store = Store(tmp_path / "r.sqlite")
-    result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    result = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, result)
     assert [s.env for s in result.stages] == [ROOM, "Room-Random-15x15"]
     assert result.stages[1].step_start == result.stages[0].step_end == 256
     assert result.stages[1].arch == (32,)
@@ -100,23 +109,29 @@ def test_curriculum_switches_env_at_stage(tmp_path):
 def test_corrupt_checkpoint_is_recomputed(tmp_path, caplog):
     spec = tiny_spec(n_stages=2)
     store = Store(tmp_path / "r.sqlite")
-    ref = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    ref = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, ref)
     ckpt = store.runs_root / ref.stages[1].checkpoint
     ckpt.write_bytes(b"not a zip")
-    again = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    again = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, again)
     assert "corrupt" in caplog.text and caplog.text.count("recomputing") == 1
     assert again.final_return == ref.final_return  # same deterministic stage recomputed
     (store.runs_root / ref.stages[0].checkpoint).unlink()
     caplog.clear()
-    third = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    third = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, third)
     assert "missing" in caplog.text and third.final_return == ref.final_return
+    # the dropped and recomputed stages are recorded anew (record() replaces a stage's rows): store == result
+    assert list(store.stages(spec.key).values()) == list(third.stages)
+    assert Counter(store.episodes(spec.key)) == Counter(e for eps in third.episodes for e in eps)
 
 
 def _train_poisoned(spec: RunSpec, store: Store, monkeypatch, upto: int | None = None):
     """Train `spec` with its policy poisoned after the first update (as a NaN loss would)."""
-    from growlib import train as train_mod
+    from growlib.evaluation import StageCallback
 
-    original = train_mod._StageCallback._on_rollout_start
+    original = StageCallback._on_rollout_start
 
     def poison(self):
         if self.model.num_timesteps > 0:
@@ -125,8 +140,10 @@ def _train_poisoned(spec: RunSpec, store: Store, monkeypatch, upto: int | None =
         original(self)
 
     with monkeypatch.context() as m:
-        m.setattr(train_mod._StageCallback, "_on_rollout_start", poison)
-        return train(spec, store.runs_root, upto=upto, store=store, progress=False, tensorboard=False)
+        m.setattr(StageCallback, "_on_rollout_start", poison)
+        result = train(spec, store.runs_root, upto=upto, progress=False, tensorboard=False)
+    record(store, spec, result)
+    return result
 
 
 def test_divergence_ends_run_with_worst_cost(tmp_path, monkeypatch):
@@ -139,7 +156,9 @@ def test_divergence_ends_run_with_worst_cost(tmp_path, monkeypatch):
     assert store.run_status(spec.key) == "diverged"
     assert len(result.stages) == 1 and result.stages[0].status == "diverged"
     # asking again returns the same verdict without training
-    assert train(spec, store.runs_root, store=store, progress=False, tensorboard=False).status == "diverged"
+    again = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, again)
+    assert again.status == "diverged" and store.run_status(spec.key) == "diverged"
 
 
 def test_a_diverged_curriculum_run_costs_the_worst_of_its_last_stage(tmp_path, monkeypatch):
@@ -161,9 +180,11 @@ RUNNER = textwrap.dedent(
     from tests.test_train import tiny_spec
     from tests.test_train import tiny_ant_spec
     from growlib.store import Store
-    from growlib.train import train
+    from growlib.train import record, train
     store = Store(sys.argv[1])
-    train({spec}(n_stages=3), store.runs_root, store=store, progress=False, tensorboard=False)
+    spec = {spec}(n_stages=3)
+    for upto in (1, 2, 3):  # recorded stage by stage, as successive rungs are
+        record(store, spec, train(spec, store.runs_root, upto=upto, progress=False, tensorboard=False))
     """
 )
 
@@ -225,7 +246,7 @@ def _normalization(checkpoint: Path) -> dict:
     import json
     import zipfile
 
-    from growlib.train import NORMALIZATION
+    from growlib.checkpoints import NORMALIZATION
 
     with zipfile.ZipFile(checkpoint) as z:
         return json.loads(z.read(NORMALIZATION))
@@ -233,8 +254,8 @@ def _normalization(checkpoint: Path) -> dict:
 
 def test_ant_normalization_is_saved_carried_through_growth_and_frozen_in_evaluation(tmp_path):
     """Thesis 4.2.2 (rl-zoo's Ant: VecNormalize): the statistics are part of the agent."""
+    from growlib.checkpoints import load_normalization
     from growlib.nets import training_env
-    from growlib.train import _load_normalization
 
     spec = tiny_ant_spec(n_stages=2)
     result = train(spec, tmp_path, progress=False, tensorboard=False)
@@ -243,7 +264,7 @@ def test_ant_normalization_is_saved_carried_through_growth_and_frozen_in_evaluat
     assert len(after0["obs"]["mean"]) == 27 and after0["obs"]["count"] > s0.step_end  # reset obs counted too
     assert after1["obs"]["count"] > after0["obs"]["count"]  # stage 2 continued stage 1's statistics
     venv = training_env("Ant", spec.params, spec.seed, stage=1)
-    _load_normalization(tmp_path / s0.checkpoint, venv)  # what stage 2 starts from (after growth)
+    load_normalization(tmp_path / s0.checkpoint, venv)  # what stage 2 starts from (after growth)
     assert venv.obs_rms.mean.tolist() == after0["obs"]["mean"] and venv.ret_rms.count == after0["ret"]["count"]
     model = PPO.load(tmp_path / s0.checkpoint, device="cpu")
     evaluate = Evaluator("Ant", "heldout", spec.seed, 0, 2, normalize=venv.normalize_obs)
@@ -266,7 +287,7 @@ def test_driver_records_worker_results(tmp_path):
     driver = Store(tmp_path / "driver.sqlite")
     record(driver, spec, worker)
     local = Store(tmp_path / "local" / "r.sqlite")
-    train(spec, tmp_path / "runs", store=local, progress=False, tensorboard=False)  # reuses sidecars
+    record(local, spec, load_result(spec, tmp_path / "runs"))  # read back from the sidecars
     cols = ["stage", "kind", "timestep", "episode", "return", "length", "status"]
     assert driver.frame("evaluations")[cols].equals(local.frame("evaluations")[cols])
     assert driver.run_status(spec.key) == local.run_status(spec.key) == "finished"
@@ -293,7 +314,9 @@ def test_store_survives_concurrent_readers(tmp_path):
     for t in threads:
         t.start()
     try:
-        train(tiny_spec(n_stages=2), store.runs_root, store=store, progress=False, tensorboard=False)
+        spec = tiny_spec(n_stages=2)
+        for upto in (1, 2):  # one write per stage, while the readers read
+            record(store, spec, train(spec, store.runs_root, upto=upto, progress=False, tensorboard=False))
     finally:
         stop.set()
         for t in threads:
@@ -302,10 +325,11 @@ def test_store_survives_concurrent_readers(tmp_path):
 
 
 def test_determinism_same_seed_same_curve(tmp_path):
-    a = train(tiny_spec(n_stages=1), tmp_path / "a", store=Store(tmp_path / "a.sqlite"), progress=False,
-              tensorboard=False)
-    b = train(tiny_spec(n_stages=1), tmp_path / "b", store=Store(tmp_path / "b.sqlite"), progress=False,
-              tensorboard=False)
+    spec = tiny_spec(n_stages=1)
+    a = train(spec, tmp_path / "a", progress=False, tensorboard=False)
+    record(Store(tmp_path / "a.sqlite"), spec, a)
+    b = train(spec, tmp_path / "b", progress=False, tensorboard=False)
+    record(Store(tmp_path / "b.sqlite"), spec, b)
     ea = Store(tmp_path / "a.sqlite").frame("evaluations").drop(columns="run_key")
     eb = Store(tmp_path / "b.sqlite").frame("evaluations").drop(columns="run_key")
     assert ea.equals(eb) and a.final_return == b.final_return
@@ -349,11 +373,12 @@ def test_evaluator_acts_like_sb3_predict(env_name):
 def test_dormancy_and_flops_are_recorded(tmp_path):
     spec = tiny_spec(n_stages=2, op="deeper")
     store = Store(tmp_path / "r.sqlite")
-    result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    result = train(spec, store.runs_root, progress=False, tensorboard=False)
+    record(store, spec, result)
     dormant = store.frame("dormant")
     # one row per periodic evaluation x extractor layer x tau; the grown stage has two layers
     periodic = store.frame("evaluations").query("kind == 'periodic'")[["stage", "timestep"]].drop_duplicates()
-    from growlib.train import TAUS
+    from growlib.evaluation import TAUS
 
     expected = sum(len(TAUS) * (1 if st == 0 else 2) for st in periodic.stage)
     assert len(dormant) == expected
@@ -390,13 +415,13 @@ def test_many_threads_open_a_fresh_store_at_once(tmp_path):
 
 
 # The result of one tiny run at the current COMPUTATION_VERSION (machine: this project's 2-core x86_64 kind).
-# A commit that changes it must bump growlib.train.COMPUTATION_VERSION (so cached and shipped runs of the old
+# A commit that changes it must bump growlib.specs.COMPUTATION_VERSION (so cached and shipped runs of the old
 # computation are no longer taken for current ones) and then update this pin.
 PINNED = {"version": 2, "final_return": 1005.7917, "param_sum": 1.7746}
 
 
 def test_a_known_tiny_run_is_unchanged_or_the_version_bumped(tmp_path):
-    from growlib.train import COMPUTATION_VERSION
+    from growlib.specs import COMPUTATION_VERSION
 
     spec = RunSpec.grown("Ant", Arch.static(1, 8), "deeper", 2, 128, PPOParams.for_env(
         "Ant", n_steps=64, n_envs=1, batch_size=32, n_epochs=2), evaluation=EvalSpec(128, 1, 1))

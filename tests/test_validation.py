@@ -12,9 +12,12 @@ from pathlib import Path
 import pytest
 
 from growlib import experiments as ex
-from growlib.nets import Arch, PPOParams
+from growlib import runner
+from growlib.nets import Arch
+from growlib.params import PPOParams
+from growlib.specs import EvalSpec, RunSpec, StageSpec
 from growlib.store import Store
-from growlib.train import EvalSpec, RunSpec, StageSpec, train
+from growlib.train import record, train
 
 ROOM, ANT = "Room-Random-10x10", "Ant"
 OK = PPOParams.for_env(ROOM, n_steps=64, n_envs=2, batch_size=64, n_epochs=1)
@@ -34,7 +37,7 @@ def _params(env: str = ROOM, **kw) -> Callable[[], object]:
 
 def _trial(config: dict) -> Callable[[Path], object]:
     exp = ex.experiment("deeper-room-random")
-    return lambda root: ex.TrialFunction(exp.approach("static-d1"), ex.scale_profile("ci"), str(root))(config, 1, 0)
+    return lambda root: runner.TrialFunction(exp.approach("static-d1"), ex.get_profile("ci"), str(root))(config, 1, 0)
 
 
 # (case id, action: () -> spec | (runs root) -> anything, field the message must name)
@@ -57,10 +60,10 @@ CASES: list[tuple[str, Callable, str]] = [
     ("no envs", _params(n_envs=0), "PPOParams.n_envs"),
     ("normalize_env not a bool", _params(normalize_env=1), "PPOParams.normalize_env"),
     ("learning rate outside the search space",
-     lambda: ex.ppo_params(ROOM, {"learning_rate": 5}, ex.scale_profile("ci")), "learning_rate=5"),
-    ("batch outside the search space", lambda: ex.ppo_params(ROOM, {"batch_size": 33}, ex.scale_profile("ci")),
+     lambda: PPOParams.from_config(ROOM, {"learning_rate": 5}, n_steps=64, n_envs=2), "learning_rate=5"),
+    ("batch outside the search space", lambda: PPOParams.from_config(ROOM, {"batch_size": 33}, n_steps=64, n_envs=2),
      "batch_size=33"),
-    ("unknown tuned name", lambda: ex.ppo_params(ROOM, {"lr": 1e-3}, ex.scale_profile("ci")), "'lr'"),
+    ("unknown tuned name", lambda: PPOParams.from_config(ROOM, {"lr": 1e-3}, n_steps=64, n_envs=2), "'lr'"),
     ("trial outside the search space", _trial({**CONFIG, "learning_rate": 5}), "learning_rate=5"),
     ("trial with a missing name", _trial({k: v for k, v in CONFIG.items() if k != "n_epochs"}), "'n_epochs'"),
     ("widen factor 1", lambda: _run(widen_factor=1), "RunSpec.widen_factor"),
@@ -102,7 +105,7 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(tmp_path, case, action,
     def attempt():
         made = action(store.runs_root) if action.__code__.co_argcount == 1 else action()
         if isinstance(made, RunSpec):  # a spec that slipped through would train: it must not get this far
-            train(made, store.runs_root, store=store, progress=False, tensorboard=False)
+            record(store, made, train(made, store.runs_root, progress=False, tensorboard=False))
 
     with pytest.raises(ValueError) as err:
         attempt()
@@ -126,7 +129,7 @@ def _tiny(tmp_path: Path) -> tuple[RunSpec, Store]:
 @pytest.mark.parametrize("damage", ["truncated", "foreign keys", "another stage", "not an object"])
 def test_a_corrupt_sidecar_is_reported_once_and_recomputed(tmp_path, caplog, damage):
     spec, store = _tiny(tmp_path)
-    ref = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+    ref = train(spec, store.runs_root, progress=False, tensorboard=False)
     sidecar = store.runs_root / spec.key / "stage_0.json"
     text = sidecar.read_text()
     sidecar.write_text({
@@ -136,7 +139,8 @@ def test_a_corrupt_sidecar_is_reported_once_and_recomputed(tmp_path, caplog, dam
         "not an object": "[1, 2, 3]",
     }[damage])
     with caplog.at_level(logging.ERROR, logger="growlib.train"):
-        again = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
+        again = train(spec, store.runs_root, progress=False, tensorboard=False)
+        record(store, spec, again)
     corrupt = [r for r in caplog.records if "sidecar" in r.getMessage() and "corrupt" in r.getMessage()]
     assert len(corrupt) == 1 and "stage 0" in corrupt[0].getMessage()
     timing = ("wall_s", "steps_per_s", "checkpoint_sha256")  # all else is recomputed identically
@@ -145,16 +149,25 @@ def test_a_corrupt_sidecar_is_reported_once_and_recomputed(tmp_path, caplog, dam
     assert again.episodes == ref.episodes and store.run_status(spec.key) == "finished"
 
 
-def test_a_failure_inside_training_leaves_no_running_row_and_is_retried(tmp_path, monkeypatch):
+def test_a_failure_inside_training_is_recorded_by_the_driver_and_retried(tmp_path, monkeypatch):
+    """A run that raises while it trains stops the HPO; the driver records it ``failed`` with its one-line error,
+    leaves no empty run folder, and a rerun trains and records it ``finished``."""
+    from growlib import paths
     from growlib import train as train_mod
 
-    spec, store = _tiny(tmp_path)
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    exp = ex.experiment("deeper-room-random")
+    approach = exp.approach("static-d1")
     real = train_mod._train_stage
     monkeypatch.setattr(train_mod, "_train_stage", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("disk full")))
     with pytest.raises(RuntimeError, match="disk full"):
-        train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
-    assert store.run_status(spec.key) == "failed" and store.run_error(spec.key) == "RuntimeError: disk full"
-    assert not (store.runs_root / spec.key).exists()  # nothing finished: no empty run folder
+        runner.run_approach(exp, approach, "ci", progress=False)
+    store = Store(paths.db_path("ci"))
+    runs = store.frame("runs")
+    assert len(runs) == 1 and runs.status.iloc[0] == "failed"
+    key = runs.run_key.iloc[0]
+    assert store.run_error(key) == "RuntimeError: disk full"
+    assert not (paths.runs_dir("ci") / key).exists()  # nothing finished: no empty run folder
     monkeypatch.setattr(train_mod, "_train_stage", real)
-    result = train(spec, store.runs_root, store=store, progress=False, tensorboard=False)
-    assert result.status == "ok" and store.run_status(spec.key) == "finished" and store.run_error(spec.key) is None
+    runner.run_approach(exp, approach, "ci", progress=False)
+    assert store.run_status(key) == "finished" and store.run_error(key) is None

@@ -1,0 +1,176 @@
+"""A run's folder on disk: stage checkpoints, their checksums, and the JSON sidecar of each finished stage.
+
+``<runs root>/<run key>/`` holds, per finished stage `k`, an SB3 zip ``stage_<k>.zip`` (written
+atomically; with the training ``VecNormalize`` statistics where the env normalizes) and, written
+atomically after it, ``stage_<k>.json``: the stage record, its evaluation episodes and dormancy. A
+stage is finished exactly when its sidecar exists. Nothing here knows about run specs: functions take
+the run key and its stage count (:mod:`growlib.train` passes them).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import zipfile
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from growlib.store import DormantRecord, EpisodeRecord, StageRecord
+
+log = logging.getLogger(__name__)
+
+Finished = tuple[StageRecord, list[EpisodeRecord], list[DormantRecord]]
+"""A finished stage: its record, evaluation episodes and dormancy (what its sidecar holds)."""
+
+NORMALIZATION = "vecnormalize.json"
+"""Member of a checkpoint zip holding the training ``VecNormalize`` statistics (SB3's loader ignores it)."""
+
+
+def sha256(path: Path) -> str:
+    """Hex sha256 of a file's bytes (read in 1 MiB chunks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def run_dir(runs_root: Path, key: str) -> Path:
+    """The run's folder (checkpoints, sidecars, TensorBoard logs): <runs root>/<run key>."""
+    return Path(runs_root) / key
+
+
+def sidecar_path(runs_root: Path, key: str, k: int) -> Path:
+    """The sidecar of stage `k` of run `key`."""
+    return run_dir(runs_root, key) / f"stage_{k}.json"
+
+
+# --- checkpoints ---------------------------------------------------------------------------------------------
+
+
+def checkpoint_ok(runs_root: Path, rec: StageRecord) -> bool:
+    """True if the stage's checkpoint exists and matches its checksum (else says why, once)."""
+    if rec.status != "ok":
+        return True  # a diverged stage has no checkpoint to reuse
+    path = runs_root / (rec.checkpoint or "")
+    if not rec.checkpoint or not path.is_file():
+        log.error("run %s stage %d: checkpoint %s is missing; recomputing the stage", rec.run_key, rec.stage, path)
+        return False
+    if sha256(path) != rec.checkpoint_sha256 or not zipfile.is_zipfile(path):
+        log.error("run %s stage %d: checkpoint %s is corrupt (checksum mismatch); recomputing the stage",
+                  rec.run_key, rec.stage, path)
+        return False
+    return True
+
+
+def save_checkpoint(model: PPO, venv: VecEnv, path: Path) -> Path:
+    """Write `model` and `venv`'s normalization statistics to `path` atomically (a hidden temporary zip beside
+    it, renamed); returns `path`."""
+    tmp = path.with_name(f".{path.stem}.tmp.zip")
+    model.save(tmp)
+    save_normalization(tmp, venv)
+    os.replace(tmp, path)
+    return path
+
+
+def save_normalization(checkpoint: Path, venv: VecEnv) -> None:
+    """Add `venv`'s observation / return statistics (if it normalizes) to the checkpoint zip, exactly (JSON floats
+    round-trip)."""
+    if not isinstance(venv, VecNormalize):
+        return
+    stats = {name: {"mean": rms.mean.tolist(), "var": rms.var.tolist(), "count": rms.count}
+             for name, rms in (("obs", venv.obs_rms), ("ret", venv.ret_rms))}
+    with zipfile.ZipFile(checkpoint, "a") as z:
+        z.writestr(NORMALIZATION, json.dumps(stats))
+
+
+def load_normalization(checkpoint: Path, venv: VecEnv) -> None:
+    """Restore the statistics saved by :func:`save_normalization` into `venv` (a fresh ``VecNormalize``)."""
+    if not isinstance(venv, VecNormalize):
+        return
+    with zipfile.ZipFile(checkpoint) as z:
+        stats = json.loads(z.read(NORMALIZATION))
+    for name, rms in (("obs", venv.obs_rms), ("ret", venv.ret_rms)):
+        rms.mean = np.asarray(stats[name]["mean"], dtype=np.float64)
+        rms.var = np.asarray(stats[name]["var"], dtype=np.float64)
+        rms.count = float(stats[name]["count"])
+
+
+# --- sidecars ------------------------------------------------------------------------------------------------
+
+
+def write_sidecar(path: Path, done: Finished) -> None:
+    """Write a finished stage's sidecar atomically (a temporary file, synced, renamed)."""
+    rec, episodes, dormant = done
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"stage": asdict(rec), "episodes": [asdict(e) for e in episodes],
+                               "dormant": [asdict(d) for d in dormant]}))
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def parse_sidecar(path: Path, key: str, k: int) -> Finished:
+    """One stage's sidecar; raises ValueError if it is not a complete sidecar of stage `k` of run `key`."""
+    try:
+        d = json.loads(path.read_text())
+        rec = StageRecord(**{**d["stage"], "arch": tuple(d["stage"]["arch"])})
+        episodes = [EpisodeRecord(**e) for e in d["episodes"]]
+        dormant = [DormantRecord(**x) for x in d.get("dormant", [])]
+    except (ValueError, KeyError, TypeError, AttributeError) as e:  # truncated JSON, foreign keys, wrong types
+        raise ValueError(f"{type(e).__name__}: {e}") from None
+    if (rec.run_key, rec.stage) != (key, k):
+        raise ValueError(f"it is stage {rec.stage} of run {rec.run_key}")
+    return rec, episodes, dormant
+
+
+def read_sidecars(runs_root: Path, key: str, n_stages: int) -> dict[int, Finished]:
+    """The finished stages of run `key` (of `n_stages`), in order, up to the first missing or unreadable sidecar
+    (reported once)."""
+    out = {}
+    for k in range(n_stages):
+        path = sidecar_path(runs_root, key, k)
+        if not path.is_file():
+            break
+        try:
+            out[k] = parse_sidecar(path, key, k)
+        except ValueError as e:
+            log.error("run %s stage %d: sidecar %s is corrupt (%s); recomputing the stage", key, k, path, e)
+            break
+    return out
+
+
+# --- reuse ---------------------------------------------------------------------------------------------------
+
+
+def first_unusable(runs_root: Path, key: str, n_stages: int, done: dict[int, Finished]) -> int | None:
+    """The first stage of `done` (read by :func:`read_sidecars`) that must be recomputed with every later one:
+    the first whose checkpoint is unusable or, failing that, the first unreadable sidecar (a sidecar file past
+    the readable ones); None if there is none (a run that merely has stages left to train)."""
+    bad = next((k for k in sorted(done) if not checkpoint_ok(runs_root, done[k][0])), None)
+    if bad is None and any(sidecar_path(runs_root, key, j).exists() for j in range(len(done), n_stages)):
+        bad = len(done)  # done holds stages 0..len(done)-1: read_sidecars stops at the first unreadable one
+    return bad
+
+
+def drop_stages_from(runs_root: Path, key: str, k: int, n_stages: int, done: dict[int, Finished]) -> None:
+    """Forget stage `k` and every later one: their sidecars, and their entries in `done`."""
+    for j in range(k, n_stages):
+        sidecar_path(runs_root, key, j).unlink(missing_ok=True)
+        done.pop(j, None)
+
+
+def reusable_stages(runs_root: Path, key: str, n_stages: int) -> dict[int, Finished]:
+    """The finished stages of run `key` that can be reused as they are; from the first unusable one on (see
+    :func:`first_unusable`), stages are dropped so that they are recomputed."""
+    done = read_sidecars(runs_root, key, n_stages)
+    bad = first_unusable(runs_root, key, n_stages, done)
+    if bad is not None:
+        drop_stages_from(runs_root, key, bad, n_stages, done)
+    return done

@@ -1,0 +1,269 @@
+"""The comparison with the thesis's headline results: one row per claim, this study's estimate beside it.
+
+:data:`THESIS_REFERENCE` holds the thesis's headline numbers, typed in from PROTOCOL.md's
+"Headline results" (which reads them off the thesis's figures and tables). They are REFERENCE
+values to compare against in :func:`comparison`, never results of this study.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import NamedTuple, TypedDict
+
+import numpy as np
+import pandas as pd
+
+from growlib import results, stats
+from growlib.experiments import EXPERIMENTS, experiments, get_profile
+from growlib.report import ANT, ARTIFACTS, DR
+from growlib.store import Store
+
+
+class ThesisReference(TypedDict):
+    """The thesis's headline numbers: incumbent costs by approach (``ant_cost``, ``room_random_cost``), the
+    largest relative gain of grown over static of the same size by experiment family (``max_gain``) and the
+    range of budget rank correlations by family or experiment (``correlation_range``)."""
+
+    ant_cost: dict[str, float]
+    room_random_cost: dict[str, float]
+    max_gain: dict[str, float]
+    correlation_range: dict[str, tuple[float, float]]
+
+
+THESIS_REFERENCE: ThesisReference = {
+    # PROTOCOL.md, "Headline results to compare against (thesis; cost = -return, lower is better)":
+    # "Ant, 100M interactions: grown depth 8 about -1875, grown depth 4 about -1450; static 2/4/8
+    #  about -1150/-1105/-1090."  (read off thesis Fig 5.14)
+    "ant_cost": {"grown-d8": -1875.0, "grown-d4": -1450.0, "static-d2": -1150.0, "static-d4": -1105.0,
+                 "static-d8": -1090.0},
+    # "Room Random 10x10: static depth 1 solves it (-1.0); grown 4 about -0.66, grown 2 about -0.52;
+    #  static 2 about +0.22, static 4 about +0.33."  (read off thesis Fig 5.1)
+    "room_random_cost": {"static-d1": -1.0, "grown-d4": -0.66, "grown-d2": -0.52, "static-d2": 0.22,
+                         "static-d4": 0.33},
+    # "Paper: grown beats static of the same size by up to 72% on Ant, 48% on MiniHack Room."
+    "max_gain": {"deeper-ant": 0.72, "deeper-room": 0.48},
+    # "Budget correlations (Net2Deeper) 0.58-0.94; Net2Wider much lower on Room Random (0.10-0.49)."
+    #  (thesis Tab A.1, A.2 and A.4a)
+    "correlation_range": {"deeper-room": (0.58, 0.94), "wider-room-random": (0.10, 0.49)},
+}
+"""The thesis's headline numbers (REFERENCE values, quoted from PROTOCOL.md; never results)."""
+
+GROWN_DOES_NOT_WIN: dict[tuple[str, str], str] = {
+    ("deeper-room-monster", "grown-d4"): "Fig 5.2: growth to 4 does not win",
+}
+"""(experiment, grown approach) that the thesis finds no better than static of the same size, and where."""
+
+CORRELATION_TABLES: dict[str, tuple[str, ...]] = {"deeper-room": ("Tab A.1", "Tab A.2"),
+                                                  "wider-room-random": ("Tab A.4a",)}
+"""The thesis tables (an id, or an id and its part) each ``correlation_range`` is read off."""
+
+_COLUMNS = ("headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds", "agrees", "criterion",
+            "scale")
+"""Columns of :func:`comparison`."""
+
+
+class _Row(NamedTuple):
+    """One row of :func:`comparison` without its ``n_seeds`` and ``scale`` (the same in every row)."""
+
+    headline: str
+    """The thesis's claim."""
+    quantity: str
+    """What is compared."""
+    thesis: str
+    """The thesis's value, as text."""
+    this_study: float
+    """This study's point estimate."""
+    ci_lo: float
+    """Lower end of its 95% CI (NaN where not applicable)."""
+    ci_hi: float
+    """Upper end of its 95% CI."""
+    agrees: str
+    """``yes`` / ``no`` / ``sign only`` / ``n/a``, possibly qualified."""
+    criterion: str
+    """How agreement is judged."""
+
+
+def _not_judged(headline: str, quantity: str, thesis: str, why: str) -> _Row:
+    """A row that cannot be judged (``n/a``), e.g. for want of trials."""
+    return _Row(headline, quantity, thesis, np.nan, np.nan, np.nan, "n/a", why)
+
+
+class _Estimates:
+    """The incumbents' costs (:func:`growlib.results.seed_cost_estimate`) by (experiment, approach), each
+    bootstrapped once, in the order first asked for (they draw from one rng)."""
+
+    def __init__(self, scale: str, store: Store | None, rng: np.random.Generator) -> None:
+        """Estimates at `scale` from `store` (None: the scale's), bootstrapped with `rng`."""
+        self.scale, self.store, self.rng = scale, store, rng
+        self.done: dict[tuple[str, str], stats.Estimate] = {}
+
+    def __call__(self, exp: str, approach: str) -> stats.Estimate | None:
+        """The estimate of `approach` of `exp`; None (asked again next time) while it has no trials."""
+        if (exp, approach) not in self.done:
+            try:
+                self.done[(exp, approach)] = results.seed_cost_estimate(self.scale, exp, approach, store=self.store,
+                                                                        rng=self.rng)
+            except LookupError:
+                return None
+        return self.done[(exp, approach)]
+
+
+def _ordered(first: stats.Estimate, second: stats.Estimate, thesis_first: bool, seeds: int) -> str:
+    """``yes``/``no``: the point estimates order as in the thesis; qualified when not significant."""
+    verdict = "yes" if (first.point < second.point) == thesis_first else "no"
+    if seeds == 1:
+        return verdict + " (1 seed: no CI)"
+    overlap = first.lo <= second.hi and second.lo <= first.hi
+    return verdict + (" (CIs overlap)" if overlap else "")
+
+
+def _cost_rows(est: _Estimates, exp: str, costs: dict[str, float], headline: str) -> list[_Row]:
+    """Each thesis cost of an approach of `exp` beside its incumbent's: agrees when the CI holds it."""
+    rows = []
+    for approach, value in costs.items():
+        quantity, thesis = f"{exp}/{approach} cost", f"{value:+.2f}"
+        e = est(exp, approach)
+        if e is None:
+            rows.append(_not_judged(headline, quantity, thesis, "no trials"))
+            continue
+        rows.append(_Row(headline, quantity, thesis, e.point, e.lo, e.hi, "yes" if e.lo <= value <= e.hi else "no",
+                         "95% CI over seeds contains the thesis value"))
+    return rows
+
+
+def _same_size_pairs(families: Iterable[str]) -> list[tuple[str, str, str]]:
+    """(experiment, grown approach, static approach of its final size) in the experiments of `families`."""
+    return [(e.name, a.name, s.name) for family in families for e in experiments(family) for a in e.of_role("grown")
+            if (s := e.same_size_static(a.name)) is not None]
+
+
+def _same_size_rows(est: _Estimates, seeds: int) -> list[_Row]:
+    """Whether each grown approach beats the static one of its final size (the families of ``max_gain``)."""
+    headline, rows = "Grown beats static of the same size", []
+    for exp, grown, static in _same_size_pairs(THESIS_REFERENCE["max_gain"]):
+        g, s = est(exp, grown), est(exp, static)
+        exception = GROWN_DOES_NOT_WIN.get((exp, grown))
+        claim = "grown < static" if exception is None else f"grown >= static ({exception})"
+        quantity = f"{exp}: cost({grown}) - cost({static})"
+        if g is None or s is None:
+            rows.append(_not_judged(headline, quantity, claim, "no trials"))
+            continue
+        rows.append(_Row(headline, quantity, claim, g.point - s.point, np.nan, np.nan,
+                         _ordered(g, s, exception is None, seeds), "same ordering of the incumbents' mean costs"))
+    return rows
+
+
+def _best_row(est: _Estimates, exp: str, costs: dict[str, float], headline: str, seeds: int) -> _Row:
+    """Whether the approach of `exp` the thesis finds best (lowest cost of `costs`) has the lowest mean cost."""
+    best = min(costs, key=costs.__getitem__)
+    quantity, claim = f"cost({best}) - min(cost of the others)", f"{best} best"
+    found = {a: est(exp, a) for a in costs}
+    mine, others = found[best], [e for a, e in found.items() if a != best and e is not None]
+    if mine is None or not others:
+        return _not_judged(headline, quantity, claim, "no trials")
+    other = min(others, key=lambda e: e.point)
+    return _Row(headline, quantity, claim, mine.point - other.point, np.nan, np.nan, _ordered(mine, other, True, seeds),
+                f"{best} has the lowest mean cost")
+
+
+def _gain_rows(est: _Estimates) -> list[_Row]:
+    """The largest relative gain of grown over static of the same size per family, beside the thesis's."""
+    rows = []
+    for family, value in THESIS_REFERENCE["max_gain"].items():
+        gains = []
+        for exp, grown, static in _same_size_pairs([family]):
+            g, s = est(exp, grown), est(exp, static)
+            if g is not None and s is not None and s.point != 0:
+                gains.append((s.point - g.point) / abs(s.point))
+        best = max(gains) if gains else np.nan
+        verdict = ("n/a" if not gains else "no" if best <= 0 else
+                   "yes" if abs(best - value) <= 0.5 * value else "sign only")
+        rows.append(_Row("Largest gain of grown over static of the same size",
+                         f"{family}: max (cost_s - cost_g) / |cost_s|", f"{value:.0%}", best, np.nan, np.nan, verdict,
+                         "yes: grown wins by a gain within +-50% of the thesis's; sign only: grown wins by a "
+                         "different margin"))
+    return rows
+
+
+def _fmt_range(lo: float, hi: float) -> str:
+    """A correlation range as text."""
+    return f"{lo:.2f} to {hi:.2f}"
+
+
+def _off_diagonal(matrices: Iterable[pd.DataFrame]) -> np.ndarray:
+    """The finite off-diagonal entries of square `matrices`, concatenated."""
+    vals = [m.to_numpy(float)[~np.eye(len(m), dtype=bool)] for m in matrices]
+    flat = np.concatenate(vals) if vals else np.array([])
+    return flat[np.isfinite(flat)]
+
+
+def _correlation_sources(tables: Sequence[str]) -> list[tuple[str, str]]:
+    """(experiment, approach) of the correlation artifacts of thesis `tables` (``Tab A.1``: both parts;
+    ``Tab A.4a``: one), in matrix order."""
+    chosen = {(a.experiment, a.approaches[0]) for a in ARTIFACTS
+              if a.kind == "correlation" and any(t in (i, i + a.part) for i in a.ids for t in tables)}
+    return [(e.name, a.name) for e in EXPERIMENTS.values() for a in e.approaches if (e.name, a.name) in chosen]
+
+
+def _range_row(key: str, lo: float, hi: float, vals: np.ndarray) -> _Row:
+    """This study's off-diagonal correlations `vals` of ``correlation_range[key]`` beside the thesis's range."""
+    headline, thesis = "Budget rank correlations", _fmt_range(lo, hi)
+    if len(vals) == 0:
+        return _not_judged(headline, f"{key}: off-diagonal Spearman range", thesis,
+                           "too few configurations on both budgets (needs >= 3)")
+    overlap = vals.min() <= hi and lo <= vals.max()
+    return _Row(headline, f"{key}: off-diagonal Spearman (mean; range in CI columns)", thesis, float(vals.mean()),
+                float(vals.min()), float(vals.max()), "yes" if overlap else "no",
+                "this study's range overlaps the thesis's")
+
+
+def _correlation_rows(scale: str, store: Store | None) -> list[_Row]:
+    """Each thesis range of budget rank correlations beside this study's, and whether Net2Wider's are lower."""
+    rows, means = [], {}
+    for key, (lo, hi) in THESIS_REFERENCE["correlation_range"].items():
+        vals = _off_diagonal(results.budget_correlation(scale, e, a, store=store)
+                             for e, a in _correlation_sources(CORRELATION_TABLES[key]))
+        means[key] = float(vals.mean()) if len(vals) else np.nan
+        rows.append(_range_row(key, lo, hi, vals))
+    d, w = means["deeper-room"], means["wider-room-random"]
+    rows.append(_Row("Budget rank correlations", "mean(Net2Wider Room Random) - mean(Net2Deeper Room)",
+                     "Net2Wider lower", w - d, np.nan, np.nan,
+                     "n/a" if np.isnan(d) or np.isnan(w) else ("yes" if w < d else "no"),
+                     "same ordering of the mean correlations"))
+    return rows
+
+
+def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generator | None = None) -> pd.DataFrame:
+    """Each headline result of the thesis beside this study's at `scale`.
+
+    Columns: ``headline`` (the claim), ``quantity``, ``thesis`` (reference value, as text),
+    ``this_study`` (point estimate), ``ci_lo``, ``ci_hi`` (95% bootstrap CI over PPO seeds of the
+    incumbent's per-seed costs; NaN where not applicable), ``n_seeds``, ``agrees`` (``yes`` / ``no``
+    / ``n/a``), ``criterion`` (how agreement is judged) and ``scale``. Costs are the incumbents'
+    (best configuration on the highest budget; -mean final return). A cost agrees when its CI
+    contains the thesis value (with one seed the CI has zero width); an ordering agrees when the
+    point estimates are ordered as in the thesis (qualified ``CIs overlap`` when they do, ``1
+    seed: no CI`` at ci scale); the largest relative gain agrees when it is within +-50% of the
+    thesis's (``sign only`` when grown wins by another margin); correlations agree when this
+    study's range of off-diagonal entries overlaps the thesis's.
+    """
+    seeds, ref = get_profile(scale).seeds, THESIS_REFERENCE
+    est = _Estimates(scale, store, rng if rng is not None else np.random.default_rng(0))
+    rows = [  # in this order: the estimates share one rng
+        *_cost_rows(est, ANT, ref["ant_cost"], "Ant: incumbent cost after the full budget"),
+        *_cost_rows(est, DR, ref["room_random_cost"], "Room Random 10x10: incumbent cost"),
+        *_same_size_rows(est, seeds),
+        _best_row(est, DR, ref["room_random_cost"],
+                  "Room Random 10x10: static depth 1 is the best approach", seeds),
+        *_gain_rows(est),
+        *_correlation_rows(scale, store),
+    ]
+    return pd.DataFrame([dict(zip(_COLUMNS, (*r[:6], seeds, *r[6:], scale), strict=True)) for r in rows])
+
+
+def summary_line(table: pd.DataFrame) -> str:
+    """One sentence counting the verdicts of a :func:`comparison` table."""
+    counts = table["agrees"].str.split(" (", regex=False).str[0].value_counts()
+    return (f"scale={table['scale'].iloc[0]}: {counts.get('yes', 0)} of {len(table)} comparisons agree with the "
+            f"thesis, {counts.get('sign only', 0)} in sign only, {counts.get('no', 0)} disagree, "
+            f"{counts.get('n/a', 0)} cannot be judged.")

@@ -1,0 +1,189 @@
+"""Evaluating an agent during and after a stage: deterministic-policy episodes, dormancy, divergence.
+
+:class:`Evaluator` plays a fixed set of episodes (one env per episode, batched) with the policy's
+deterministic action; :func:`dormancy` measures the extractor's dormant units on what the policy saw;
+:class:`StageCallback` runs both periodically inside SB3's ``learn`` and stops a stage whose parameters
+stop being finite. Nothing here knows about run specs: :mod:`growlib.train` passes plain values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import TracebackType
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+from tqdm.auto import tqdm
+
+from growlib.envs import end_status, env_spec, is_minihack, make_env
+from growlib.nets import extractor_mlp
+from growlib.stats import dormant_fraction
+from growlib.store import DormantRecord, EpisodeRecord
+
+TAUS: tuple[float, ...] = (0.0, 0.1)
+"""Dormancy thresholds recorded at every periodic evaluation (0: dead ReLU units; 0.1: Sokar et al.)."""
+DORMANT_OBS = 256
+"""Observations of an evaluation on which dormancy is measured."""
+
+Normalize = Callable[[np.ndarray], np.ndarray]
+"""Maps a batch of raw observations to what the policy sees."""
+
+
+def worst_return(env_name: str) -> float:
+    """The lowest return an episode can get: MiniHack -0.01 per step for the whole episode;
+    Ant -4 per step (the control cost 0.5*||a||^2 with 8 actions in [-1, 1]) for 1000 steps."""
+    spec = env_spec(env_name)
+    per_step = 0.01 if is_minihack(env_name) else 4.0
+    return -per_step * spec.max_episode_steps
+
+
+def params_finite(model: PPO) -> bool:
+    """True if every policy parameter is finite (False: the agent diverged)."""
+    return all(bool(torch.isfinite(p).all()) for p in model.policy.parameters())
+
+
+def normalizer(venv: VecEnv) -> Normalize | None:
+    """What evaluations apply to raw observations: the training ``VecNormalize``'s ``normalize_obs`` (its
+    statistics frozen: evaluations never update them), or None where the env does not normalize."""
+    return venv.normalize_obs if isinstance(venv, VecNormalize) else None
+
+
+class Evaluator:
+    """Deterministic-policy evaluation of `episodes` episodes, one env per episode, batched.
+
+    `normalize` maps raw observations to what the policy sees (a training ``VecNormalize``'s frozen
+    ``normalize_obs``: its statistics are used, never updated); returns are always the env's raw rewards.
+    Use it as a context manager (or call :meth:`close`) so that its envs are closed.
+    """
+
+    def __init__(self, env_name: str, stream: str, seed: int, stage: int, episodes: int,
+                 normalize: Normalize | None = None) -> None:
+        self.env_name = env_name
+        """Environment evaluated on."""
+        self.envs: list[gym.Env] = []
+        """One env per episode, seeded from the `stream` of `(seed, stage)` and the episode index."""
+        try:
+            for i in range(episodes):
+                self.envs.append(make_env(env_name, stream, seed, i, stage))  # type: ignore[arg-type]
+        except BaseException:
+            self.close()  # the envs made before the failing one
+            raise
+        self.normalize = normalize
+        """Observation normalization applied before the policy (None: raw observations)."""
+        self.observations: list[np.ndarray] = []
+        """Observations the policy saw in the last evaluation (at most DORMANT_OBS), for dormancy."""
+
+    def __call__(self, model: PPO, kind: str, timestep: int) -> list[EpisodeRecord]:
+        """Play one episode in every env with `model`'s deterministic policy; records them as `kind` at
+        `timestep`."""
+        n = len(self.envs)
+        obs = [env.reset()[0] for env in self.envs]
+        self.observations = []
+        returns, lengths, sq_norm = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n)
+        status: list[str | None] = [None] * n
+        continuous = not is_minihack(self.env_name)
+        space = self.envs[0].action_space
+        policy = model.policy
+        policy.set_training_mode(False)
+        while (active := [i for i in range(n) if status[i] is None]):
+            # the policy's deterministic action, as SB3's predict() computes it, without its per-call overhead
+            seen = np.stack([obs[i] for i in active])
+            if self.normalize is not None:
+                seen = self.normalize(seen)
+            with torch.no_grad():
+                batch, _ = policy.obs_to_tensor(seen)
+                actions = policy.get_distribution(batch).get_actions(deterministic=True).cpu().numpy()
+            if continuous:
+                actions = np.clip(actions, space.low, space.high)
+            if len(self.observations) < DORMANT_OBS:
+                self.observations += list(seen[: DORMANT_OBS - len(self.observations)])
+            for i, a in zip(active, actions, strict=True):
+                obs[i], r, terminated, truncated, info = self.envs[i].step(a)
+                returns[i] += r
+                lengths[i] += 1
+                if continuous:
+                    sq_norm[i] += float(np.sum(np.square(a)))
+                if terminated or truncated:
+                    status[i] = end_status(self.env_name, info, terminated, truncated, int(lengths[i]))
+        return [
+            EpisodeRecord(kind, timestep, i, float(returns[i]), int(lengths[i]), str(status[i]),
+                          float(sq_norm[i] / lengths[i]) if continuous else None)
+            for i in range(n)
+        ]
+
+    def close(self) -> None:
+        """Close the envs."""
+        for env in self.envs:
+            env.close()
+
+    def __enter__(self) -> Evaluator:
+        """The evaluator itself; its envs are closed on leaving the block."""
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
+                 trace: TracebackType | None) -> None:
+        """Close the envs (also when the block raised)."""
+        self.close()
+
+
+def dormancy(model: PPO, observations: list[np.ndarray], timestep: int) -> list[DormantRecord]:
+    """Share of tau-dormant units of every extractor layer on `observations` (for each of TAUS)."""
+    policy = model.policy
+    with torch.no_grad():
+        batch, _ = policy.obs_to_tensor(np.stack(observations))
+        x = preprocess_obs(batch, policy.observation_space, normalize_images=policy.normalize_images)
+        acts = extractor_mlp(model).activations(policy.features_extractor.pre(x))  # type: ignore[union-attr]
+    return [DormantRecord(timestep, i, tau, dormant_fraction(a.cpu().numpy(), tau)) for i, a in enumerate(acts)
+            for tau in TAUS]
+
+
+class StageCallback(BaseCallback):
+    """Periodic evaluations (with dormancy), divergence checks and the progress bar of one stage."""
+
+    def __init__(self, evaluate: Evaluator, every: int, next_eval: int, bar: tqdm) -> None:
+        super().__init__()
+        self.evaluate = evaluate
+        """The periodic evaluation (evaluation seed stream)."""
+        self.every = every
+        """Periodic evaluation interval in env steps."""
+        self.next_eval = next_eval
+        """Timestep of the next periodic evaluation."""
+        self.bar = bar
+        """Progress bar advanced by the env steps taken."""
+        self.episodes: list[EpisodeRecord] = []
+        """Episodes of the periodic evaluations so far."""
+        self.dormant: list[DormantRecord] = []
+        """Dormancy measured at the periodic evaluations so far."""
+        self.diverged = False
+        """Whether an update left a non-finite parameter (training stops at the next step)."""
+        self._last = 0
+
+    def evaluate_now(self, model: PPO, t: int) -> list[EpisodeRecord]:
+        """One periodic evaluation at timestep `t`, recorded with the extractor's dormancy."""
+        eps = self.evaluate(model, "periodic", t)
+        self.episodes += eps
+        self.dormant += dormancy(model, self.evaluate.observations, t)
+        return eps
+
+    def _on_training_start(self) -> None:
+        self._last = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:  # runs right after each PPO update
+        self.diverged = self.diverged or not params_finite(self.model)
+
+    def _on_step(self) -> bool:
+        t = self.model.num_timesteps
+        self.bar.update(t - self._last)
+        self._last = t
+        if self.diverged:
+            return False
+        if t >= self.next_eval:
+            eps = self.evaluate_now(self.model, t)
+            self.bar.set_postfix(ret=f"{np.mean([e.ret for e in eps]):.3g}", refresh=False)
+            self.next_eval = (t // self.every + 1) * self.every
+        return True

@@ -1,0 +1,171 @@
+"""What determines a run (:class:`RunSpec`, its stages and evaluation protocol) and what it returns
+(:class:`RunResult`); the run key is the hash of the spec and :data:`COMPUTATION_VERSION`."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from growlib import checks
+from growlib.envs import HELDOUT_EPISODES, env_spec
+from growlib.ids import canonical_json, digest
+from growlib.morph import DEFAULT_NOISE, GROWTH_OPS
+from growlib.nets import Arch
+from growlib.params import PPOParams
+from growlib.store import DormantRecord, EpisodeRecord, StageRecord
+
+COMPUTATION_VERSION = 2
+"""What a run computes, beyond its spec: part of every run key. Bump it in any commit that changes a run's
+results for the same spec (``tests/test_train.py::test_a_known_tiny_run_is_unchanged_or_the_version_bumped``
+pins a tiny run's result to it). 1: up to 9548595. 2: the thesis's protocol as written (issue 12: SB3's
+defaults, VecNormalize on Ant, Eq. 4.1 reward, MiniHack timeouts truncate) and fused Adam with denormals
+flushed (issue 13)."""
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of a run."""
+
+    env: str
+    """Environment trained on during the stage."""
+    steps: int
+    """Env steps of the stage (SB3 rounds up to whole rollouts of n_steps * n_envs)."""
+    grow: str | None = None
+    """Growth op (``deeper`` / ``wider``) applied at the stage's start; None for no growth."""
+
+    def __post_init__(self) -> None:
+        env_spec(self.env)  # one clear error listing the valid names
+        checks.integer("StageSpec", "steps", self.steps, 1)
+        if self.grow is not None and self.grow not in GROWTH_OPS:
+            raise ValueError(f"StageSpec.grow must be None or one of {', '.join(GROWTH_OPS)}; got {self.grow!r}")
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """The evaluation protocol."""
+
+    every: int = 25_000
+    """Periodic evaluation interval in env steps (also one at step 0)."""
+    episodes: int = 10
+    """Episodes per periodic evaluation (evaluation seed stream)."""
+    final_episodes: int = HELDOUT_EPISODES
+    """Episodes of the final evaluation after each stage (fixed held-out levels)."""
+
+    def __post_init__(self) -> None:
+        for name in ("every", "episodes", "final_episodes"):
+            checks.integer("EvalSpec", name, getattr(self, name), 1)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that determines a run; its identity is the hash of its canonical JSON."""
+
+    arch: Arch
+    """Extractor architecture of the first stage."""
+    stages: tuple[StageSpec, ...]
+    """The stages in order."""
+    params: PPOParams
+    """PPO hyperparameters."""
+    seed: int = 0
+    """PPO seed (network init, sampling, env seed streams)."""
+    evaluation: EvalSpec = field(default_factory=EvalSpec)
+    """Evaluation protocol."""
+    widen_factor: int = 2
+    """Net2WiderNet factor."""
+    widen_noise: float = DEFAULT_NOISE
+    """Net2WiderNet symmetry-breaking noise."""
+    width: int | None = None
+    """Preprocessing / head width (None: the protocol's, see :func:`growlib.nets.default_width`)."""
+
+    def __post_init__(self) -> None:
+        own = "RunSpec"
+        checks.instance(own, "arch", self.arch, Arch)
+        checks.instance(own, "params", self.params, PPOParams)
+        checks.instance(own, "evaluation", self.evaluation, EvalSpec)
+        if not isinstance(self.stages, tuple) or not self.stages:
+            raise ValueError(f"RunSpec.stages must be a non-empty tuple of StageSpec, got {self.stages!r}")
+        for s in self.stages:
+            checks.instance(own, "stages[i]", s, StageSpec)
+        checks.integer(own, "seed", self.seed, 0)
+        checks.integer(own, "widen_factor", self.widen_factor, 2)
+        checks.real(own, "widen_noise", self.widen_noise, 0.0)
+        if self.width is not None:
+            checks.integer(own, "width", self.width, 1)
+        kinds = {env_spec(s.env).kind for s in self.stages}
+        if len(kinds) > 1:
+            raise ValueError(f"all stages of a run must use one environment family, got {sorted(kinds)}")
+        if self.stages[0].grow is not None:
+            raise ValueError("the first stage cannot grow (there is nothing trained to grow yet)")
+        _ = self.archs  # validates that every growth is possible
+
+    @property
+    def archs(self) -> tuple[Arch, ...]:
+        """Extractor architecture during each stage."""
+        out = [self.arch]
+        for s in self.stages[1:]:
+            a = out[-1]
+            out.append(a.deeper() if s.grow == "deeper" else a.wider(self.widen_factor) if s.grow else a)
+        return tuple(out)
+
+    @property
+    def total_steps(self) -> int:
+        """Env steps over all stages (before SB3's rounding to whole rollouts)."""
+        return sum(s.steps for s in self.stages)
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys, no whitespace)."""
+        return canonical_json(asdict(self))
+
+    @property
+    def key(self) -> str:
+        """The run's identity: sha256 of the computation version and its canonical JSON (seed included),
+        16 hex digits."""
+        return digest(f"v{COMPUTATION_VERSION}:{self.to_json()}")
+
+    @classmethod
+    def grown(
+        cls,
+        envs: str | list[str],
+        arch: Arch,
+        op: str | None,
+        n_stages: int,
+        steps_per_stage: int,
+        params: PPOParams,
+        **kwargs: Any,
+    ) -> RunSpec:
+        """`n_stages` stages of `steps_per_stage`, growing by `op` before every stage but the
+        first; `envs` is one env name or one per stage (a curriculum). `op=None` keeps the
+        network static across stages (multi-fidelity without growth)."""
+        names = [envs] * n_stages if isinstance(envs, str) else list(envs)
+        if len(names) != n_stages:
+            raise ValueError(f"need one env per stage: {n_stages} stages, {len(names)} envs")
+        stages = tuple(StageSpec(e, steps_per_stage, op if i else None) for i, e in enumerate(names))
+        return cls(arch=arch, stages=stages, params=params, **kwargs)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of training a run up to some stage."""
+
+    key: str
+    """Run identity."""
+    status: str
+    """``ok`` (trained up to the requested stage) or ``diverged``."""
+    stages: tuple[StageRecord, ...]
+    """Recorded stages (0..upto-1, or up to the divergence)."""
+    episodes: tuple[tuple[EpisodeRecord, ...], ...]
+    """Evaluation episodes of each recorded stage."""
+    dormant: tuple[tuple[DormantRecord, ...], ...]
+    """Dormancy of each recorded stage's extractor layers at its periodic evaluations."""
+    final_return: float
+    """Mean held-out return after the last requested stage (worst return if diverged)."""
+
+    @property
+    def cost(self) -> float:
+        """The thesis's cost: -(mean final evaluation return); lower is better."""
+        return -self.final_return
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps of the recorded stages."""
+        return sum(s.step_end - s.step_start for s in self.stages)
