@@ -8,14 +8,16 @@ PYTHON_BOOT ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-DATA := data/$(SCALE)
+DATA ?= data/$(SCALE)
 EXEC := $(DATA)/executed
-LIB := $(wildcard growlib/*.py)
+# Where the notebooks write figures and tables (growlib.paths.figures_dir): figures/ at full scale.
+FIGURES ?= $(if $(filter full,$(SCALE)),figures,$(DATA)/figures)
+LIB := $(sort $(wildcard growlib/*.py growlib/*/*.py))
 # Notebooks run with 2 torch threads at most (the machine has 2 cores).
 export OMP_NUM_THREADS ?= 2
 export PYTHONWARNINGS ?= ignore::DeprecationWarning
 
-.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean
+.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate
 .DEFAULT_GOAL := help
 
 help:  ## list targets
@@ -59,22 +61,70 @@ NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9][0-9]_*.py))))
 EXECUTED := $(addprefix $(EXEC)/,$(addsuffix .ipynb,$(NOTEBOOKS)))
 HPO := $(EXEC)/02_run_hpo.ipynb
 ANALYSIS := $(filter-out $(EXEC)/00_% $(EXEC)/01_% $(HPO),$(EXECUTED))
+# The result files of a whole run: notebook $(INDEX_NB) indexes every thesis figure / table the analysis
+# notebooks wrote (index.csv, INDEX.md) and compares the headline results with the thesis (comparison.csv).
+# (Result files are targets with GNU make >= 4.3, which has grouped targets; older makes stop at the notebooks.)
+INDEX_NB := 08_compare_thesis
+RESULTS := $(if $(filter grouped-target,$(.FEATURES)),$(if $(filter $(INDEX_NB),$(NOTEBOOKS)),$(addprefix \
+	$(FIGURES)/,index.csv INDEX.md comparison.csv)))
+
+# --- what each notebook depends on: its own source, .venv, and the growlib modules it imports, transitively
+# (tools/notebook_deps.py parses the sources, imports nothing). The make fragment $(NB_DEPS_MK) defines
+# NB_DEPS_<notebook> and is regenerated (make restarts on it) when a notebook or module is newer than it or
+# one was added, removed or renamed. A change to growlib/x.py reruns exactly the notebooks that import x.
+# The HPO notebook (02) imports no plotting module: a plotting change never reruns the HPO.
+NB_DEPS_MK := $(DATA)/.notebook-deps.mk
+NB_DEPS_FILES := $(sort $(wildcard notebooks/[0-9][0-9]_*.py)) $(LIB)
+NB_DEPS_SKIPS :=
+# Targets that run no notebook read no fragment (`make help` writes nothing).
+NO_NB_GOALS := help setup test test-all notebook benchmark clean clean-runs distclean replicate verify-replicate deepcave-setup \
+	deepcave-check deepcave lab slurm-check
+ifneq ($(filter-out $(NO_NB_GOALS),$(or $(MAKECMDGOALS),$(.DEFAULT_GOAL))),)
+include $(NB_DEPS_MK)
+# A module or notebook added, removed or renamed (mtimes need not change): regenerate (once, MAKE_RESTARTS).
+ifeq ($(MAKE_RESTARTS),)
+ifneq ($(strip $(NB_DEPS_INPUTS) | $(NB_DEPS_SKIP)),$(strip $(NB_DEPS_FILES) | $(NB_DEPS_SKIPS)))
+$(NB_DEPS_MK): nb-deps-force
+endif
+endif
+endif
+.PHONY: nb-deps-force
+$(NB_DEPS_MK): tools/notebook_deps.py $(NB_DEPS_FILES)
+	$(or $(wildcard $(PY)),$(PYTHON_BOOT)) tools/notebook_deps.py --package growlib --output $@ \
+		$(addprefix --skip ,$(NB_DEPS_SKIPS)) $(NB_DEPS_FILES)
 
 # The HPO notebook over every family; WORKERS trials run in parallel (Dask). Finished trials and
-# runs are cached in data/<scale>/, so rerunning it only adds what is missing.
-$(HPO): notebooks/02_run_hpo.py $(LIB) $(STAMP)
+# runs are cached in data/<scale>/, so rerunning it only adds what is missing. It depends on its own
+# imports only: a plotting change never reruns it.
+HPO_DEPS := notebooks/02_run_hpo.py $(NB_DEPS_02_run_hpo) $(STAMP)
+$(HPO): $(HPO_DEPS)
 	$(call run_notebook,02_run_hpo,$(HPO_LOG) -p n_workers $(WORKERS) -p device $(DEVICE))
 
 # One family alone (`make hpo FAMILY=...`): its own executed copy, so it never marks the whole
 # matrix as done.
-$(EXEC)/02_run_hpo-%.ipynb: notebooks/02_run_hpo.py $(LIB) $(STAMP)
+$(EXEC)/02_run_hpo-%.ipynb: $(HPO_DEPS)
 	$(call run_notebook,02_run_hpo,$(HPO_LOG) -p family "$*" -p n_workers $(WORKERS) -p device $(DEVICE),02_run_hpo-$*)
 
-# Analysis notebooks read the HPO's results.
+# Analysis notebooks read the HPO's results: they run after it, and again whenever it reran. Their marker is
+# the executed HPO notebook (written once the whole matrix finished), not results.sqlite, which every write
+# (a one-family or some-approaches `make hpo`, an interrupted matrix) makes newer.
 $(ANALYSIS): $(HPO)
 
-$(EXEC)/%.ipynb: notebooks/%.py $(LIB) $(STAMP)
+# Every other notebook: its source, its own imports, .venv.
+$(foreach nb,$(filter-out 02_run_hpo,$(NOTEBOOKS)),$(eval $(EXEC)/$(nb).ipynb: $(NB_DEPS_$(nb))))
+$(EXEC)/%.ipynb: notebooks/%.py $(STAMP)
 	$(call run_notebook,$*)
+
+# The index notebook runs after every other analysis notebook, whose files it indexes (order only: a rerun of
+# one of them, which rewrites the same files, does not rerun it). It and its result files: one recipe.
+ifneq ($(filter $(INDEX_NB),$(NOTEBOOKS)),)
+$(EXEC)/$(INDEX_NB).ipynb: | $(filter-out $(EXEC)/$(INDEX_NB).ipynb,$(ANALYSIS))
+endif
+ifneq ($(RESULTS),)
+$(RESULTS) $(EXEC)/$(INDEX_NB).ipynb &: notebooks/$(INDEX_NB).py $(NB_DEPS_$(INDEX_NB)) $(HPO) $(STAMP) \
+		| $(filter-out $(EXEC)/$(INDEX_NB).ipynb,$(ANALYSIS))
+	$(call run_notebook,$(INDEX_NB))
+endif
 
 # Some approaches only (`make hpo APPROACHES=grown-d4,mf-static-d4 [FAMILY=...]`): always runs (finished
 # trials are cached), into a copy that marks neither the family nor the matrix as done.
@@ -85,15 +135,28 @@ notebook: $(STAMP)  ## rerun one notebook on the runs already under data/<scale>
 	@test -n "$(NB)" && test -f notebooks/$(NB).py || { echo "NB must be one of: $(NOTEBOOKS)" >&2; exit 2; }
 	$(call run_notebook,$(NB),$(if $(filter 02_run_hpo,$(NB)),-p family "$(FAMILY)" -p n_workers $(WORKERS) -p device $(DEVICE)),$(NB)$(if $(filter 02_run_hpo,$(NB)),$(if $(FAMILY),-$(FAMILY))))
 
-reproduce: $(STAMP) $(EXECUTED)  ## run every notebook in order at SCALE (default small)
+reproduce: $(STAMP) $(EXECUTED) $(RESULTS)  ## run every notebook in order at SCALE (default small), ending in FIGURES/index.csv
 	@echo "figures and tables of scale=$(SCALE): $$($(PY) -c 'from growlib.paths import figures_dir; print(figures_dir("$(SCALE)"))')"
+
+# --- the Ant headline replicated with the thesis's own incumbents (Tab A.9), no HPO (growlib/replicate.py).
+# Runs are the unit of work and of shipping: each finished run is exported to results/replicate-ant/<scale>/
+# at once (commit it); rerunning trains only what is missing. Full length: ~1-2 h per run per core here.
+REPLICATE_SCALE ?= full
+SETTINGS ?= a,b
+replicate: $(STAMP)  ## train + ship the missing Ant replication runs (SETTINGS=a,b LIMIT=n RUNS=a/grown-d8/seed1,... WORKERS=2)
+	$(PY) -m growlib.replicate run --scale $(REPLICATE_SCALE) --settings $(SETTINGS) --workers $(WORKERS) \
+	  $(if $(LIMIT),--limit $(LIMIT)) $(if $(RUNS),--labels $(RUNS))
+	$(PY) -m growlib.replicate list --scale $(REPLICATE_SCALE) --settings $(SETTINGS)
+
+verify-replicate: $(STAMP)  ## retrain the first shipped replication run's first STAGES stage(s) and compare bit for bit
+	$(PY) -m growlib.replicate verify --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1)
 
 benchmark: $(STAMP)  ## throughput benchmarks: one PPO config vs machine limits, then the real HPO trial loop (BASELINE=rev, QUICK=1)
 	$(PY) benchmarks/throughput.py $(if $(QUICK),--quick)
 	$(PY) benchmarks/hpo_profile.py $(if $(QUICK),--quick) $(if $(BASELINE),--baseline $(BASELINE))
 
 clean:  ## remove executed notebooks and figures of SCALE (never finished runs)
-	rm -rf $(EXEC) $(DATA)/figures
+	rm -rf $(EXEC) $(DATA)/figures $(NB_DEPS_MK)
 
 clean-runs:  ## DELETE the finished runs, trials and SMAC folders of SCALE (asks nothing: be sure)
 	rm -rf $(DATA)/runs $(DATA)/smac $(DATA)/results.sqlite* $(EXEC)/02_run_hpo*.ipynb

@@ -1,0 +1,77 @@
+"""The replication's numbers (:mod:`growlib.replicate`): training and action-size curves, and the headline table
+with its verdict per pair, from the shipped evaluation rows (:func:`growlib.replicate.shipped_evaluations`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from growlib import stats
+from growlib.replicate import SETTINGS, Setting
+
+
+def curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator) -> dict[tuple[str, str], pd.DataFrame]:
+    """Per (setting, approach): the training curve (mean over seeds of the IQM of the periodic evaluation returns,
+    95% bootstrap CI over seeds, :func:`growlib.stats.training_curve`)."""
+    periodic = evals[evals["kind"] == "periodic"]
+    return {k: stats.training_curve(df, n_resamples, rng=rng) for k, df in periodic.groupby(["setting", "approach"])}
+
+
+def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
+                       ) -> dict[tuple[str, str], pd.DataFrame]:
+    """Per (setting, approach): the mean squared action norm per step (Fig 5.17's quantity), the mean over seeds of
+    each seed's mean over its periodic evaluation episodes, with a 95% bootstrap CI over seeds."""
+    periodic = evals[(evals["kind"] == "periodic") & evals["action_size"].notna()]
+    out = {}
+    for k, df in periodic.groupby(["setting", "approach"]):
+        per_seed = df.groupby(["seed", "timestep"])["action_size"].mean().reset_index()
+        out[k] = stats.mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, 0.95, rng)
+    return out
+
+
+def final_scores(evals: pd.DataFrame) -> pd.DataFrame:
+    """One row per (setting, approach, seed) whose run finished: ``score``, the mean held-out return of its last
+    stage (the thesis's cost is its negative)."""
+    final = evals[evals["kind"] == "final"]
+    last = final.groupby(["setting", "approach", "seed"])["stage"].transform("max")
+    final = final[final["stage"] == last]
+    return final.groupby(["setting", "approach", "seed"])["return"].mean().rename("score").reset_index()
+
+
+def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
+                   thesis: dict[str, float]) -> pd.DataFrame:
+    """Per setting and pair: the IQM over seeds of each approach's final score with its CI, the improvement of
+    grown over static in % with its CI, P(improvement), the rank test, the thesis's improvement (from `thesis`:
+    its final cost per approach) and the verdict (:func:`growlib.stats.verdict`): ``replicated``, ``not
+    replicated`` or ``inconclusive`` (with why). Pairs without a finished run on both sides are listed as such."""
+    scores = final_scores(evals)
+    rows = []
+    for setting in SETTINGS.values():
+        for grown, static in setting.pairs:
+            g = scores[(scores.setting == setting.name) & (scores.approach == grown)]["score"].to_numpy()
+            s = scores[(scores.setting == setting.name) & (scores.approach == static)]["score"].to_numpy()
+            rows.append(_pair_row(setting, grown, static, g, s, n_resamples, rng, thesis))
+    return pd.DataFrame(rows)
+
+
+def _pair_row(setting: Setting, grown: str, static: str, g: np.ndarray, s: np.ndarray, n_resamples: int,
+              rng: np.random.Generator, thesis: dict[str, float]) -> dict[str, Any]:
+    """One row of :func:`headline_table`."""
+    thesis_pct = 100.0 * (thesis[static] - thesis[grown]) / abs(thesis[static]) if grown in thesis else np.nan
+    row: dict[str, Any] = {"setting": setting.name, "pair": f"{grown} vs {static}", "seeds": f"{len(g)} vs {len(s)}",
+                           "of_seeds": setting.seeds, "thesis_improvement_pct": thesis_pct}
+    if len(g) == 0 or len(s) == 0:
+        return {**row, "verdict": "not run yet"}
+    gi, si = stats.bootstrap_ci(g, stats.iqm, n_resamples, rng=rng), stats.bootstrap_ci(s, stats.iqm, n_resamples,
+                                                                                        rng=rng)
+    imp = stats.improvement_ci(g, s, stats.iqm, n_resamples, rng=rng)
+    poi = stats.probability_of_improvement(g, s, n_resamples, rng=rng)
+    p = stats.rank_test_p(g, s)
+    said = stats.verdict(poi.lo, poi.hi, p, min(len(g), len(s)), "grown", "static")
+    verdict = {"grown": "replicated", "static": "not replicated"}.get(said, f"inconclusive: {said}")
+    return {**row, "grown_iqm": gi.point, "grown_lo": gi.lo, "grown_hi": gi.hi, "static_iqm": si.point,
+            "static_lo": si.lo, "static_hi": si.hi, "improvement_pct": imp.point, "improvement_lo": imp.lo,
+            "improvement_hi": imp.hi, "p_improvement": poi.point, "p_improvement_lo": poi.lo,
+            "p_improvement_hi": poi.hi, "rank_test_p": p, "verdict": verdict}

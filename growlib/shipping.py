@@ -1,0 +1,82 @@
+"""Shipped results: folders under ``results/`` (tracked by git) that a reader has without rerunning anything.
+
+A shipped folder is written whole or not at all (built beside its place and renamed), and carries a
+``MANIFEST.json``: what produced it (the code commit, the machine, dates) and a sha256 per file, which readers
+check before they use a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+MANIFEST = "MANIFEST.json"
+"""The manifest's file name inside a shipped folder."""
+
+
+def now() -> str:
+    """The UTC time, ISO 8601 to the second."""
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def commit() -> str:
+    """The code's git commit, ``+dirty`` when tracked files have changes (``unknown`` without git)."""
+    here = Path(__file__).parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def machine() -> dict[str, Any]:
+    """This machine: cores, CPU model, Python version."""
+    model = platform.processor() or "unknown"
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        model = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), model)
+    except OSError:
+        pass
+    return {"cores": os.cpu_count(), "cpu": model, "python": platform.python_version()}
+
+
+def sha256(path: Path) -> str:
+    """Hex sha256 of a file."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def write_folder(out: Path, fill: Callable[[Path], dict[str, Any]]) -> Path:
+    """Build the shipped folder `out`: ``fill(tmp)`` writes its files into a temporary sibling and returns the
+    manifest's fields; the manifest (with a sha256 per file) is added and the folder renamed into place."""
+    tmp = out.with_name(out.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    meta = fill(tmp)
+    meta["files"] = {p.name: sha256(p) for p in sorted(tmp.iterdir())}
+    (tmp / MANIFEST).write_text(json.dumps(meta, indent=1, sort_keys=True))
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return out
+
+
+def read_manifest(folder: Path, check: bool = True) -> dict[str, Any]:
+    """A shipped folder's manifest (``path`` added); with `check`, raise if a file is missing or altered."""
+    meta = json.loads((folder / MANIFEST).read_text())
+    if check:
+        for name, digest in meta["files"].items():
+            if not (folder / name).is_file() or sha256(folder / name) != digest:
+                raise ValueError(f"{folder / name} is missing or does not match its {MANIFEST} checksum")
+    return {**meta, "path": str(folder)}

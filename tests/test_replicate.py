@@ -1,0 +1,140 @@
+"""The Ant headline replication (growlib.replicate) at ci size: the same code path as the full-length campaign,
+run, recorded, shipped, checked and verified bit for bit; and its analysis on known numbers."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from growlib import paths, replicate, replicate_analysis
+from growlib.experiments import experiment, get_profile
+from growlib.store import open_store
+
+REPO = Path(__file__).resolve().parent.parent
+THESIS = {"grown-d8": -1875.0, "static-d8": -1090.0}
+"""Final costs as the thesis reports them (growlib.comparison.THESIS_REFERENCE's Ant numbers)."""
+
+
+def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
+    exp = experiment("deeper-ant")
+    assert set(replicate.INCUMBENTS) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
+    assert replicate.INCUMBENTS["grown-d8"] == {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001,
+                                                "n_epochs": 12}
+    assert replicate.INCUMBENTS["static-d8"] == {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006,
+                                                 "n_epochs": 5}
+    full = replicate.runs("full")
+    assert len(full) == 4 * 5 + 2 * 3  # setting a: two pairs x 5 seeds; b: the depth-8 pair x 3 seeds
+    first = full[0]
+    assert (first.label, first.spec.params.vf_coef, first.spec.params.normalize_env) == ("a/grown-d8/seed0", 0.001,
+                                                                                          False)
+    assert [s.steps for s in first.spec.stages] == list(get_profile("full").stage_steps((250_000,) * 8))
+    assert first.spec.evaluation.every == 25_000 and first.spec.evaluation.episodes == 10
+    b = [r for r in full if r.setting == "b"]
+    assert all(r.spec.params.normalize_env and r.spec.params.vf_coef == 0.5 for r in b)
+    assert len({r.spec.key for r in full}) == len(full)  # the setting is part of every run's identity
+
+
+def test_unknown_setting_is_one_clear_error():
+    with pytest.raises(ValueError, match="unknown setting 'c'"):
+        replicate.runs("ci", ["c"])
+
+
+@pytest.fixture(scope="module")
+def shipped_ci(tmp_path_factory) -> Path:
+    """A GROWLIB_ROOT where the ci replication's first two runs (setting a, grown-d8 and static-d8, seed 0) were
+    trained, recorded and shipped by ``python -m growlib.replicate run`` (a child process: paths are fixed at
+    import)."""
+    root = tmp_path_factory.mktemp("replicate_ci")
+    env = {**os.environ, "GROWLIB_ROOT": str(root), "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-m", "growlib.replicate", "run", "--scale", "ci", "--settings", "a",
+                          "--limit", "2", "--workers", "1"], env=env, cwd=REPO, check=True, timeout=900,
+                         capture_output=True, text=True).stdout
+    assert "done a/grown-d8/seed0" in out and "done a/static-d8/seed0" in out, out
+    return root
+
+
+def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, monkeypatch):
+    monkeypatch.setattr(paths, "ROOT", shipped_ci)
+    assert [r.label for r in replicate.missing("ci", ["a"])] == ["a/grown-d4/seed0", "a/static-d4/seed0"]
+    ms = {m["label"]: m for m in replicate.manifests("ci", check=True)}
+    assert set(ms) == {"a/grown-d8/seed0", "a/static-d8/seed0"} and not any(m["stale"] for m in ms.values())
+    m = ms["a/grown-d8/seed0"]
+    assert m["env_steps"] == 2048 and m["computation_version"] >= 2 and m["machine"]["cores"] >= 1
+    weights = np.load(Path(m["path"]) / "weights.npz")
+    assert len(weights.files) == 8  # grown to depth 8
+    assert set(open_store("ci").frame("runs")["status"]) == {"finished"}
+
+    evals = replicate.shipped_evaluations("ci")
+    assert set(evals["approach"]) == {"grown-d8", "static-d8"}
+    table = replicate_analysis.headline_table(evals, 50, np.random.default_rng(0), THESIS)
+    row = table.set_index(["setting", "pair"]).loc[("a", "grown-d8 vs static-d8")].to_dict()
+    assert row["verdict"].startswith("inconclusive: 1 seed")
+    assert row["thesis_improvement_pct"] == pytest.approx(72.0, abs=0.1)
+
+    ok = replicate.verify("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
+    assert len(ok) == 1 and ok[0].startswith("OK a/grown-d8/seed0:") and "bit-identical" in ok[0], ok
+    # on a copy: a shipped value changed by one ulp is a mismatch naming the row; a changed file fails its checksum
+    shutil.copytree(shipped_ci / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    path = replicate.shipped_dir("ci") / "a" / "grown-d8" / "seed0" / "evaluations.csv"
+    df = pd.read_csv(path, float_precision="round_trip")
+    df.loc[0, "return"] = np.nextafter(df.loc[0, "return"], np.inf)
+    df.to_csv(path, index=False, float_format="%.17g")
+    line = replicate.verify("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)[0]
+    assert line.startswith("MISMATCH a/grown-d8/seed0: evaluation row 0 return"), line
+    with pytest.raises(ValueError, match="does not match its MANIFEST"):
+        replicate.manifests("ci", check=True)
+    manifest = json.loads((path.parent / "MANIFEST.json").read_text())
+    assert manifest["run_key"] == replicate.runs("ci", ["a"])[0].spec.key
+
+
+@pytest.mark.notebook
+@pytest.mark.parametrize("which", ["shipped", "nothing shipped"])
+def test_notebook_10_runs_from_the_shipped_runs_alone(shipped_ci, tmp_path, monkeypatch, which):
+    import jupytext
+    import nbformat
+    import papermill
+
+    root = shipped_ci if which == "shipped" else tmp_path
+    monkeypatch.setenv("GROWLIB_ROOT", str(root))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    notebook = REPO / "notebooks" / "10_replicate_headline.py"
+    source = tmp_path / "nb.src.ipynb"
+    nbformat.write(jupytext.read(notebook), source)
+    papermill.execute_notebook(str(source), str(tmp_path / "nb.ipynb"), kernel_name="python3", cwd=str(REPO),
+                               parameters={"scale": "ci", "replication_scale": "ci"}, progress_bar=False)
+    figures = root / "data" / "ci" / "figures"
+    table = pd.read_csv(figures / "tab_replicate_ant.csv")
+    assert list(table["pair"]) == ["grown-d8 vs static-d8", "grown-d4 vs static-d4", "grown-d8 vs static-d8"]
+    if which == "shipped":
+        assert (figures / "replicate_ant_training_a_grown-d8.png").is_file()
+        assert (figures / "replicate_ant_action_size_a.png").is_file()
+        assert table["verdict"].iloc[0].startswith("inconclusive: 1 seed")
+    else:
+        assert set(table["verdict"]) == {"not run yet"}
+
+
+def test_headline_table_on_known_scores():
+    rows = []
+    for approach, base in (("grown-d8", 2000.0), ("static-d8", 1000.0)):
+        for seed in range(5):
+            for ep in range(3):
+                rows.append({"setting": "a", "approach": approach, "seed": seed, "stage": 0, "kind": "final",
+                             "timestep": 10, "episode": ep, "return": base + 10 * seed + ep, "action_size": 1.0})
+    evals = pd.DataFrame(rows)
+    table = replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), THESIS)
+    row = table.set_index(["setting", "pair"]).loc[("a", "grown-d8 vs static-d8")]
+    assert row["p_improvement"] == 1.0 and row["rank_test_p"] < 0.01 and row["verdict"] == "replicated"
+    assert row["improvement_pct"] == pytest.approx(100 * (2021 - 1021) / 1021)
+    assert table.set_index(["setting", "pair"]).loc[("a", "grown-d4 vs static-d4"), "verdict"] == "not run yet"
+    swapped = evals.assign(approach=evals["approach"].map({"grown-d8": "static-d8", "static-d8": "grown-d8"}))
+    row = replicate_analysis.headline_table(swapped, 200, np.random.default_rng(0), {}).iloc[0]
+    assert row["verdict"] == "not replicated"
