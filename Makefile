@@ -110,6 +110,9 @@ $(EXEC)/02_run_hpo-%.ipynb: $(HPO_DEPS)
 # (a one-family or some-approaches `make hpo`, an interrupted matrix) makes newer.
 $(ANALYSIS): $(HPO)
 
+# The replication notebook also reads the shipped replication runs: a newly shipped run reruns it.
+$(EXEC)/10_replicate_headline.ipynb: $(wildcard results/replicate-ant/*/*/*/*/MANIFEST.json)
+
 # Every other notebook: its source, its own imports, .venv.
 $(foreach nb,$(filter-out 02_run_hpo,$(NOTEBOOKS)),$(eval $(EXEC)/$(nb).ipynb: $(NB_DEPS_$(nb))))
 $(EXEC)/%.ipynb: notebooks/%.py $(STAMP)

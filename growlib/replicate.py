@@ -346,11 +346,12 @@ def _compare(label: str, manifest: dict[str, Any], result: RunResult, n: int) ->
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m growlib.replicate run|verify``: train what is missing (shipping each run), or verify."""
+    """``python -m growlib.replicate run|ship|verify|list``: train what is missing (shipping each run), ship what
+    finished elsewhere, verify a shipped run, or list every run's state."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m growlib.replicate", description=__doc__.splitlines()[0])
-    ap.add_argument("action", choices=["run", "verify", "list"])
+    ap.add_argument("action", choices=["run", "ship", "verify", "list"])
     ap.add_argument("--scale", default="full")
     ap.add_argument("--settings", default="a,b", help="comma-separated settings, in campaign order")
     ap.add_argument("--workers", type=int, default=2)
@@ -362,6 +363,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.action == "run":
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
         run_missing(args.scale, settings, args.workers, args.limit, labels=labels)
+    elif args.action == "ship":
+        for run in ship_finished(args.scale, settings):
+            print(f"[replicate] shipped {run.label} -> {shipped_dir(args.scale) / run.label}")
     elif args.action == "list":
         shipped = {m["label"]: m for m in manifests(args.scale)}
         for r in runs(args.scale, settings):
@@ -369,7 +373,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{r.label:24} {r.spec.key}  " + ("missing" if m is None else "STALE" if m["stale"] else "shipped"))
     else:
         lines = verify(args.scale, None, args.stages or None)
-        print("\n".join(lines))
+        print("\n".join(lines) if lines else f"[replicate] nothing shipped at scale={args.scale}: nothing to verify")
         return 0 if all(line.startswith("OK") for line in lines) else 1
     return 0
 

@@ -3,7 +3,8 @@
     python tools/compare_results.py OLD/data/ci NEW/data/ci
 
 Compares every table of ``results.sqlite`` (runs, stages, evaluations, dormant, trials) on its primary key,
-ignoring only wall-clock columns (``created``, ``wall_s``, ``steps_per_s``), and every CSV under
+ignoring only wall-clock columns (:data:`TIMING`; a checkpoint zip's checksum too, as zips hold file times;
+the parameters inside are compared by the tests), and every CSV under
 ``figures/`` byte for byte, except columns that are wall times. Prints the first differences per table and
 exits 1 if any, 0 if the two are identical. Used to show that a refactor changed no result (issue 16).
 """
@@ -26,8 +27,9 @@ TABLES = {
 }
 """Each table and its primary key."""
 
-TIMING = {"created", "wall_s", "steps_per_s", "wall_time", "seconds", "wall_min", "env_steps_per_s"}
-"""Columns that measure time, not results."""
+TIMING = {"created", "wall_s", "steps_per_s", "wall_time", "seconds", "wall_min", "env_steps_per_s", "run_wall_s",
+          "hpo_wall_s", "checkpoint_sha256"}
+"""Columns that measure time, not results (a checkpoint zip's sha256 too: the zip stores file times)."""
 
 
 def _table(db: Path, name: str) -> pd.DataFrame:
