@@ -70,6 +70,12 @@ def resolve_device(device: str | torch.device = "cpu") -> torch.device:
     return torch.device(device)
 
 
+RUN_THREADS = 1
+"""Torch threads of every training run (HPO trials, fixed runs, replication runs), serial or on Dask: a run's
+bits depend on the thread count (the order of matmul reductions), so results never depend on how many workers,
+cores or ``OMP_NUM_THREADS`` a machine has; parallelism is across runs (processes), not inside one."""
+
+
 def configure_torch(threads: int, interop_threads: int | None = None) -> None:
     """Set torch's intra-op threads to `threads` and (once per process, if possible) its
     inter-op threads to `interop_threads` (default: `threads`)."""

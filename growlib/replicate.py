@@ -32,7 +32,7 @@ import pandas as pd
 from growlib import paths, shipping
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client
 from growlib.experiments import experiment, get_profile, run_spec, timeline
-from growlib.perf import configure_torch
+from growlib.perf import RUN_THREADS, configure_torch
 from growlib.specs import COMPUTATION_VERSION, RunResult, RunSpec
 from growlib.store import Store, open_store
 from growlib.train import load_result, record, train
@@ -53,9 +53,9 @@ INCUMBENTS: dict[str, dict[str, Any]] = {
 }
 """The thesis's incumbent configuration of each Ant approach (Tab A.9)."""
 
-TORCH_THREADS = 1
-"""Torch threads of every replication run, trained or verified: a run's bits depend on the thread count (matmul
-reduction order), so it is fixed, and written into each MANIFEST."""
+TORCH_THREADS = RUN_THREADS
+"""Torch threads of every replication run, trained or verified (:data:`growlib.perf.RUN_THREADS`), written into
+each MANIFEST."""
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from growlib.experiments import (
 from growlib.hpo import run_hpo
 from growlib.ids import config_id
 from growlib.params import search_space
-from growlib.perf import check_device, configure_torch
+from growlib.perf import RUN_THREADS, check_device, configure_torch
 from growlib.progress import MEASURED_STEPS_PER_S, MatrixProgress, store_rate
 from growlib.specs import RunResult, RunSpec
 from growlib.store import Store, TrialRow, open_store
@@ -60,8 +60,9 @@ class TrialFunction:
     """At which scale."""
     runs_root: str
     """Folder of the run folders (shared by driver and workers)."""
-    threads: int | None = None
-    """Torch threads of the process running the trial (None: leave as is; 1 per Dask worker)."""
+    threads: int | None = RUN_THREADS
+    """Torch threads of the process running the trial (:data:`growlib.perf.RUN_THREADS`: results do not depend on
+    the number of workers; None: leave as is)."""
     device: str = "cpu"
     """``auto`` | ``cpu`` | ``cuda``: where the trial's networks live, resolved on the process running it (a GPU
     worker sees its own GPU as ``cuda``); not part of any run key."""
@@ -166,13 +167,13 @@ def run_approach(
     """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped).
 
     Trials run in this process, or on Dask when `n_workers` > 1 or a client / scheduler address
-    is given (one torch thread per worker). Only this process writes the store. `device` (``auto`` |
-    ``cpu`` | ``cuda``) is where each trial's networks live, resolved where the trial runs.
+    is given (every run on :data:`growlib.perf.RUN_THREADS` torch threads either way, so results do not depend
+    on it). Only this process writes the store. `device` (``auto`` | ``cpu`` | ``cuda``) is where each trial's
+    networks live, resolved where the trial runs.
     """
     profile = get_profile(scale)
     store = open_store(scale)
-    parallel = n_workers > 1 or dask_client is not None
-    fn = TrialFunction(approach, profile, str(paths.runs_dir(scale)), threads=1 if parallel else None, device=device)
+    fn = TrialFunction(approach, profile, str(paths.runs_dir(scale)), device=device)
     job = f"{exp.name}/{approach.name}"
 
     def on_trial(rec: TrialRecord) -> None:

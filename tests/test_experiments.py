@@ -249,7 +249,8 @@ def test_run_matrix_can_run_only_some_approaches(monkeypatch):
 
 def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(tmp_path):
     """On a Dask worker a trial's PPO seeds are tasks of their own (a one-configuration rung uses every
-    worker); the trial's result is the serial one, bit for bit."""
+    worker); the trial's result is the serial one, bit for bit, with the default thread setting (this process
+    may have more torch threads than a worker: the trial function sets RUN_THREADS either way)."""
     from dataclasses import replace
 
     from distributed import Client, LocalCluster
@@ -257,10 +258,13 @@ def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(t
     profile = replace(ex.get_profile("ci"), seeds=2)
     approach = ex.experiment("deeper-ant").approach("static-d2")
     config = {"learning_rate": 0.001, "ent_coef": 0.01, "n_epochs": 5, "batch_size": 64}
-    serial = runner.TrialFunction(approach, profile, str(tmp_path / "serial"), threads=1)(config, 1, 0)
+    import torch
+
+    torch.set_num_threads(2)  # as a notebook kernel with OMP_NUM_THREADS=2 has
+    serial = runner.TrialFunction(approach, profile, str(tmp_path / "serial"))(config, 1, 0)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
-        fn = runner.TrialFunction(approach, profile, str(tmp_path / "dask"), threads=1)
+        fn = runner.TrialFunction(approach, profile, str(tmp_path / "dask"))
         parallel = client.submit(fn, config, 1, 0, pure=False).result()
         tasks = client.run_on_scheduler(lambda dask_scheduler: [k for k in dask_scheduler.task_prefixes])
     assert parallel == serial
