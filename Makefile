@@ -17,7 +17,7 @@ LIB := $(sort $(wildcard growlib/*.py growlib/*/*.py))
 export OMP_NUM_THREADS ?= 2
 export PYTHONWARNINGS ?= ignore::DeprecationWarning
 
-.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate
+.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate ship figures verify
 .DEFAULT_GOAL := help
 
 help:  ## list targets
@@ -77,7 +77,8 @@ NB_DEPS_MK := $(DATA)/.notebook-deps.mk
 NB_DEPS_FILES := $(sort $(wildcard notebooks/[0-9][0-9]_*.py)) $(LIB)
 NB_DEPS_SKIPS :=
 # Targets that run no notebook read no fragment (`make help` writes nothing).
-NO_NB_GOALS := help setup test test-all notebook benchmark clean clean-runs distclean replicate verify-replicate deepcave-setup \
+NO_NB_GOALS := help setup test test-all notebook benchmark clean clean-runs distclean replicate verify-replicate ship \
+	figures verify deepcave-setup \
 	deepcave-check deepcave lab slurm-check
 ifneq ($(filter-out $(NO_NB_GOALS),$(or $(MAKECMDGOALS),$(.DEFAULT_GOAL))),)
 include $(NB_DEPS_MK)
@@ -98,11 +99,13 @@ $(NB_DEPS_MK): tools/notebook_deps.py $(NB_DEPS_FILES)
 # imports only: a plotting change never reruns it.
 HPO_DEPS := notebooks/02_run_hpo.py $(NB_DEPS_02_run_hpo) $(STAMP)
 $(HPO): $(HPO_DEPS)
+	$(SHIPPED_IMPORT)
 	$(call run_notebook,02_run_hpo,$(HPO_LOG) -p n_workers $(WORKERS) -p device $(DEVICE))
 
 # One family alone (`make hpo FAMILY=...`): its own executed copy, so it never marks the whole
 # matrix as done.
 $(EXEC)/02_run_hpo-%.ipynb: $(HPO_DEPS)
+	$(SHIPPED_IMPORT)
 	$(call run_notebook,02_run_hpo,$(HPO_LOG) -p family "$*" -p n_workers $(WORKERS) -p device $(DEVICE),02_run_hpo-$*)
 
 # Analysis notebooks read the HPO's results: they run after it, and again whenever it reran. Their marker is
@@ -140,6 +143,22 @@ notebook: $(STAMP)  ## rerun one notebook on the runs already under data/<scale>
 
 reproduce: $(STAMP) $(EXECUTED) $(RESULTS)  ## run every notebook in order at SCALE (default small), ending in FIGURES/index.csv
 	@echo "figures and tables of scale=$(SCALE): $$($(PY) -c 'from growlib.paths import figures_dir; print(figures_dir("$(SCALE)"))')"
+
+# --- shipped results (issue 14): results/<scale>/<experiment>/<approach>/, one finished HPO each (growlib/archive.py).
+# The HPO first merges what is shipped into data/<scale>/ (its SMAC journals replay; nothing shipped is retrained).
+SHIPPED_IMPORT = $(if $(wildcard results/$(SCALE)/*/*/MANIFEST.json),$(PY) -m growlib.archive import --scale $(SCALE))
+ANALYSIS_NBS := $(filter-out 00_% 01_% 02_%,$(NOTEBOOKS))
+
+ship: $(STAMP)  ## ship every finished HPO of SCALE's working store to results/<scale>/ (then commit it)
+	$(PY) -m growlib.archive ship --scale $(SCALE)
+
+figures: $(STAMP)  ## every figure and table of SCALE from results/<scale>/ alone, no training (notebooks 03-10)
+	$(PY) -m growlib.archive stale --scale $(SCALE)
+	$(PY) -m growlib.archive import --scale $(SCALE)
+	@for nb in $(ANALYSIS_NBS); do $(MAKE) --no-print-directory notebook NB=$$nb SCALE=$(SCALE) || exit 1; done
+
+verify: $(STAMP)  ## retrain N shipped trials of SCALE (N=3, drawn with a fixed seed; N=all; CHEAPEST=1) and compare
+	$(PY) -m growlib.archive verify --scale $(SCALE) --n $(or $(N),3) $(if $(CHEAPEST),--cheapest)
 
 # --- the Ant headline replicated with the thesis's own incumbents (Tab A.9), no HPO (growlib/replicate.py).
 # Runs are the unit of work and of shipping: each finished run is exported to results/replicate-ant/<scale>/

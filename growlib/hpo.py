@@ -249,23 +249,32 @@ class _Run:
         return self._result()
 
     def _segment(self, bracket: int, budget: int, size: int) -> None:
-        """Ask, run and tell the `size` trials of one segment (fewer when it stops)."""
+        """Ask, run and tell the `size` trials of one segment (fewer when it stops).
+
+        A static baseline's ask batch is asked whole before any of it is told (SMAC's BO proposes its second
+        configuration differently once the first is told), so that its trials never depend on the number of
+        workers or on a resume replaying the journal; a rung of the bracket is pulled by SMAC at once anyway."""
         segment: list[_Pending] = []
         told = 0
+        whole = not self.settings.multi_fidelity
+        ahead = size if whole else self.lookahead
         while told < size:
-            self._ask(segment, bracket, budget, size, told)
+            self._ask(segment, bracket, budget, size, told, ahead)
             if told == len(segment):  # nothing asked that could still be told
                 return
-            if segment[told].outcome is None:  # wait for the next trial to tell; journal all that finish
-                self._collect()
-            told = self._tell_ready(segment, told)
+            may_tell = not whole or len(segment) == size or self.exhausted
+            if (segment[told].outcome is None or not may_tell) and self.inflight:
+                self._collect()  # wait for a trial; journal all that finish
+            if may_tell:
+                told = self._tell_ready(segment, told)
             if self.stop_reason:
                 return
 
-    def _ask(self, segment: list[_Pending], bracket: int, budget: int, size: int, told: int) -> None:
-        """Ask while the segment has room and a worker is free (replayed trials need no worker)."""
+    def _ask(self, segment: list[_Pending], bracket: int, budget: int, size: int, told: int, ahead: int) -> None:
+        """Ask while the segment has room and a worker is free (replayed trials need no worker), at most `ahead`
+        computed trials beyond the tell pointer."""
         while not (self.stop_reason or self.exhausted) and len(segment) < size and len(self.inflight) < self.n_workers:
-            if sum(not (p.outcome and p.outcome.replayed) for p in segment[told:]) >= self.lookahead:
+            if sum(not (p.outcome and p.outcome.replayed) for p in segment[told:]) >= ahead:
                 return
             try:
                 info = self.facade.ask()

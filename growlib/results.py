@@ -267,6 +267,21 @@ def incumbent_checkpoint(
     return st.runs_root / max(done, key=lambda s: s.stage).checkpoint
 
 
+def incumbent_weights(scale: str, experiment_name: str, approach: str, seed: int = 0, *,
+                      store: Store | None = None) -> list[np.ndarray]:
+    """The final extractor weight matrices of the incumbent's run with PPO seed `seed`: from its checkpoint, or,
+    where the run was imported from the shipped results (no checkpoint here), from the shipped weights."""
+    from growlib import archive
+
+    path = incumbent_checkpoint(scale, experiment_name, approach, seed, store=store)
+    if path.is_file():
+        return extractor_weights(path)
+    weights = archive.shipped_weights(scale, experiment_name, approach, seed)
+    if weights is None:
+        raise LookupError(f"{path} is missing and {experiment_name}/{approach} is not shipped at scale={scale}")
+    return weights
+
+
 def extractor_weights(checkpoint: str | Path) -> list[np.ndarray]:
     """Weight matrices ``(out_features, in_features)`` of every layer of the growable extractor of
     an SB3 PPO checkpoint, first layer first (loaded on the CPU)."""

@@ -110,7 +110,12 @@ def _trial_steps(result: RunResult, multi_fidelity: bool) -> int:
 
 
 def _record_trial(store: Store, exp: Experiment, fn: TrialFunction, rec: TrialRecord) -> None:
-    """Driver side: record a finished trial and its runs (read back from their run folders)."""
+    """Driver side: record a finished trial and its runs (read back from their run folders). A replayed trial the
+    store already holds (recorded before, or imported from the shipped results, whose run folders are not here)
+    is left as it is."""
+    known = store.trial(exp.name, fn.approach.name, rec.index) if rec.replayed else None
+    if known is not None and (known["config_id"], known["budget"]) == (rec.config_id, rec.budget):
+        return
     keys = []
     for spec, upto in fn.runs(rec.config, rec.budget):
         record(store, spec, load_result(spec, fn.runs_root, upto))
@@ -191,6 +196,18 @@ def run_approach(
     return result
 
 
+def _recorded_fixed(store: Store, exp: Experiment, approach: Approach, config: dict[str, Any],
+                   budget: int) -> TrialRecord | None:
+    """The stage `budget` of a fixed-configuration run as the store holds it (trained before, or imported from the
+    shipped results), replayed; None when it is not there."""
+    row = store.trial(exp.name, approach.name, budget - 1)
+    if row is None or (row["config_id"], row["budget"]) != (config_id(config), budget):
+        return None
+    res = TrialResult(row["cost"], tuple(json.loads(row["seed_costs"])), row["env_steps"], row["status"])
+    return TrialRecord(budget - 1, config, row["config_id"], budget, 0, res, 0.0, float(row["wall_s"]), 0,
+                       row["origin"], None, replayed=True)
+
+
 def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str, Any],
               progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None) -> HPOResult:
     """Train one fixed configuration through every stage of `approach` (no HPO); every stage is
@@ -200,15 +217,17 @@ def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str,
     fn = TrialFunction(approach, profile, str(paths.runs_dir(scale)), device=device)
     records = []
     for budget in tqdm(range(1, approach.n_stages + 1), desc=f"{exp.name}/{approach.name}", disable=not progress):
-        t0 = time.time()
-        with _failures_recorded(store):
-            res = fn(config, budget, 0)
-        rec = TrialRecord(budget - 1, config, config_id(config), budget, 0, res, t0, time.time(), 0,
-                          f"fixed: incumbent of {approach.fixed_from}", None)
+        rec = _recorded_fixed(store, exp, approach, config, budget)
+        if rec is None:
+            t0 = time.time()
+            with _failures_recorded(store):
+                res = fn(config, budget, 0)
+            rec = TrialRecord(budget - 1, config, config_id(config), budget, 0, res, t0, time.time(), 0,
+                              f"fixed: incumbent of {approach.fixed_from}", None)
         _record_trial(store, exp, fn, rec)
         records.append(rec)
         if report is not None:
-            report.trial(f"{exp.name}/{approach.name}", res.env_steps, False)
+            report.trial(f"{exp.name}/{approach.name}", rec.result.env_steps, rec.replayed)
     result = HPOResult(tuple(records), config, records[-1].result.cost,
                        sum(r.result.env_steps_per_seed for r in records), False, paths.runs_dir(scale))
     if report is not None:

@@ -58,13 +58,14 @@ def sha256(path: Path) -> str:
 
 def write_folder(out: Path, fill: Callable[[Path], dict[str, Any]]) -> Path:
     """Build the shipped folder `out`: ``fill(tmp)`` writes its files into a temporary sibling and returns the
-    manifest's fields; the manifest (with a sha256 per file) is added and the folder renamed into place."""
+    manifest's fields; the manifest (with a sha256 per file, subfolders included) is added and the folder
+    renamed into place."""
     tmp = out.with_name(out.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     meta = fill(tmp)
-    meta["files"] = {p.name: sha256(p) for p in sorted(tmp.iterdir())}
+    meta["files"] = {p.relative_to(tmp).as_posix(): sha256(p) for p in sorted(tmp.rglob("*")) if p.is_file()}
     (tmp / MANIFEST).write_text(json.dumps(meta, indent=1, sort_keys=True))
     if out.exists():
         shutil.rmtree(out)

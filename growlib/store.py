@@ -399,6 +399,14 @@ class Store:
             con.execute(f"INSERT OR REPLACE INTO trials ({', '.join(d)}) VALUES ({', '.join('?' * len(d))})",
                         tuple(d.values()))
 
+    def trial(self, experiment: str, approach: str, index: int) -> dict[str, Any] | None:
+        """One recorded trial as a dict (None if not recorded)."""
+        with self._connect() as con:
+            con.row_factory = sqlite3.Row
+            row = con.execute("SELECT * FROM trials WHERE experiment = ? AND approach = ? AND trial = ?",
+                              (experiment, approach, index)).fetchone()
+        return None if row is None else dict(row)
+
     # --- pandas -----------------------------------------------------------------------------
     def frame(self, table: str, run_keys: Iterable[str] | None = None) -> pd.DataFrame:
         """A table (``runs``, ``stages``, ``evaluations`` or any added one) as a DataFrame,

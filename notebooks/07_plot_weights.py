@@ -37,7 +37,7 @@ report.artifact_frame(items, scale)
 
 # %%
 for item in items:
-    weights = results.extractor_weights(results.incumbent_checkpoint(scale, item.experiment, item.approaches[0]))
+    weights = results.incumbent_weights(scale, item.experiment, item.approaches[0])
     titles = [f"Layer {i + 1}  {w.shape[0]}x{w.shape[1]}" for i, w in enumerate(weights)]
     fig, _ = plots.weight_heatmaps(weights, titles)
     fig.suptitle(item.title, fontsize=9)

@@ -455,3 +455,22 @@ def test_exhausted_search_space_stops_cleanly(tmp_path, monkeypatch):
     monkeypatch.setattr(hpo, "make_smac", few_configs)
     res = run_hpo(OrderedTarget(), SPACE, settings(schedule=(6, 3), min_trials=4), tmp_path, "grown", progress=False)
     assert len(res.records) == 5 and not res.budget_exhausted
+
+
+def test_a_static_batch_gives_the_same_trials_serial_on_dask_and_replayed(tmp_path):
+    """A static baseline's ask batch is asked whole before it is told: serially, on two workers and when a rerun
+    replays the journal, SMAC proposes the same configurations (before, a serial run told the first before it
+    asked the second, and its own rerun then found SMAC asking another configuration)."""
+    from distributed import Client, LocalCluster
+
+    s = settings(facade="blackbox", max_trials=8, static_batch=2, env_budget_per_seed=budget_for(8))
+    serial = run_hpo(uneven_target, SPACE, s, tmp_path / "one", "static", progress=False)
+    replayed = run_hpo(uneven_target, SPACE, s, tmp_path / "one", "static", progress=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        with Client(cluster) as client:
+            par = run_hpo(uneven_target, SPACE, s, tmp_path / "two", "static", n_workers=2, dask_client=client,
+                          progress=False)
+    keys = [trial_key(r) for r in serial.records]
+    assert len(keys) == 8 and all(r.replayed for r in replayed.records)
+    assert [trial_key(r) for r in replayed.records] == keys == [trial_key(r) for r in par.records]
+    assert any(r.origin.startswith("Acquisition") for r in serial.records)  # BO proposals, not only the design

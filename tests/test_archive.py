@@ -1,0 +1,115 @@
+"""Shipped HPOs (growlib.archive) on a real ci HPO: export, import into a fresh clone's store, figures' inputs
+read back identical, staleness by run key, and verification by retraining."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sqlite3
+
+import numpy as np
+import pytest
+
+from growlib import archive, paths, results, runner, shipping, specs
+from growlib.experiments import experiment
+from growlib.store import open_store
+
+EXP, APPROACH = "deeper-ant", "static-d2"
+
+
+@pytest.fixture(scope="module")
+def hpo_root(tmp_path_factory):
+    """A GROWLIB_ROOT with the finished ci HPO of deeper-ant/static-d2 (2 trials) and its export."""
+    root = tmp_path_factory.mktemp("archive_ci")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(paths, "ROOT", root)
+    try:
+        runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), "ci", progress=False)
+        archive.export("ci", EXP, APPROACH)
+    finally:
+        mp.undo()
+    return root
+
+
+def test_export_ships_the_hpo_whole_with_a_manifest(hpo_root, monkeypatch):
+    monkeypatch.setattr(paths, "ROOT", hpo_root)
+    [m] = archive.shipped("ci")
+    assert (m["experiment"], m["approach"], m["trials"]) == (EXP, APPROACH, 2)
+    assert {"store.sqlite", "weights.npz", "smac/0/growlib_journal.jsonl"} <= set(m["files"])
+    folder = archive.hpo_dir("ci", EXP, APPROACH)
+    with np.load(folder / "weights.npz") as z:
+        assert sorted(z.files) == ["seed0_layer0", "seed0_layer1"]  # depth 2, the ci profile's 1 seed
+    assert archive.stale("ci") == []
+
+
+def test_an_unfinished_hpo_is_never_shipped(hpo_root, tmp_path, monkeypatch):
+    shutil.copytree(hpo_root / "data", tmp_path / "data")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    con = sqlite3.connect(paths.db_path("ci"))
+    con.execute("DELETE FROM trials WHERE trial = 1")
+    con.commit()
+    con.close()
+    assert not archive.complete("ci", EXP, APPROACH)
+    with pytest.raises(ValueError, match="has not finished: not shipped"):
+        archive.export("ci", EXP, APPROACH)
+    assert not (tmp_path / "results").exists()
+
+
+def test_a_fresh_clone_reads_the_shipped_hpo_as_if_it_had_run(hpo_root, tmp_path, monkeypatch):
+    monkeypatch.setattr(paths, "ROOT", hpo_root)
+    before = results.incumbents("ci")
+    weights = results.incumbent_weights("ci", EXP, APPROACH)
+    shutil.copytree(hpo_root / "results", tmp_path / "results")  # what a clone has: results/, no data/
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    assert archive.import_all("ci") == [f"{EXP}/{APPROACH}"]
+    assert archive.import_all("ci") == [f"{EXP}/{APPROACH}"] and len(open_store("ci").frame("trials")) == 2
+    after = results.incumbents("ci")
+    assert after.equals(before)
+    assert all(np.array_equal(a, b) for a, b in zip(results.incumbent_weights("ci", EXP, APPROACH), weights,
+                                                    strict=True))
+    assert (paths.smac_dir("ci") / EXP / APPROACH).is_dir()  # DeepCAVE reads it
+
+
+def test_verify_retrains_and_names_the_first_difference(hpo_root, tmp_path, monkeypatch):
+    shutil.copytree(hpo_root / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    [line] = archive.verify("ci", 1, cheapest=True, scratch=tmp_path)
+    assert line.startswith(f"OK {EXP}/{APPROACH} trial") and "bit-identical" in line, line
+    # a shipped result that the code does not reproduce: one trial's cost moved, the manifest updated with it
+    folder = archive.hpo_dir("ci", EXP, APPROACH)
+    con = sqlite3.connect(folder / "store.sqlite")
+    trial, cost = con.execute("SELECT trial, cost FROM trials ORDER BY trial LIMIT 1").fetchone()
+    con.execute("UPDATE trials SET cost = ? WHERE trial = ?", (cost + 1e-9, trial))
+    con.commit()
+    con.close()
+    manifest = json.loads((folder / shipping.MANIFEST).read_text())
+    manifest["files"]["store.sqlite"] = shipping.sha256(folder / "store.sqlite")
+    (folder / shipping.MANIFEST).write_text(json.dumps(manifest))
+    lines = archive.verify("ci", None, scratch=tmp_path)
+    assert any(x.startswith(f"MISMATCH {EXP}/{APPROACH} trial {trial} (budget 1): cost") for x in lines), lines
+    # a changed file without its manifest: refused before anything is read
+    (folder / "weights.npz").write_bytes(b"not weights")
+    with pytest.raises(ValueError, match="does not match its MANIFEST"):
+        archive.shipped("ci")
+
+
+def test_a_result_changing_commit_makes_shipped_hpos_stale_not_wrong(hpo_root, tmp_path, monkeypatch):
+    shutil.copytree(hpo_root / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    monkeypatch.setattr(specs, "COMPUTATION_VERSION", specs.COMPUTATION_VERSION + 1)
+    [line] = archive.stale("ci")
+    assert line.startswith(f"STALE {EXP}/{APPROACH} (scale=ci): shipped by ") and "computation version" in line
+    assert archive.verify("ci", None, scratch=tmp_path) == []  # a stale HPO is reported, never "verified"
+
+
+def test_reproduce_on_shipped_results_trains_nothing(hpo_root, tmp_path, monkeypatch):
+    """With the shipped HPO imported, rerunning it replays SMAC's journal and the store's rows: no run folder is
+    created, no trial changes (what `make reproduce` does where results/<scale>/ is current)."""
+    shutil.copytree(hpo_root / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    archive.import_all("ci")
+    before = open_store("ci").frame("trials")
+    result = runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), "ci", progress=False)
+    assert all(r.replayed for r in result.records) and len(result.records) == 2
+    assert not paths.runs_dir("ci").exists() or not any(paths.runs_dir("ci").iterdir())
+    assert open_store("ci").frame("trials").equals(before)
