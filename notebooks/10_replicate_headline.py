@@ -31,6 +31,7 @@
 #
 # In JupyterLab (`make lab`) this file opens as a notebook; `make` passes `-p scale $(SCALE)` (where the figures
 # go); the replication itself is always read at `replication_scale` (default `full`, the thesis's lengths).
+# Figures are stamped with `replication_scale`, the scale of the runs they show.
 
 # %% tags=["parameters"]
 scale: str = "ci"  # ci | small | full: where the figures go
@@ -65,7 +66,7 @@ for setting in replicate.SETTINGS.values():
         ax = plots.training_process(pair, {grown: replicate.growth_steps(grown, replication_scale)})
         ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
         ax.set_title(f"Ant, setting {setting.name} ({setting.description}): {grown} vs {static}", fontsize=9)
-        plots.save(ax, figures_dir(scale) / f"replicate_ant_training_{setting.name}_{grown}", scale)
+        plots.save(ax, figures_dir(scale) / f"replicate_ant_training_{setting.name}_{grown}", replication_scale)
 plt.show()
 
 # %% [markdown]
@@ -81,7 +82,7 @@ for setting in replicate.SETTINGS.values():
                                        if a.startswith("grown")}, ylabel="Mean squared action norm per step")
     ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.set_title(f"Ant, setting {setting.name}: action size", fontsize=9)
-    plots.save(ax, figures_dir(scale) / f"replicate_ant_action_size_{setting.name}", scale)
+    plots.save(ax, figures_dir(scale) / f"replicate_ant_action_size_{setting.name}", replication_scale)
 plt.show()
 
 # %% [markdown]
