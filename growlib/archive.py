@@ -27,9 +27,6 @@ from growlib.experiments import experiment, get_profile, run_spec
 from growlib.specs import COMPUTATION_VERSION
 from growlib.store import Store, open_store
 
-BUSY_TIMEOUT_S = 60.0
-"""Seconds a shipping write waits for another writer of the store."""
-
 
 def hpo_dir(scale: str, experiment_name: str, approach: str) -> Path:
     """Where one HPO of `scale` is shipped."""
@@ -44,43 +41,34 @@ def _columns(con: sqlite3.Connection, table: str, schema: str = "main") -> list[
     return [r[1] for r in con.execute(f"PRAGMA {schema}.table_info({table})")]
 
 
+def _shared_columns(con: sqlite3.Connection, table: str) -> str:
+    """The columns of `table` in both the store and the attached ``src`` one (an older store may lack some)."""
+    theirs = set(_columns(con, table, "src"))
+    return ", ".join(c for c in _columns(con, table) if c in theirs)
+
+
 def copy_hpo(source: Store, target: Path, experiment: str, approach: str, run_keys: Sequence[str]) -> None:
     """Write one HPO's rows, its trials and every row of its runs, from `source` into a new store at `target`."""
-    Store(target)  # the schema
-    con = sqlite3.connect(target, timeout=BUSY_TIMEOUT_S)
-    try:
-        con.execute("ATTACH DATABASE ? AS src", (str(source.path),))
+    with Store(target).attached(source.path) as con:
         keys = json.dumps(sorted(set(run_keys)))
         for table in RUN_TABLES:
-            cols = ", ".join(c for c in _columns(con, table) if c in set(_columns(con, table, "src")))
+            cols = _shared_columns(con, table)
             con.execute(f"INSERT INTO main.{table} ({cols}) SELECT {cols} FROM src.{table} "  # noqa: S608 - ours
                         "WHERE run_key IN (SELECT value FROM json_each(?))", (keys,))
-        cols = ", ".join(_columns(con, "trials"))
+        cols = _shared_columns(con, "trials")
         con.execute(f"INSERT INTO main.trials ({cols}) SELECT {cols} FROM src.trials "  # noqa: S608
                     "WHERE experiment = ? AND approach = ?", (experiment, approach))
-        con.commit()
-    finally:
-        con.close()
 
 
 def merge_store(target: Store, source: Path) -> int:
     """Add every row of the store at `source` (a shipped HPO's) to `target` in one transaction, keeping rows it
     already has; returns the number of trial rows added."""
-    con = sqlite3.connect(target.path, timeout=BUSY_TIMEOUT_S)
-    try:
-        con.execute("ATTACH DATABASE ? AS src", (str(source),))  # not allowed inside a transaction: first
-        con.execute("BEGIN IMMEDIATE")
+    with target.attached(source) as con:
         before = con.execute("SELECT COUNT(*) FROM main.trials").fetchone()[0]
         for table in (*RUN_TABLES, "trials"):
-            cols = ", ".join(c for c in _columns(con, table) if c in set(_columns(con, table, "src")))
+            cols = _shared_columns(con, table)
             con.execute(f"INSERT OR IGNORE INTO main.{table} ({cols}) SELECT {cols} FROM src.{table}")  # noqa: S608
         added = con.execute("SELECT COUNT(*) FROM main.trials").fetchone()[0] - before
-        con.commit()
-    except BaseException:
-        con.rollback()
-        raise
-    finally:
-        con.close()
     return int(added)
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from typing import Any
 
 
@@ -30,6 +30,11 @@ def dask_client(n_workers: int, client: Any | str | None = None) -> Iterator[Any
     finally:
         for obj in own:
             obj.close()
+
+
+def dask_client_or_none(parallel: bool, n_workers: int, client: Any | str | None = None) -> Any:
+    """:func:`dask_client` when `parallel`, else a context of None (run in this process)."""
+    return dask_client(n_workers, client) if parallel else nullcontext()
 
 
 def n_workers_of(client: Any, at_least: int = 1) -> int:

@@ -38,7 +38,6 @@ import os
 import re
 import time
 from collections.abc import Callable, Iterator
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,7 +47,7 @@ from ConfigSpace import ConfigurationSpace
 from smac.main.config_selector import ConfigSelector
 from smac.runhistory import StatusType, TrialInfo, TrialValue
 
-from growlib.cluster import DaskExecutor, SerialExecutor, dask_client
+from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.ids import config_id, plain_config
 from growlib.smac_ext import make_smac
 from growlib.tuning import HPOResult, HPOSettings, TrialFn, TrialRecord, TrialResult, incumbent_index
@@ -180,11 +179,6 @@ def run_hpo(
     with dask_client_or_none(parallel, int(n_workers), dask_client) as client:
         executor = DaskExecutor(client) if parallel else SerialExecutor()
         return _Run(trial_fn, settings, facade, journal, executor, int(n_workers), on_trial, run_dir).run(progress)
-
-
-def dask_client_or_none(parallel: bool, n_workers: int, client: Any | str | None) -> Any:
-    """:func:`growlib.cluster.dask_client` when `parallel`, else a context of None."""
-    return dask_client(n_workers, client) if parallel else nullcontext()
 
 
 def _segments(settings: HPOSettings) -> Iterator[tuple[int, int, int]]:

@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from growlib import paths, shipping
-from growlib.cluster import DaskExecutor, SerialExecutor, dask_client
+from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.experiments import experiment, get_profile, run_spec, timeline
 from growlib.perf import RUN_THREADS, configure_torch
 from growlib.specs import COMPUTATION_VERSION, RunResult, RunSpec
@@ -176,7 +176,7 @@ def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_wo
     if progress:
         print(f"[replicate] scale={scale}: {len(todo)} run(s) to train on {n_workers} worker(s)", flush=True)
     done: list[ReplicationRun] = []
-    with (dask_client(n_workers) if n_workers > 1 else _nothing()) as client:
+    with dask_client_or_none(n_workers > 1, n_workers) as client:
         executor = DaskExecutor(client) if client is not None else SerialExecutor()
         pending = {executor.submit(_train_one, r.spec, str(runs_root)): r for r in todo}
         while pending:
@@ -206,16 +206,6 @@ def ship_finished(scale: str = "full", settings: Iterable[str] | None = None, st
             ship(run, scale, store)
             out.append(run)
     return out
-
-
-class _nothing:
-    """A context of None (no Dask client)."""
-
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
 
 
 # --------------------------------------------------------------------------------------------- shipping

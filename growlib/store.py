@@ -274,6 +274,15 @@ class Store:
             con.close()
 
     @contextmanager
+    def attached(self, other: str | Path) -> Iterator[sqlite3.Connection]:
+        """One atomic write into this store that reads the store at `other`, attached as schema ``src``
+        (SQLite attaches only outside a transaction: attach first, then begin)."""
+        with self._connect() as con:
+            con.execute("ATTACH DATABASE ? AS src", (str(other),))
+            con.execute("BEGIN IMMEDIATE")
+            yield con
+
+    @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
         """One atomic write (used by other modules that add tables, e.g. the HPO's trials)."""
         with self._connect() as con:
