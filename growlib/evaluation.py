@@ -34,12 +34,17 @@ Normalize = Callable[[np.ndarray], np.ndarray]
 """Maps a batch of raw observations to what the policy sees."""
 
 
-def worst_return(env_name: str) -> float:
-    """The lowest return an episode can get: MiniHack -0.01 per step for the whole episode;
-    Ant -4 per step (the control cost 0.5*||a||^2 with 8 actions in [-1, 1]) for 1000 steps."""
-    spec = env_spec(env_name)
+def episode_limit(env_name: str, horizon: int | None = None) -> int:
+    """Most env steps of an evaluation episode: the env's own limit, or `horizon` where that is shorter."""
+    limit = env_spec(env_name).max_episode_steps
+    return limit if horizon is None else min(limit, horizon)
+
+
+def worst_return(env_name: str, horizon: int | None = None) -> float:
+    """The lowest return an evaluation episode can get: MiniHack -0.01 per step for the whole episode;
+    Ant -4 per step (the control cost 0.5*||a||^2 with 8 actions in [-1, 1]) for 1000 steps (or `horizon`)."""
     per_step = 0.01 if is_minihack(env_name) else 4.0
-    return -per_step * spec.max_episode_steps
+    return -per_step * episode_limit(env_name, horizon)
 
 
 def params_finite(model: PPO) -> bool:
@@ -58,11 +63,13 @@ class Evaluator:
 
     `normalize` maps raw observations to what the policy sees (a training ``VecNormalize``'s frozen
     ``normalize_obs``: its statistics are used, never updated); returns are always the env's raw rewards.
+    `horizon` ends (truncates) an episode after that many steps where the env's own limit is longer (smaller scale
+    profiles cap Ant's 1000-step episodes, :class:`growlib.specs.EvalSpec`); None plays to the env's limit.
     Use it as a context manager (or call :meth:`close`) so that its envs are closed.
     """
 
     def __init__(self, env_name: str, stream: str, seed: int, stage: int, episodes: int,
-                 normalize: Normalize | None = None) -> None:
+                 normalize: Normalize | None = None, horizon: int | None = None) -> None:
         self.env_name = env_name
         """Environment evaluated on."""
         self.envs: list[gym.Env] = []
@@ -75,6 +82,8 @@ class Evaluator:
             raise
         self.normalize = normalize
         """Observation normalization applied before the policy (None: raw observations)."""
+        self.limit = episode_limit(env_name, horizon)
+        """Steps after which an episode is truncated (the env's own limit, or a shorter horizon)."""
         self.observations: list[np.ndarray] = []
         """Observations the policy saw in the last evaluation (at most DORMANT_OBS), for dormancy."""
 
@@ -108,6 +117,7 @@ class Evaluator:
                 lengths[i] += 1
                 if continuous:
                     sq_norm[i] += float(np.sum(np.square(a)))
+                truncated = truncated or (not terminated and lengths[i] >= self.limit)
                 if terminated or truncated:
                     status[i] = end_status(self.env_name, info, terminated, truncated, int(lengths[i]))
         return [

@@ -62,6 +62,11 @@ class ScaleProfile:
     """Bootstrap resamples for confidence intervals."""
     eta: float = 1.3
     """Successive-halving reduction factor."""
+    eval_horizon: int | None = None
+    """Most env steps of an evaluation episode (:attr:`growlib.specs.EvalSpec.horizon`; None: the env's own limit).
+    ci and small cap it at 200 / 300, which leaves MiniHack's 200- and 300-step rooms as they are (ci: 15x15 at
+    200) and shortens Ant's 1000-step episodes: uncapped, Ant's evaluations took 11x the env steps of its training
+    at ci and up to 2.4x at small (5 + 5 episodes per 4,096-step stage)."""
     static_batch: int = 2
     """Static baselines: configurations SMAC proposes before it is told their results (they can run in
     parallel; results depend on this, never on the number of workers)."""
@@ -101,10 +106,10 @@ PROFILES: dict[str, ScaleProfile] = {
                   width_divisor=1, bootstrap=10_000),
     "small": ScaleProfile(name="small", step_divisor=64, n_steps=256, n_envs=4, seeds=2, n0=4, min_trials=4,
                    budget_per_seed=128_000, eval_every=4096, eval_episodes=5, final_episodes=5,
-                   width_divisor=4, bootstrap=2000),
+                   eval_horizon=300, width_divisor=4, bootstrap=2000),
     "ci": ScaleProfile(name="ci", step_divisor=1000, n_steps=64, n_envs=2, seeds=1, n0=3, min_trials=3,
                 budget_per_seed=4096, eval_every=512, eval_episodes=2, final_episodes=3,
-                width_divisor=16, bootstrap=200),
+                eval_horizon=200, width_divisor=16, bootstrap=200),
 }
 """The scale profiles (see the README for what each reproduces and how long it takes)."""
 
@@ -381,7 +386,7 @@ def run_spec(approach: Approach, config: dict[str, Any], seed: int, profile: Sca
         stages=stages,
         params=PPOParams.from_config(env, config, n_steps=profile.n_steps, n_envs=profile.n_envs),
         seed=seed,
-        evaluation=EvalSpec(profile.eval_every, profile.eval_episodes, profile.final_episodes),
+        evaluation=EvalSpec(profile.eval_every, profile.eval_episodes, profile.final_episodes, profile.eval_horizon),
         width=_scaled_width(default_width(env), env, profile),
     )
 

@@ -50,10 +50,23 @@ class EvalSpec:
     """Episodes per periodic evaluation (evaluation seed stream)."""
     final_episodes: int = HELDOUT_EPISODES
     """Episodes of the final evaluation after each stage (fixed held-out levels)."""
+    horizon: int | None = None
+    """Most env steps of an evaluation episode (None: the env's own limit, the protocol). The ci and small
+    profiles cap Ant's 1000-step episodes, whose evaluations otherwise cost more env steps than training there."""
 
     def __post_init__(self) -> None:
         for name in ("every", "episodes", "final_episodes"):
             checks.integer("EvalSpec", name, getattr(self, name), 1)
+        if self.horizon is not None:
+            checks.integer("EvalSpec", "horizon", self.horizon, 1)
+
+    def key_fields(self) -> dict[str, Any]:
+        """The fields in a run key: all of them, less a ``horizon`` of None (the field came after runs were keyed and
+        shipped; omitting its default keeps those keys valid)."""
+        fields = asdict(self)
+        if self.horizon is None:
+            del fields["horizon"]
+        return fields
 
 
 @dataclass(frozen=True)
@@ -113,8 +126,8 @@ class RunSpec:
         return sum(s.steps for s in self.stages)
 
     def to_json(self) -> str:
-        """Canonical JSON (sorted keys, no whitespace)."""
-        return canonical_json(asdict(self))
+        """Canonical JSON (sorted keys, no whitespace) of the fields that identify the run."""
+        return canonical_json({**asdict(self), "evaluation": self.evaluation.key_fields()})
 
     @property
     def key(self) -> str:

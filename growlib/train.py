@@ -88,7 +88,8 @@ def _learn_stage(
     """Build or load the stage's agent on `venv` and train it with periodic evaluations (one at step 0 in stage 0);
     returns the agent, its timestep at the start, the callback (episodes, dormancy) and whether it diverged."""
     stage, every = spec.stages[k], spec.evaluation.every
-    with Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes, normalizer(venv)) as evaluate:
+    with Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes, normalizer(venv),
+                   spec.evaluation.horizon) as evaluate:
         model = _stage_agent(spec, k, runs_root, prev, venv, tb, device)
         start = model.num_timesteps
         callback = StageCallback(evaluate, every, (start // every + 1) * every, bar)
@@ -141,7 +142,8 @@ def _train_flops(model: PPO, steps: int) -> float:
 
 def _final_evaluation(spec: RunSpec, k: int, model: PPO, normalize: Normalize | None) -> list[EpisodeRecord]:
     """The final evaluation of stage `k` on the fixed held-out levels."""
-    with Evaluator(spec.stages[k].env, "heldout", spec.seed, k, spec.evaluation.final_episodes, normalize) as heldout:
+    with Evaluator(spec.stages[k].env, "heldout", spec.seed, k, spec.evaluation.final_episodes, normalize,
+                   spec.evaluation.horizon) as heldout:
         return heldout(model, "final", model.num_timesteps)
 
 
@@ -235,7 +237,7 @@ def _result(spec: RunSpec, done: dict[int, Finished], n: int) -> RunResult:
     if any(r.status == "diverged" for r in recs):
         # the worst return of the env the cost is measured on: that of the last requested stage (a curriculum's
         # 15x15 worst is -3.0; the 10x10 worst, -2.0, would rank a diverged run above a real 15x15 one)
-        return RunResult(spec.key, "diverged", recs, eps, dormant, worst_return(spec.stages[n - 1].env))
+        return RunResult(spec.key, "diverged", recs, eps, dormant, worst_return(spec.stages[n - 1].env, spec.evaluation.horizon))
     return RunResult(spec.key, "ok", recs, eps, dormant, float(recs[-1].final_return))  # type: ignore[arg-type]
 
 

@@ -127,6 +127,7 @@ def test_smaller_scales_shrink_every_axis(scale):
                   "bootstrap", "n_steps"):
         assert getattr(s, field) < getattr(FULL, field), field
     assert s.step_divisor > 1 and s.width_divisor > 1
+    assert FULL.eval_horizon is None and s.eval_horizon is not None and s.eval_horizon < 1000  # Ant's episodes
     for e in ex.experiments():
         for a in e.approaches:
             spec = ex.run_spec(a, {"batch_size": 256}, 0, s)

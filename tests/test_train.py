@@ -432,3 +432,33 @@ def test_a_known_tiny_run_is_unchanged_or_the_version_bumped(tmp_path):
     assert got == PINNED, (
         f"a tiny run's result is {got}, pinned {PINNED}: if this commit changes what runs compute, bump "
         "COMPUTATION_VERSION and update PINNED; if it should not, it is a regression")
+
+
+def test_an_evaluation_horizon_truncates_only_episodes_longer_than_it():
+    """A horizon ends Ant's episodes there (truncated: ``healthy_end``, returns the prefix of the uncapped
+    episode's) and leaves an env whose own limit is shorter as it is; the worst return follows the horizon."""
+    from growlib.nets import build_ppo
+
+    model = build_ppo("Ant", Arch.static(1, 16), PPOParams.for_env("Ant", n_steps=32, n_envs=1, batch_size=32),
+                      seed=3, width=16)
+    capped = Evaluator("Ant", "heldout", 0, 0, 2, horizon=50)(model, "final", 0)
+    assert [e.length for e in capped] == [50, 50] and {e.status for e in capped} == {"healthy_end"}
+    longer = Evaluator("Ant", "heldout", 0, 0, 2, horizon=60)(model, "final", 0)
+    assert [e.ret for e in capped] != [e.ret for e in longer]  # the cap is where the episode ends
+    room = build_ppo(ROOM, Arch.static(1, 16), PPOParams.for_env(ROOM, n_steps=32, n_envs=1, batch_size=32),
+                     seed=3, width=16)
+    full = Evaluator(ROOM, "heldout", 0, 0, 2)(room, "final", 0)
+    same = Evaluator(ROOM, "heldout", 0, 0, 2, horizon=10_000)(room, "final", 0)
+    assert full == same
+    assert worst_return("Ant", 300) == -1200.0 and worst_return("Ant") == -4000.0
+    assert worst_return(ROOM, 300) == worst_return(ROOM)
+
+
+def test_a_run_key_omits_a_horizon_of_none_and_hashes_a_set_one():
+    """Keys of runs without a horizon are those of the code before the field existed (shipped full-scale runs keep
+    their keys); a horizon is part of the identity."""
+    spec = tiny_spec(1)
+    assert '"horizon"' not in spec.to_json()
+    assert '"evaluation":{"episodes":2,"every":128,"final_episodes":3}' in spec.to_json()
+    capped = RunSpec(spec.arch, spec.stages, spec.params, evaluation=EvalSpec(128, 2, 3, horizon=100))
+    assert capped.key != spec.key and '"horizon":100' in capped.to_json()

@@ -80,6 +80,7 @@ CASES: list[tuple[str, Callable, str]] = [
     ("evaluation every -5", lambda: EvalSpec(every=-5), "EvalSpec.every"),
     ("no evaluation episodes", lambda: EvalSpec(episodes=0), "EvalSpec.episodes"),
     ("no final episodes", lambda: EvalSpec(final_episodes=0), "EvalSpec.final_episodes"),
+    ("evaluation horizon 0", lambda: EvalSpec(horizon=0), "EvalSpec.horizon"),
     ("stage of 0 steps", lambda: StageSpec(ROOM, 0), "StageSpec.steps"),
     ("stage of float steps", lambda: StageSpec(ROOM, 128.0), "StageSpec.steps"),
     ("unknown growth op", lambda: StageSpec(ROOM, 128, "taller"), "StageSpec.grow"),
