@@ -113,8 +113,9 @@ $(EXEC)/02_run_hpo-%.ipynb: $(HPO_DEPS)
 # (a one-family or some-approaches `make hpo`, an interrupted matrix) makes newer.
 $(ANALYSIS): $(HPO)
 
-# The replication notebook also reads the shipped replication runs: a newly shipped run reruns it.
-$(EXEC)/10_replicate_headline.ipynb: $(wildcard results/replicate-ant/*/*/*/*/MANIFEST.json)
+# The replication notebook also reads the shipped replication runs (every replication's): a newly shipped run
+# reruns it.
+$(EXEC)/10_replicate_headline.ipynb: $(wildcard results/replicate-*/*/*/*/*/MANIFEST.json)
 
 # Every other notebook: its source, its own imports, .venv.
 $(foreach nb,$(filter-out 02_run_hpo,$(NOTEBOOKS)),$(eval $(EXEC)/$(nb).ipynb: $(NB_DEPS_$(nb))))
@@ -160,18 +161,20 @@ figures: $(STAMP)  ## every figure and table of SCALE from results/<scale>/ alon
 verify: $(STAMP)  ## retrain N shipped trials of SCALE (N=3, drawn with a fixed seed; N=all; CHEAPEST=1) and compare
 	$(PY) -m growlib.archive verify --scale $(SCALE) --n $(or $(N),3) $(if $(CHEAPEST),--cheapest)
 
-# --- the Ant headline replicated with the thesis's own incumbents (Tab A.9), no HPO (growlib/replicate.py).
-# Runs are the unit of work and of shipping: each finished run is exported to results/replicate-ant/<scale>/
-# at once (commit it); rerunning trains only what is missing. Full length: ~1-2 h per run per core here.
+# --- the thesis's headlines replicated with its own incumbents, no HPO (growlib/replicate.py): EXP=ant (Tab A.9,
+# the default) or EXP=room (Room Random 10x10, Tab A.3). Runs are the unit of work and of shipping: each finished
+# run is exported to results/replicate-<EXP>/<scale>/ at once (commit it); rerunning trains only what is missing.
+# Full length: Ant ~1-2 h per run per core here.
 REPLICATE_SCALE ?= full
 SETTINGS ?= a,b
-replicate: $(STAMP)  ## train + ship the missing Ant replication runs (SETTINGS=a,b LIMIT=n RUNS=a/grown-d8/seed1,... WORKERS=2)
-	$(PY) -m growlib.replicate run --scale $(REPLICATE_SCALE) --settings $(SETTINGS) --workers $(WORKERS) \
+EXP ?= ant
+replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|room (SETTINGS=a,b LIMIT=n RUNS=a/grown-d8/seed1,... WORKERS=2)
+	$(PY) -m growlib.replicate run --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS) --workers $(WORKERS) \
 	  $(if $(LIMIT),--limit $(LIMIT)) $(if $(RUNS),--labels $(RUNS))
-	$(PY) -m growlib.replicate list --scale $(REPLICATE_SCALE) --settings $(SETTINGS)
+	$(PY) -m growlib.replicate list --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS)
 
-verify-replicate: $(STAMP)  ## retrain the first shipped replication run's first STAGES stage(s) and compare bit for bit
-	$(PY) -m growlib.replicate verify --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1)
+verify-replicate: $(STAMP)  ## retrain the first shipped run of replication EXP=ant|room, its first STAGES stage(s), and compare bit for bit
+	$(PY) -m growlib.replicate verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1)
 
 benchmark: $(STAMP)  ## throughput benchmarks: one PPO config vs machine limits, then the real HPO trial loop (BASELINE=rev, QUICK=1)
 	$(PY) benchmarks/throughput.py $(if $(QUICK),--quick)

@@ -1,30 +1,38 @@
-"""The thesis's headline on Ant, replicated with its own incumbents: no HPO, fixed configurations, full length.
+"""The thesis's headlines, replicated with its own incumbents: no HPO, fixed configurations, full length.
 
-The thesis's strongest claim is that Ant's network grown to depth 8 beats the static depth-8 network by up to
-72% (Fig 5.15, 5.16). Its Tab A.9 lists each approach's incumbent, so the claim can be tested at the thesis's
-own stage lengths without an HPO: grown-d8 (8 stages of ~250k, Net2Deeper after each) against static-d8 (2M),
-and grown-d4 (4 x ~500k) against static-d4, trained and evaluated as :mod:`growlib.experiments` defines them at
-a scale profile (``full``: the thesis's; ``ci``: the same code path with tiny steps, for the tests).
+A :class:`Replication` is one headline of the thesis (grown beats static of the same size) tested without an HPO,
+from the incumbent configurations the thesis lists per approach, at the thesis's own stage lengths: each
+approach trained and evaluated as :mod:`growlib.experiments` defines it at a scale profile (``full``: the
+thesis's; ``ci``: the same code path with tiny steps, for the tests). :data:`REPLICATIONS` holds them:
 
-Two settings of PPO's fixed values, part of every run's identity (its :class:`~growlib.specs.RunSpec`):
+- ``ant``: Ant's network grown to depth 8 beats the static depth-8 network by up to 72% (Fig 5.15, 5.16), with
+  Tab A.9's incumbents: grown-d8 (8 stages of ~250k, Net2Deeper after each) against static-d8 (2M), and grown-d4
+  (4 x ~500k) against static-d4;
+- ``room``: grown beats static of the same size by 48% on MiniHack Room (Fig 5.1, A.1), on Room Random 10x10
+  with Tab A.3's incumbents: grown-d4 (4 x ~500k) against static-d4 (2M), and grown-d2 (2 x ~1M) against
+  static-d2.
 
-- ``a``, the authors' code, which produced the thesis's numbers: vf_coef 0.001, no VecNormalize (advantage
-  normalisation on, no contact cost and the 27-dim observation as everywhere in growlib);
-- ``b``, the thesis's text: SB3's defaults with VecNormalize (growlib's protocol), the depth-8 pair only.
+Each has settings of PPO's fixed values, part of every run's identity (its :class:`~growlib.specs.RunSpec`):
+``a``, the authors' code, which produced the thesis's numbers (Ant: vf_coef 0.001, no VecNormalize, advantage
+normalisation on, no contact cost and the 27-dim observation as everywhere in growlib; MiniHack: no advantage
+normalisation), and ``b``, the thesis's text (SB3's defaults; Ant with VecNormalize: growlib's protocol), on the
+deepest pair only.
 
 Runs are the unit of work and of shipping: each finished run is exported (:func:`ship`) to
-``results/replicate-ant/<scale>/<setting>/<approach>/seed<k>/`` with its evaluation and stage rows, the final
-extractor weights and a MANIFEST, and can be retrained and compared bit for bit (:func:`verify`).
+``results/<replication name>/<scale>/<setting>/<approach>/seed<k>/`` with its evaluation and stage rows, the final
+extractor weights and a MANIFEST, and can be retrained and compared bit for bit (:func:`verify`). Every function
+takes the replication by its key (``exp``, default ``ant``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -36,22 +44,6 @@ from growlib.perf import RUN_THREADS, configure_torch
 from growlib.specs import COMPUTATION_VERSION, RunResult, RunSpec
 from growlib.store import Store, open_store
 from growlib.train import load_result, record, train
-
-NAME = "replicate-ant"
-"""The replication's name (its folder under ``results/``)."""
-
-EXPERIMENT = "deeper-ant"
-"""The experiment of the matrix whose approaches are replicated."""
-
-INCUMBENTS: dict[str, dict[str, Any]] = {
-    # thesis Tab A.9 ("selected hyperparameter configurations for Ant"), row by row
-    "static-d2": {"batch_size": 256, "ent_coef": 0.0020, "learning_rate": 0.0001, "n_epochs": 8},  # Baseline 2
-    "static-d4": {"batch_size": 64, "ent_coef": 0.0017, "learning_rate": 0.0001, "n_epochs": 6},  # Baseline 4
-    "static-d8": {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006, "n_epochs": 5},  # Baseline 8
-    "grown-d4": {"batch_size": 32, "ent_coef": 0.0010, "learning_rate": 0.0001, "n_epochs": 5},  # Grow 4
-    "grown-d8": {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001, "n_epochs": 12},  # Grow 8
-}
-"""The thesis's incumbent configuration of each Ant approach (Tab A.9)."""
 
 TORCH_THREADS = RUN_THREADS
 """Torch threads of every replication run, trained or verified (:data:`growlib.perf.RUN_THREADS`), written into
@@ -74,18 +66,95 @@ class Setting:
     """PPO seeds per approach at full scale (other scales: at most the profile's)."""
 
 
-SETTINGS: dict[str, Setting] = {
-    "a": Setting("a", "the authors' code: vf_coef 0.001, no VecNormalize", {"vf_coef": 0.001, "normalize_env": False},
-                 (("grown-d8", "static-d8"), ("grown-d4", "static-d4")), 5),
-    "b": Setting("b", "the thesis's text: SB3 defaults with VecNormalize", {}, (("grown-d8", "static-d8"),), 3),
-}
-"""The two settings, in campaign order (the depth-8 pair of ``a`` is the headline)."""
+@dataclass(frozen=True)
+class Replication:
+    """One headline of the thesis replicated with the thesis's own incumbents, no HPO."""
+
+    name: str
+    """Its folder under ``results/`` (``replicate-ant``), written into every MANIFEST."""
+    experiment: str
+    """The experiment of the matrix (:func:`growlib.experiments.experiment`) whose approaches are replicated."""
+    incumbents: dict[str, dict[str, Any]]
+    """The thesis's incumbent configuration (its four tuned values) of each grown and static approach."""
+    settings: dict[str, Setting]
+    """Its settings of PPO's fixed values by name, in campaign order (the first pair of ``a`` is the headline)."""
+    description: str
+    """What it replicates, in a line (its table's caption)."""
+    thesis_costs: Literal["ant_cost", "room_random_cost"]
+    """The key of :data:`growlib.comparison.THESIS_REFERENCE` holding the thesis's final cost per approach."""
+
+    @property
+    def stem(self) -> str:
+        """Its figures' and tables' file-name prefix (``replicate_ant``)."""
+        return self.name.replace("-", "_")
+
+    @property
+    def env(self) -> str:
+        """Its experiment's environment, as a title names it (``Room Random 10x10``)."""
+        return experiment(self.experiment).env.replace("-", " ")
+
+
+_ANT = Replication(
+    name="replicate-ant",
+    experiment="deeper-ant",
+    incumbents={
+        # thesis Tab A.9 ("selected hyperparameter configurations for Ant"), row by row
+        "static-d2": {"batch_size": 256, "ent_coef": 0.0020, "learning_rate": 0.0001, "n_epochs": 8},  # Baseline 2
+        "static-d4": {"batch_size": 64, "ent_coef": 0.0017, "learning_rate": 0.0001, "n_epochs": 6},  # Baseline 4
+        "static-d8": {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006, "n_epochs": 5},  # Baseline 8
+        "grown-d4": {"batch_size": 32, "ent_coef": 0.0010, "learning_rate": 0.0001, "n_epochs": 5},  # Grow 4
+        "grown-d8": {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001, "n_epochs": 12},  # Grow 8
+    },
+    settings={
+        "a": Setting("a", "the authors' code: vf_coef 0.001, no VecNormalize",
+                     {"vf_coef": 0.001, "normalize_env": False},
+                     (("grown-d8", "static-d8"), ("grown-d4", "static-d4")), 5),
+        "b": Setting("b", "the thesis's text: SB3 defaults with VecNormalize", {}, (("grown-d8", "static-d8"),), 3),
+    },
+    description="Ant headline replicated with Tab A.9's incumbents",
+    thesis_costs="ant_cost",
+)
+"""Ant: grown-d8 beats static-d8 by up to 72% (Fig 5.15, 5.16); the depth-8 pair of ``a`` is the headline."""
+
+_ROOM = Replication(
+    name="replicate-room",
+    experiment="deeper-room-random",
+    incumbents={
+        # thesis Tab A.3 ("selected hyperparameter configurations for Net2DeeperNet"), its "Room" rows
+        "static-d1": {"batch_size": 32, "ent_coef": 0.0011, "learning_rate": 0.00014, "n_epochs": 5},  # Baseline 1
+        "static-d2": {"batch_size": 128, "ent_coef": 0.0010, "learning_rate": 0.00031, "n_epochs": 8},  # Baseline 2
+        "static-d4": {"batch_size": 256, "ent_coef": 0.0013, "learning_rate": 0.00017, "n_epochs": 16},  # Baseline 4
+        "grown-d2": {"batch_size": 32, "ent_coef": 0.0005, "learning_rate": 0.00020, "n_epochs": 10},  # Grow 2
+        "grown-d4": {"batch_size": 32, "ent_coef": 0.0019, "learning_rate": 0.00010, "n_epochs": 8},  # Grow 4
+    },
+    settings={
+        # PROTOCOL.md: the authors' code ran MiniHack with normalize_advantage False
+        "a": Setting("a", "the authors' code: no advantage normalisation", {"normalize_advantage": False},
+                     (("grown-d4", "static-d4"), ("grown-d2", "static-d2")), 5),
+        "b": Setting("b", "the thesis's text: SB3 defaults", {}, (("grown-d4", "static-d4"),), 3),
+    },
+    description="Room Random 10x10 headline replicated with Tab A.3's incumbents",
+    thesis_costs="room_random_cost",
+)
+"""MiniHack Room Random 10x10: grown beats static of the same size by 48% (Fig 5.1, A.1); the depth-4 pair of
+``a`` is the headline (Fig A.1's)."""
+
+REPLICATIONS: dict[str, Replication] = {"ant": _ANT, "room": _ROOM}
+"""Every replication by key (``--exp``), Ant's first."""
+
+def replication(exp: str = "ant") -> Replication:
+    """The replication of key `exp`; one clear error naming the valid keys for another."""
+    if exp not in REPLICATIONS:
+        raise ValueError(f"unknown replication {exp!r}; valid: {', '.join(REPLICATIONS)}")
+    return REPLICATIONS[exp]
 
 
 @dataclass(frozen=True)
 class ReplicationRun:
-    """One (setting, approach, seed) run of the replication."""
+    """One (setting, approach, seed) run of a replication."""
 
+    exp: str
+    """The key of its replication in :data:`REPLICATIONS`."""
     setting: str
     approach: str
     seed: int
@@ -97,31 +166,33 @@ class ReplicationRun:
         return f"{self.setting}/{self.approach}/seed{self.seed}"
 
 
-def _pairs_checked(setting: Setting) -> None:
-    exp = experiment(EXPERIMENT)
+def _pairs_checked(rep: Replication, setting: Setting) -> None:
+    exp = experiment(rep.experiment)
     for grown, static in setting.pairs:
         same = exp.same_size_static(grown)
         if same is None or same.name != static:
-            raise ValueError(f"setting {setting.name}: {static} is not the same-size static of {grown} in {EXPERIMENT}")
+            raise ValueError(f"{rep.name} setting {setting.name}: {static} is not the same-size static of {grown} "
+                             f"in {rep.experiment}")
 
 
-def runs(scale: str = "full", settings: Iterable[str] | None = None) -> list[ReplicationRun]:
-    """Every run of the replication at `scale`, in campaign order (setting by setting, pair by pair, seed by seed,
-    grown before static)."""
-    profile, exp = get_profile(scale), experiment(EXPERIMENT)
+def runs(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
+    """Every run of replication `exp` at `scale`, in campaign order (setting by setting, pair by pair, seed by
+    seed, grown before static)."""
+    rep = replication(exp)
+    profile, matrix_exp = get_profile(scale), experiment(rep.experiment)
     out = []
-    for name in settings or SETTINGS:
-        if name not in SETTINGS:
-            raise ValueError(f"unknown setting {name!r}; valid: {', '.join(SETTINGS)}")
-        setting = SETTINGS[name]
-        _pairs_checked(setting)
+    for name in settings or rep.settings:
+        if name not in rep.settings:
+            raise ValueError(f"unknown setting {name!r}; valid: {', '.join(rep.settings)}")
+        setting = rep.settings[name]
+        _pairs_checked(rep, setting)
         seeds = setting.seeds if scale == "full" else min(setting.seeds, profile.seeds)
         for pair in setting.pairs:
             for seed in range(seeds):
                 for approach in pair:
-                    spec = run_spec(exp.approach(approach), INCUMBENTS[approach], seed, profile)
+                    spec = run_spec(matrix_exp.approach(approach), rep.incumbents[approach], seed, profile)
                     spec = dataclasses.replace(spec, params=dataclasses.replace(spec.params, **setting.overrides))
-                    out.append(ReplicationRun(name, approach, seed, spec))
+                    out.append(ReplicationRun(exp, name, approach, seed, spec))
     return out
 
 
@@ -152,29 +223,31 @@ def finished(run: ReplicationRun, runs_root: Path) -> RunResult | None:
         return None
 
 
-def missing(scale: str = "full", settings: Iterable[str] | None = None) -> list[ReplicationRun]:
-    """The replication's runs not finished in the scale's runs folder, in campaign order."""
-    return [r for r in runs(scale, settings) if finished(r, paths.runs_dir(scale)) is None]
+def missing(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
+    """Replication `exp`'s runs not finished in the scale's runs folder, in campaign order."""
+    return [r for r in runs(scale, settings, exp) if finished(r, paths.runs_dir(scale)) is None]
 
 
 def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_workers: int = 1,
                 limit: int | None = None, progress: bool = True, labels: Iterable[str] | None = None,
-                ) -> list[ReplicationRun]:
-    """Train the replication's unfinished runs (only those of `labels` if given; at most `limit`, in campaign
+                exp: str = "ant") -> list[ReplicationRun]:
+    """Train replication `exp`'s unfinished runs (only those of `labels` if given; at most `limit`, in campaign
     order) on `n_workers` Dask workers (one torch thread each; 1: in this process), recording and shipping each as
     soon as it finishes. Returns the runs finished by this call."""
     runs_root, store = paths.runs_dir(scale), open_store(scale)
-    ship_finished(scale, settings, store)
-    todo = missing(scale, settings)
+    ship_finished(scale, settings, store, exp)
+    todo = missing(scale, settings, exp)
     if labels is not None:
         wanted = set(labels)
-        unknown = wanted - {r.label for r in runs(scale, settings)}
+        unknown = wanted - {r.label for r in runs(scale, settings, exp)}
         if unknown:
-            raise ValueError(f"no replication run {sorted(unknown)}; `python -m growlib.replicate list` names them")
+            raise ValueError(f"no {replication(exp).name} run {sorted(unknown)}; "
+                             f"`python -m growlib.replicate list --exp {exp}` names them")
         todo = [r for r in todo if r.label in wanted]
     todo = todo[:limit]
     if progress:
-        print(f"[replicate] scale={scale}: {len(todo)} run(s) to train on {n_workers} worker(s)", flush=True)
+        print(f"[replicate] {replication(exp).name} scale={scale}: {len(todo)} run(s) to train on {n_workers} "
+              f"worker(s)", flush=True)
     done: list[ReplicationRun] = []
     with dask_client_or_none(n_workers > 1, n_workers) as client:
         executor = DaskExecutor(client) if client is not None else SerialExecutor()
@@ -193,13 +266,13 @@ def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_wo
 
 
 def ship_finished(scale: str = "full", settings: Iterable[str] | None = None, store: Store | None = None,
-                  ) -> list[ReplicationRun]:
-    """Record and ship every run finished in the runs folder but not shipped as it is now (e.g. trained by an
-    interrupted call, or on another machine into the same folder); returns them."""
+                  exp: str = "ant") -> list[ReplicationRun]:
+    """Record and ship every run of replication `exp` finished in the runs folder but not shipped as it is now
+    (e.g. trained by an interrupted call, or on another machine into the same folder); returns them."""
     store = store if store is not None else open_store(scale)
-    current = {m["label"] for m in manifests(scale) if not m["stale"]}
+    current = {m["label"] for m in manifests(scale, exp=exp) if not m["stale"]}
     out = []
-    for run in runs(scale, settings):
+    for run in runs(scale, settings, exp):
         result = None if run.label in current else finished(run, paths.runs_dir(scale))
         if result is not None:
             record(store, run.spec, result)
@@ -211,9 +284,9 @@ def ship_finished(scale: str = "full", settings: Iterable[str] | None = None, st
 # --------------------------------------------------------------------------------------------- shipping
 
 
-def shipped_dir(scale: str = "full") -> Path:
-    """Where the replication's finished runs are shipped (tracked by git)."""
-    return paths.ROOT / "results" / NAME / paths.check_scale(scale)
+def shipped_dir(scale: str = "full", exp: str = "ant") -> Path:
+    """Where replication `exp`'s finished runs are shipped (tracked by git): ``results/<name>/<scale>``."""
+    return paths.ROOT / "results" / replication(exp).name / paths.check_scale(scale)
 
 
 def _final_weights(store: Store, run_key: str) -> dict[str, np.ndarray]:
@@ -226,9 +299,9 @@ def _final_weights(store: Store, run_key: str) -> dict[str, np.ndarray]:
 
 
 def ship(run: ReplicationRun, scale: str = "full", store: Store | None = None) -> Path:
-    """Export one finished, recorded run to :func:`shipped_dir`: ``evaluations.csv``, ``stages.csv``,
-    ``weights.npz`` (the final extractor) and the MANIFEST (commit, scale, machine, dates, wall time, env steps,
-    sha256 per file), written whole or not at all (:func:`growlib.shipping.write_folder`)."""
+    """Export one finished, recorded run to its replication's :func:`shipped_dir`: ``evaluations.csv``,
+    ``stages.csv``, ``weights.npz`` (the final extractor) and the MANIFEST (commit, scale, machine, dates, wall
+    time, env steps, sha256 per file), written whole or not at all (:func:`growlib.shipping.write_folder`)."""
     store = store if store is not None else open_store(scale)
     key = run.spec.key
     prov_path = store.runs_root / key / "provenance.json"
@@ -243,33 +316,58 @@ def ship(run: ReplicationRun, scale: str = "full", store: Store | None = None) -
         stages.to_csv(tmp / "stages.csv", index=False, float_format="%.17g")
         np.savez_compressed(tmp / "weights.npz", **_final_weights(store, key))
         return {
-            "name": NAME, "scale": scale, "setting": run.setting, "approach": run.approach, "seed": run.seed,
-            "run_key": key, "computation_version": COMPUTATION_VERSION, "spec": json.loads(run.spec.to_json()),
-            "commit": prov["commit"], "machine": prov["machine"], "started": prov.get("started"),
-            "shipped": shipping.now(), "torch_threads": TORCH_THREADS, "wall_s": float(stages["wall_s"].sum()),
-            "env_steps": int(stages["step_end"].max()), "eval_env_steps": int(evals["length"].sum()),
+            "name": replication(run.exp).name, "scale": scale, "setting": run.setting, "approach": run.approach,
+            "seed": run.seed, "run_key": key, "computation_version": COMPUTATION_VERSION,
+            "spec": json.loads(run.spec.to_json()), "commit": prov["commit"], "machine": prov["machine"],
+            "started": prov.get("started"), "shipped": shipping.now(), "torch_threads": TORCH_THREADS,
+            "wall_s": float(stages["wall_s"].sum()), "env_steps": int(stages["step_end"].max()),
+            "eval_env_steps": int(evals["length"].sum()),
         }
 
-    return shipping.write_folder(shipped_dir(scale) / run.label, fill)
+    return shipping.write_folder(shipped_dir(scale, run.exp) / run.label, fill)
 
 
-def manifests(scale: str = "full", check: bool = False) -> list[dict[str, Any]]:
-    """The MANIFEST of every shipped run (`check`: its files verified), with ``label`` and a ``stale`` flag: its
-    run key is not what this code would run."""
-    keys = {r.label: r.spec.key for r in runs(scale)}
+def manifests(scale: str = "full", check: bool = False, exp: str = "ant") -> list[dict[str, Any]]:
+    """The MANIFEST of every shipped run of replication `exp` (`check`: its files verified), with ``label`` and a
+    ``stale`` flag: its run key is not what this code would run."""
+    keys = {r.label: r.spec.key for r in runs(scale, exp=exp)}
     out = []
-    for path in sorted(shipped_dir(scale).glob(f"*/*/seed*/{shipping.MANIFEST}")):
+    for path in sorted(shipped_dir(scale, exp).glob(f"*/*/seed*/{shipping.MANIFEST}")):
         m = shipping.read_manifest(path.parent, check)
         label = f"{m['setting']}/{m['approach']}/seed{m['seed']}"
         out.append({**m, "label": label, "stale": keys.get(label) != m["run_key"]})
     return out
 
 
-def shipped_evaluations(scale: str = "full") -> pd.DataFrame:
-    """The evaluation rows of every current (not stale), checksum-verified shipped run, with ``setting``,
-    ``approach`` and ``seed`` columns."""
+def status(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant", check: bool = False,
+           ) -> pd.DataFrame:
+    """One row per run of replication `exp` at `scale`, in campaign order: ``label``, ``run_key``, ``state``
+    (``shipped``, ``stale``: shipped with another key, or ``missing``), and the shipped run's ``commit`` and
+    ``wall_s`` (`check`: every shipped file verified against its MANIFEST)."""
+    shipped = {m["label"]: m for m in manifests(scale, check, exp)}
+    rows = []
+    for r in runs(scale, settings, exp):
+        m = shipped.get(r.label)
+        state = "missing" if m is None else "stale" if m["stale"] else "shipped"
+        rows.append({"label": r.label, "run_key": r.spec.key, "state": state,
+                     "commit": None if m is None else m["commit"], "wall_s": np.nan if m is None else m["wall_s"]})
+    return pd.DataFrame(rows, columns=["label", "run_key", "state", "commit", "wall_s"])
+
+
+def nothing_shipped(scale: str = "full", exp: str = "ant") -> str:
+    """The line that says replication `exp` has nothing shipped at `scale`, and what training it takes."""
+    todo = runs(scale, exp=exp)
+    steps = sum(s.steps for r in todo for s in r.spec.stages)
+    make = f"make replicate EXP={exp}" + ("" if scale == "full" else f" REPLICATE_SCALE={scale}")
+    return (f"{replication(exp).name}: nothing shipped at scale={scale}; `{make}` trains its {len(todo)} runs "
+            f"({steps:,} env steps of training" + (", a cluster job here" if scale == "full" else "") + ")")
+
+
+def shipped_evaluations(scale: str = "full", exp: str = "ant") -> pd.DataFrame:
+    """The evaluation rows of every current (not stale), checksum-verified shipped run of replication `exp`, with
+    ``setting``, ``approach`` and ``seed`` columns."""
     frames = []
-    for m in manifests(scale, check=True):
+    for m in manifests(scale, check=True, exp=exp):
         if m["stale"]:
             continue
         df = pd.read_csv(Path(m["path"]) / "evaluations.csv", float_precision="round_trip")
@@ -279,24 +377,24 @@ def shipped_evaluations(scale: str = "full") -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)[cols] if frames else pd.DataFrame(columns=cols)
 
 
-def growth_steps(approach: str, scale: str = "full") -> tuple[int, ...]:
-    """The env steps at which `approach` grows at `scale` (vertical lines in the curves)."""
-    return timeline(experiment(EXPERIMENT).approach(approach), get_profile(scale))["growth"]
+def growth_steps(approach: str, scale: str = "full", exp: str = "ant") -> tuple[int, ...]:
+    """The env steps at which `approach` of replication `exp` grows at `scale` (vertical lines in the curves)."""
+    return timeline(experiment(replication(exp).experiment).approach(approach), get_profile(scale))["growth"]
 
 
 # --------------------------------------------------------------------------------------------- verifying
 
 
 def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int | None = 1,
-           scratch: str | Path | None = None) -> list[str]:
-    """Retrain shipped runs (`labels`, default the first shipped one) through `stages` stages (None: all) in a
-    scratch folder and compare their stage and evaluation rows with the shipped ones, value for value. Returns
-    one line per run (``OK ...`` or ``MISMATCH ...`` naming the first differing value)."""
+           scratch: str | Path | None = None, exp: str = "ant") -> list[str]:
+    """Retrain shipped runs of replication `exp` (`labels`, default the first shipped one) through `stages` stages
+    (None: all) in a scratch folder and compare their stage and evaluation rows with the shipped ones, value for
+    value. Returns one line per run (``OK ...`` or ``MISMATCH ...`` naming the first differing value)."""
     import tempfile
 
-    by_label = {m["label"]: m for m in manifests(scale)}
+    by_label = {m["label"]: m for m in manifests(scale, exp=exp)}
     chosen = list(labels) if labels else list(by_label)[:1]
-    all_runs = {r.label: r for r in runs(scale)}
+    all_runs = {r.label: r for r in runs(scale, exp=exp)}
     lines = []
     with tempfile.TemporaryDirectory(dir=scratch) as tmp:
         for label in chosen:
@@ -336,12 +434,13 @@ def _compare(label: str, manifest: dict[str, Any], result: RunResult, n: int) ->
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m growlib.replicate run|ship|verify|list``: train what is missing (shipping each run), ship what
-    finished elsewhere, verify a shipped run, or list every run's state."""
+    """``python -m growlib.replicate run|ship|verify|list [--exp ant|room]``: train what is missing (shipping each
+    run), ship what finished elsewhere, verify a shipped run, or list every run's state."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m growlib.replicate", description=__doc__.splitlines()[0])
     ap.add_argument("action", choices=["run", "ship", "verify", "list"])
+    ap.add_argument("--exp", default="ant", help=f"the replication: {' | '.join(REPLICATIONS)}")
     ap.add_argument("--scale", default="full")
     ap.add_argument("--settings", default="a,b", help="comma-separated settings, in campaign order")
     ap.add_argument("--workers", type=int, default=2)
@@ -349,21 +448,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--labels", default=None, help="comma-separated runs to train, e.g. a/grown-d8/seed1")
     ap.add_argument("--stages", type=int, default=1, help="verify: stages to retrain (0: all)")
     args = ap.parse_args(argv)
-    settings = [s for s in args.settings.split(",") if s]
+    settings, exp = [s for s in args.settings.split(",") if s], args.exp
+    try:
+        runs(args.scale, settings, exp)  # one line for an unknown replication, scale or setting
+    except ValueError as e:
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
     if args.action == "run":
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
-        run_missing(args.scale, settings, args.workers, args.limit, labels=labels)
+        run_missing(args.scale, settings, args.workers, args.limit, labels=labels, exp=exp)
     elif args.action == "ship":
-        for run in ship_finished(args.scale, settings):
-            print(f"[replicate] shipped {run.label} -> {shipped_dir(args.scale) / run.label}")
+        for run in ship_finished(args.scale, settings, exp=exp):
+            print(f"[replicate] shipped {run.label} -> {shipped_dir(args.scale, exp) / run.label}")
     elif args.action == "list":
-        shipped = {m["label"]: m for m in manifests(args.scale)}
-        for r in runs(args.scale, settings):
-            m = shipped.get(r.label)
-            print(f"{r.label:24} {r.spec.key}  " + ("missing" if m is None else "STALE" if m["stale"] else "shipped"))
+        for row in status(args.scale, settings, exp).itertuples():
+            print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state))
     else:
-        lines = verify(args.scale, None, args.stages or None)
-        print("\n".join(lines) if lines else f"[replicate] nothing shipped at scale={args.scale}: nothing to verify")
+        lines = verify(args.scale, None, args.stages or None, exp=exp)
+        print("\n".join(lines) if lines else
+              f"[replicate] nothing of {replication(exp).name} shipped at scale={args.scale}: nothing to verify")
         return 0 if all(line.startswith("OK") for line in lines) else 1
     return 0
 

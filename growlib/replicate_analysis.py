@@ -1,5 +1,6 @@
-"""The replication's numbers (:mod:`growlib.replicate`): training and action-size curves, and the headline table
-with its verdict per pair, from the shipped evaluation rows (:func:`growlib.replicate.shipped_evaluations`)."""
+"""A replication's numbers (:mod:`growlib.replicate`): training and action-size curves, and the headline table
+with its verdict per pair beside the thesis's numbers (:data:`growlib.comparison.THESIS_REFERENCE`), from the
+shipped evaluation rows (:func:`growlib.replicate.shipped_evaluations`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import numpy as np
 import pandas as pd
 
 from growlib import stats
-from growlib.replicate import SETTINGS, Setting
+from growlib.comparison import THESIS_REFERENCE
+from growlib.experiments import experiment
+from growlib.replicate import Setting, replication
 
 
 def curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator) -> dict[tuple[str, str], pd.DataFrame]:
@@ -41,27 +44,34 @@ def final_scores(evals: pd.DataFrame) -> pd.DataFrame:
 
 
 def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
-                   thesis: dict[str, float]) -> pd.DataFrame:
-    """Per setting and pair: the IQM over seeds of each approach's final score with its CI, the improvement of
-    grown over static in % with its CI, P(improvement), the rank test, the thesis's improvement (from `thesis`:
-    its final cost per approach) and the verdict (:func:`growlib.stats.verdict`): ``replicated``, ``not
-    replicated`` or ``inconclusive`` (with why). Pairs without a finished run on both sides are listed as such."""
+                   thesis: dict[str, float] | None = None, exp: str = "ant") -> pd.DataFrame:
+    """Per setting and pair of replication `exp`: the IQM over seeds of each approach's final score with its CI,
+    the improvement of grown over static in % with its CI, P(improvement), the rank test, the thesis's improvement
+    (from `thesis`: its final cost per approach; None: the replication's in
+    :data:`~growlib.comparison.THESIS_REFERENCE`), the paper's largest gain of grown over static of the same size
+    in the experiment's family (``paper_max_gain_pct``, NaN where it states none) and the verdict
+    (:func:`growlib.stats.verdict`): ``replicated``, ``not replicated`` or ``inconclusive`` (with why). Pairs
+    without a finished run on both sides are listed as such."""
+    rep = replication(exp)
+    thesis = THESIS_REFERENCE[rep.thesis_costs] if thesis is None else thesis
+    paper_pct = 100.0 * THESIS_REFERENCE["max_gain"].get(experiment(rep.experiment).family, np.nan)
     scores = final_scores(evals)
     rows = []
-    for setting in SETTINGS.values():
+    for setting in rep.settings.values():
         for grown, static in setting.pairs:
             g = scores[(scores.setting == setting.name) & (scores.approach == grown)]["score"].to_numpy()
             s = scores[(scores.setting == setting.name) & (scores.approach == static)]["score"].to_numpy()
-            rows.append(_pair_row(setting, grown, static, g, s, n_resamples, rng, thesis))
+            rows.append(_pair_row(setting, grown, static, g, s, n_resamples, rng, thesis, paper_pct))
     return pd.DataFrame(rows)
 
 
 def _pair_row(setting: Setting, grown: str, static: str, g: np.ndarray, s: np.ndarray, n_resamples: int,
-              rng: np.random.Generator, thesis: dict[str, float]) -> dict[str, Any]:
+              rng: np.random.Generator, thesis: dict[str, float], paper_pct: float) -> dict[str, Any]:
     """One row of :func:`headline_table`."""
     thesis_pct = 100.0 * (thesis[static] - thesis[grown]) / abs(thesis[static]) if grown in thesis else np.nan
     row: dict[str, Any] = {"setting": setting.name, "pair": f"{grown} vs {static}", "seeds": f"{len(g)} vs {len(s)}",
-                           "of_seeds": setting.seeds, "thesis_improvement_pct": thesis_pct}
+                           "of_seeds": setting.seeds, "thesis_improvement_pct": thesis_pct,
+                           "paper_max_gain_pct": paper_pct}
     if len(g) == 0 or len(s) == 0:
         return {**row, "verdict": "not run yet"}
     gi, si = stats.bootstrap_ci(g, stats.iqm, n_resamples, rng=rng), stats.bootstrap_ci(s, stats.iqm, n_resamples,

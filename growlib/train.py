@@ -237,7 +237,8 @@ def _result(spec: RunSpec, done: dict[int, Finished], n: int) -> RunResult:
     if any(r.status == "diverged" for r in recs):
         # the worst return of the env the cost is measured on: that of the last requested stage (a curriculum's
         # 15x15 worst is -3.0; the 10x10 worst, -2.0, would rank a diverged run above a real 15x15 one)
-        return RunResult(spec.key, "diverged", recs, eps, dormant, worst_return(spec.stages[n - 1].env, spec.evaluation.horizon))
+        worst = worst_return(spec.stages[n - 1].env, spec.evaluation.horizon)
+        return RunResult(spec.key, "diverged", recs, eps, dormant, worst)
     return RunResult(spec.key, "ok", recs, eps, dormant, float(recs[-1].final_return))  # type: ignore[arg-type]
 
 

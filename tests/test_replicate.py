@@ -1,5 +1,5 @@
-"""The Ant headline replication (growlib.replicate) at ci size: the same code path as the full-length campaign,
-run, recorded, shipped, checked and verified bit for bit; and its analysis on known numbers."""
+"""The headline replications (growlib.replicate: Ant and Room) at ci size: the same code path as the full-length
+campaigns, run, recorded, shipped, checked and verified bit for bit; and their analysis on known numbers."""
 
 from __future__ import annotations
 
@@ -24,12 +24,10 @@ THESIS = {"grown-d8": -1875.0, "static-d8": -1090.0}
 
 
 def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
-    exp = experiment("deeper-ant")
-    assert set(replicate.INCUMBENTS) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
-    assert replicate.INCUMBENTS["grown-d8"] == {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001,
-                                                "n_epochs": 12}
-    assert replicate.INCUMBENTS["static-d8"] == {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006,
-                                                 "n_epochs": 5}
+    exp, incumbents = experiment("deeper-ant"), replicate.REPLICATIONS["ant"].incumbents
+    assert set(incumbents) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
+    assert incumbents["grown-d8"] == {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001, "n_epochs": 12}
+    assert incumbents["static-d8"] == {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006, "n_epochs": 5}
     full = replicate.runs("full")
     assert len(full) == 4 * 5 + 2 * 3  # setting a: two pairs x 5 seeds; b: the depth-8 pair x 3 seeds
     first = full[0]
@@ -47,6 +45,51 @@ def test_unknown_setting_is_one_clear_error():
         replicate.runs("ci", ["c"])
 
 
+def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
+    room = replicate.REPLICATIONS["room"]
+    exp = experiment(room.experiment)
+    assert (room.name, room.experiment, exp.env) == ("replicate-room", "deeper-room-random", "Room-Random-10x10")
+    tab_a3 = {  # thesis Tab A.3, the "Room" rows: batch size, entropy, learning rate, epochs
+        "static-d1": (32, 0.0011, 0.00014, 5), "static-d2": (128, 0.0010, 0.00031, 8),
+        "static-d4": (256, 0.0013, 0.00017, 16), "grown-d2": (32, 0.0005, 0.00020, 10),
+        "grown-d4": (32, 0.0019, 0.00010, 8),
+    }
+    keys = ("batch_size", "ent_coef", "learning_rate", "n_epochs")
+    assert room.incumbents == {a: dict(zip(keys, v, strict=True)) for a, v in tab_a3.items()}
+    assert set(room.incumbents) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
+    full = replicate.runs("full", exp="room")
+    assert len(full) == 4 * 5 + 2 * 3  # setting a: two pairs x 5 seeds; b: the depth-4 pair x 3 seeds
+    assert {r.approach for r in full} == {"grown-d2", "static-d2", "grown-d4", "static-d4"}
+    first = full[0]
+    assert first.label == "a/grown-d4/seed0" and first.spec.params == first.spec.params.for_env(
+        "Room-Random-10x10", **{**room.incumbents["grown-d4"], "normalize_advantage": False})
+    assert [s.steps for s in first.spec.stages] == list(get_profile("full").stage_steps((500_000,) * 4))
+    assert all(r.spec.params.normalize_advantage == (r.setting == "b") for r in full)
+    assert not any(r.spec.params.normalize_env for r in full)  # MiniHack: no VecNormalize in either setting
+    assert [r.label for r in full if r.setting == "b"][:2] == ["b/grown-d4/seed0", "b/static-d4/seed0"]
+    ant = {r.spec.key for r in replicate.runs("full")}
+    assert len({r.spec.key for r in full}) == len(full) and not ant & {r.spec.key for r in full}
+    assert replicate.shipped_dir("full", "room") == paths.ROOT / "results" / "replicate-room" / "full"
+
+
+def test_ant_full_scale_keys_are_unchanged():
+    """The shipped Ant runs are found by these keys: the generalisation to several replications keeps them."""
+    keys = {r.label: r.spec.key for r in replicate.runs("full")}
+    assert keys["a/grown-d8/seed0"] == "fa763940570c2eee"
+    assert keys["a/static-d8/seed0"] == "bfe1852cf5ee8bb0"
+    assert keys["b/static-d8/seed2"] == "48942f5c07eed59a"
+    assert replicate.runs("full") == replicate.runs("full", exp="ant")
+    assert replicate.shipped_dir("full") == paths.ROOT / "results" / "replicate-ant" / "full"
+
+
+def test_unknown_replication_is_one_clear_error(capsys):
+    with pytest.raises(ValueError, match="unknown replication 'monster'; valid: ant, room"):
+        replicate.runs("ci", exp="monster")
+    assert replicate.main(["list", "--exp", "monster", "--scale", "ci"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown replication 'monster'; valid: ant, room" in err, err
+
+
 @pytest.fixture(scope="module")
 def shipped_ci(tmp_path_factory) -> Path:
     """A GROWLIB_ROOT where the ci replication's first two runs (setting a, grown-d8 and static-d8, seed 0) were
@@ -58,6 +101,19 @@ def shipped_ci(tmp_path_factory) -> Path:
                           "--limit", "2", "--workers", "1"], env=env, cwd=REPO, check=True, timeout=900,
                          capture_output=True, text=True).stdout
     assert "done a/grown-d8/seed0" in out and "done a/static-d8/seed0" in out, out
+    return root
+
+
+@pytest.fixture(scope="module")
+def shipped_room_ci(tmp_path_factory) -> Path:
+    """A GROWLIB_ROOT where the ci Room replication's first two runs (setting a, grown-d4 and static-d4, seed 0)
+    were trained, recorded and shipped by ``python -m growlib.replicate run --exp room`` (a child process)."""
+    root = tmp_path_factory.mktemp("replicate_room_ci")
+    env = {**os.environ, "GROWLIB_ROOT": str(root), "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-m", "growlib.replicate", "run", "--exp", "room", "--scale", "ci",
+                          "--settings", "a", "--limit", "2", "--workers", "1"], env=env, cwd=REPO, check=True,
+                         timeout=900, capture_output=True, text=True).stdout
+    assert "done a/grown-d4/seed0" in out and "done a/static-d4/seed0" in out, out
     return root
 
 
@@ -96,14 +152,49 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
     assert manifest["run_key"] == replicate.runs("ci", ["a"])[0].spec.key
 
 
+def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
+    assert [r.label for r in replicate.missing("ci", ["a"], "room")] == ["a/grown-d2/seed0", "a/static-d2/seed0"]
+    ms = {m["label"]: m for m in replicate.manifests("ci", check=True, exp="room")}
+    assert set(ms) == {"a/grown-d4/seed0", "a/static-d4/seed0"} and not any(m["stale"] for m in ms.values())
+    m = ms["a/grown-d4/seed0"]
+    assert m["name"] == "replicate-room" and m["env_steps"] == 2048
+    assert Path(m["path"]) == shipped_room_ci / "results" / "replicate-room" / "ci" / "a" / "grown-d4" / "seed0"
+    assert m["spec"]["params"]["normalize_advantage"] is False
+    assert len(np.load(Path(m["path"]) / "weights.npz").files) == 4  # grown to depth 4
+    assert replicate.manifests("ci") == []  # Ant's replication sees none of Room's runs
+
+    assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
+    listed = [line.split() for line in capsys.readouterr().out.splitlines()]
+    keys = {r.label: r.spec.key for r in replicate.runs("ci", exp="room")}
+    assert [(lbl, key) for lbl, key, _ in listed] == list(keys.items())
+    assert [state for *_, state in listed] == ["shipped"] * 2 + ["missing"] * 4
+
+    evals = replicate.shipped_evaluations("ci", "room")
+    assert set(evals["approach"]) == {"grown-d4", "static-d4"} and evals["action_size"].isna().all()
+    table = replicate_analysis.headline_table(evals, 50, np.random.default_rng(0), exp="room")
+    assert list(table["pair"]) == ["grown-d4 vs static-d4", "grown-d2 vs static-d2", "grown-d4 vs static-d4"]
+    row = table.iloc[0].to_dict()
+    assert row["verdict"].startswith("inconclusive: 1 seed") and row["paper_max_gain_pct"] == pytest.approx(48.0)
+    # THESIS_REFERENCE's Room Random costs: static-d4 +0.33, grown-d4 -0.66
+    assert row["thesis_improvement_pct"] == pytest.approx(100 * (0.33 + 0.66) / 0.33)
+    assert set(table["verdict"].iloc[1:]) == {"not run yet"}
+
+    ok = replicate.verify("ci", ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
+    assert len(ok) == 1 and ok[0].startswith("OK a/grown-d4/seed0:") and "of 4 stage(s) bit-identical" in ok[0], ok
+    assert replicate.nothing_shipped("ci", "ant").startswith("replicate-ant: nothing shipped at scale=ci; `make "
+                                                             "replicate EXP=ant REPLICATE_SCALE=ci` trains its 6 runs")
+
+
 @pytest.mark.notebook
-@pytest.mark.parametrize("which", ["shipped", "nothing shipped"])
-def test_notebook_10_runs_from_the_shipped_runs_alone(shipped_ci, tmp_path, monkeypatch, which):
+@pytest.mark.parametrize("which", ["shipped", "nothing shipped", "room shipped"])
+def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeypatch, which):
     import jupytext
     import nbformat
     import papermill
 
-    root = shipped_ci if which == "shipped" else tmp_path
+    root = {"shipped": lambda: request.getfixturevalue("shipped_ci"), "nothing shipped": lambda: tmp_path,
+            "room shipped": lambda: request.getfixturevalue("shipped_room_ci")}[which]()
     monkeypatch.setenv("GROWLIB_ROOT", str(root))
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     notebook = REPO / "notebooks" / "10_replicate_headline.py"
@@ -114,12 +205,25 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(shipped_ci, tmp_path, monk
     figures = root / "data" / "ci" / "figures"
     table = pd.read_csv(figures / "tab_replicate_ant.csv")
     assert list(table["pair"]) == ["grown-d8 vs static-d8", "grown-d4 vs static-d4", "grown-d8 vs static-d8"]
+    room = pd.read_csv(figures / "tab_replicate_room.csv")
+    assert list(room["pair"]) == ["grown-d4 vs static-d4", "grown-d2 vs static-d2", "grown-d4 vs static-d4"]
     if which == "shipped":
         assert (figures / "replicate_ant_training_a_grown-d8.png").is_file()
         assert (figures / "replicate_ant_action_size_a.png").is_file()
         assert table["verdict"].iloc[0].startswith("inconclusive: 1 seed")
     else:
         assert set(table["verdict"]) == {"not run yet"}
+    if which == "room shipped":
+        assert (figures / "replicate_room_training_a_grown-d4.png").is_file()
+        assert room["verdict"].iloc[0].startswith("inconclusive: 1 seed")
+    else:
+        assert set(room["verdict"]) == {"not run yet"}
+    assert not list(figures.glob("replicate_room_action_size_*"))  # MiniHack has no action size: no figure
+    assert bool(list(figures.glob("replicate_ant_*"))) == (which == "shipped")  # no figure from no data
+    cells = nbformat.read(tmp_path / "nb.ipynb", 4).cells
+    out = "".join(o.get("text", "") for c in cells for o in c.get("outputs", []))
+    assert ("replicate-room: nothing shipped at scale=ci" in out) == (which != "room shipped"), out
+    assert ("replicate-ant: nothing shipped at scale=ci" in out) == (which != "shipped"), out
 
 
 def test_headline_table_on_known_scores():
