@@ -20,7 +20,7 @@ import pandas as pd
 
 from growlib import stats
 from growlib.experiments import Approach, Experiment, experiment, experiments, get_profile
-from growlib.results import incumbent_trial
+from growlib.results import incumbent_trial, tuned
 from growlib.store import Store
 
 
@@ -170,6 +170,14 @@ def _with_ablations(exp: Experiment) -> list[Approach]:
 ABLATION_SETS: tuple[tuple[str, int], ...] = tuple(
     (e.name, a.final_arch.depth) for e in experiments() for a in _with_ablations(e))
 """(experiment, final depth) of every ablation set: each grown approach of the matrix with both ablations."""
+
+
+def available_sets(scale: str) -> list[tuple[str, int]]:
+    """The ablation sets of :data:`ABLATION_SETS` with data at `scale`: those whose grown approach has a trial. A
+    partial matrix (one ``FAMILY``, the shipped part of a campaign) has no data for the others, and no figure is
+    drawn from nothing."""
+    done = tuned(scale)
+    return [(e, d) for e, d in ABLATION_SETS if (e, ablation_set(d, e)[0]) in done]
 
 
 def ablation_set(depth: int, experiment_name: str | None = None) -> list[str]:

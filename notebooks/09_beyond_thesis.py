@@ -44,12 +44,15 @@ from growlib import plots, results
 from growlib.paths import figures_dir
 
 out, rng = figures_dir(scale), np.random.default_rng(0)
+sets = ab.available_sets(scale)  # a partial matrix draws only the sets it has data for
+for exp, depth in sorted(set(ab.ABLATION_SETS) - set(sets)):
+    print(f"{exp}, final depth {depth}: not tuned at scale={scale}, no figure")
 
 # %% [markdown]
 # ## Optimization and training process of the four approaches (black lines: growth)
 
 # %%
-for exp, depth in ab.ABLATION_SETS:
+for exp, depth in sets:
     names = ab.ablation_set(depth, exp)
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 3.8), layout="constrained")
     plots.optimization_process(results.optimization_trajectories(scale, exp, names), ax=left)
@@ -62,7 +65,7 @@ for exp, depth in ab.ABLATION_SETS:
 # ## Dormant units (Sokar et al., 2023; tau = 0.1) across growth events, grown vs static
 
 # %%
-for exp, depth in ab.ABLATION_SETS:
+for exp, depth in sets:
     names = ab.ablation_set(depth, exp)
     growth, _ = results.timelines(exp, names, scale)
     ax = plots.training_process(ab.dormancy_curves(scale, exp, names, rng=rng), growth,
@@ -75,14 +78,14 @@ for exp, depth in ab.ABLATION_SETS:
 
 # %%
 tables = []
-for exp, depth in ab.ABLATION_SETS:
+for exp, depth in sets:
     names = ab.ablation_set(depth, exp)
     ax = plots.return_vs_flops(ab.flops_curves(scale, exp, names, rng=rng))
     ax.set_title(f"{exp}, final depth {depth}")
     plots.save(ax, out / f"beyond_flops_{exp}_d{depth}", scale)
     table = ab.compute_table(scale, exp, names)
     tables.append(table.assign(experiment=exp))
-compute = pd.concat(tables, ignore_index=True)
+compute = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["experiment", "approach"])
 plots.table_to_files(compute, out / "tab_beyond_compute", caption=f"Training FLOPs and wall time (scale={scale})",
                      float_format=".3g")
 compute

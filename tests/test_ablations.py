@@ -125,3 +125,11 @@ def test_dormancy_row_of_a_pair(tiny_study):
     assert got[0]["measure"] == f"grown-d2 [static-d2: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]"
     assert (got[0]["value"], got[0]["lo"], got[0]["hi"]) == (g["mean"], g.lo, g.hi)
     assert ab._dormancy_rows("ci", tiny_study, 4, "grown-d4", "static-d4", None, None) == []  # no trials
+
+
+def test_only_ablation_sets_with_data_are_drawn(tiny_study, monkeypatch):
+    """A partial matrix draws no ablation figure from nothing: the tiny study tuned grown-d2/static-d2 only, which
+    is in no ablation set; a store where deeper-ant's grown-d8 was tuned has that set alone."""
+    assert ab.available_sets("ci") == []
+    monkeypatch.setattr(ab, "tuned", lambda scale: {("deeper-ant", "grown-d8"), ("deeper-ant", "static-d4")})
+    assert ab.available_sets("ci") == [("deeper-ant", 8)]
