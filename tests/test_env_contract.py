@@ -4,17 +4,22 @@ exactly the levels they gave before the ids were made seedable."""
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
+import os
 import subprocess
 import sys
+import time
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from growlib.envs import ENVS, end_status, make_env, make_vec_env
+from growlib import envs
+from growlib.envs import ENVS, NETHACK_CLOCK, end_status, make_env, make_vec_env, nethack_clock
 
 ROOM = "Room-Random-10x10"
 ROOMS = [n for n, s in ENVS.items() if s.kind == "minihack"]
@@ -70,6 +75,74 @@ def _fingerprint(name: str, stream, seed: int, index: int, stage: int, reset_see
 def test_study_seed_streams_are_unchanged(name):
     for (combo, seeds), sha in zip(COMBOS.items(), OBS_SHA[name], strict=True):
         assert _fingerprint(name, *combo) == (seeds, sha), combo
+
+
+# --- NetHack's clock -------------------------------------------------------------------------
+
+
+def _local_midnight_tz() -> str:
+    """A POSIX TZ under which the local time is 00:10 now (``XXX+h:mm``: local = UTC - h:mm)."""
+    now = time.gmtime()
+    minutes = now.tm_hour * 60 + now.tm_min - 10
+    sign, minutes = ("+", minutes) if minutes >= 0 else ("-", -minutes)
+    return f"XXX{sign}{minutes // 60}:{minutes % 60:02d}"
+
+
+def test_monster_rooms_play_the_same_at_midnight(monkeypatch):
+    """At midnight NetHack plays other moves (a seeded Monster room's held-out combo gave other
+    observations in CI at 00:2x UTC); pinned, it gives the recorded ones, and the process's own
+    local time is back after every step."""
+    name = "Room-Monster-10x10"
+    monkeypatch.setenv("TZ", _local_midnight_tz())
+    time.tzset()
+    try:
+        assert time.localtime().tm_hour == 0
+        for (combo, seeds), sha in zip(COMBOS.items(), OBS_SHA[name], strict=True):
+            assert _fingerprint(name, *combo) == (seeds, sha), combo
+        assert time.localtime().tm_hour == 0 and os.environ["TZ"] == _local_midnight_tz()
+    finally:
+        monkeypatch.undo()
+        time.tzset()
+
+
+def test_a_removed_zone_file_is_written_again_at_the_next_reset():
+    """A cleaner of the temporary folder must not leave NetHack on UTC: reset writes it again."""
+    env = make_env("Room-Monster-10x10")
+    env.reset()
+    zone = Path(envs._clock_tz(time.time())[1:])  # TZ is ":<path>"
+    zone.unlink()
+    env.reset()
+    assert zone.exists()
+
+
+class _Tm(ctypes.Structure):  # C's struct tm, as glibc lays it out
+    _fields_ = [(f, ctypes.c_int) for f in ("sec", "min", "hour", "mday", "mon", "year", "wday", "yday", "isdst")]
+    _fields_ += [("gmtoff", ctypes.c_long), ("zone", ctypes.c_char_p)]
+
+
+def _c_localtime(t: float) -> _Tm:
+    """The C library's localtime(), which NetHack calls (and which rereads TZ, as Python's does not)."""
+    libc = ctypes.CDLL(None)
+    libc.localtime.restype = ctypes.POINTER(_Tm)
+    return libc.localtime(ctypes.byref(ctypes.c_long(int(t)))).contents
+
+
+def test_the_pinned_clock_is_a_plain_weekday_daytime():
+    """Within ``nethack_clock`` C's localtime() is NETHACK_CLOCK's day, 08:00-19:59, at every
+    instant of the next 120 days (a zone covers 123 or more): not a full / new moon (NetHack's own
+    formula), not a Friday the 13th, not night; on leaving, local time is the process's own again."""
+    now = time.time()
+    with nethack_clock():
+        for t in np.arange(now, now + 120 * 86400, 2357.0):
+            lt = _c_localtime(t)
+            assert (lt.year + 1900, lt.mon + 1, lt.mday) == NETHACK_CLOCK[:3] and 8 <= lt.hour < 20, t
+    assert time.localtime(now)[:6] == time.localtime(time.mktime(time.localtime(now)))[:6]
+    assert time.localtime(now).tm_year != NETHACK_CLOCK[0] and _c_localtime(now).year + 1900 != NETHACK_CLOCK[0]
+    goldn = lt.year % 19 + 1
+    epact = (11 * goldn + 18) % 30
+    epact += (epact == 25 and goldn > 11) or epact == 24
+    phase = ((((lt.yday + epact) * 6) + 11) % 177 // 22) & 7  # hacklib.c's phase_of_the_moon()
+    assert phase not in (0, 4) and not (lt.wday == 5 and lt.mday == 13)
 
 
 # --- time limits ------------------------------------------------------------------------------
