@@ -38,7 +38,8 @@ class MatrixProgress:
     scale: str
     """The scale being run."""
     totals: dict[str, int]
-    """Env steps (all seeds) each job will spend, by ``experiment/approach``."""
+    """Env steps (all seeds) each job will spend, by ``experiment/approach`` (HPOs that finished before
+    are left out: their replayed trials count as trials, not as env steps done)."""
     n_workers: int = 1
     """Parallel workers (for the first estimate from a per-worker rate)."""
     every_s: float = 5.0
@@ -62,8 +63,8 @@ class MatrixProgress:
 
     def announce(self, what: str, rate: float | None, rate_source: str, shipped: str) -> None:
         """The line before anything runs: `what` (e.g. "4 experiments, 12 HPOs"), the env steps, the
-        expected wall time at `rate` env steps/s for the machine (None: no estimate), and what shipped
-        results already cover."""
+        expected wall time at `rate` env steps/s for the machine (None: no estimate), and what finished
+        before (shipped or cached)."""
         eta = f"expected {_duration(self.total / rate)} here at {rate:,.0f} env steps/s ({rate_source})" \
             if rate else "no rate measured yet"
         self._say(f"[hpo] scale={self.scale}: {what}, {self.total:,} env steps; {eta}; {shipped}")
@@ -71,7 +72,8 @@ class MatrixProgress:
     def trial(self, job: str, env_steps: int, replayed: bool) -> None:
         """One finished trial of `job` (replayed ones come from the journal: no time was spent on them)."""
         with self._lock:
-            self.done[job] = self.done.get(job, 0) + env_steps
+            if job in self.totals:  # not a finished HPO being replayed
+                self.done[job] = self.done.get(job, 0) + env_steps
             self.trials += 1
             if not replayed:
                 self._live_steps += env_steps

@@ -295,18 +295,23 @@ def run_matrix(
 
 def _announce(exps: list[Experiment], jobs: list[tuple[Experiment, Approach]],
               fixed: list[tuple[Experiment, Approach]], scale: str, n_workers: int) -> MatrixProgress:
-    """The matrix's progress reporter, after its first line: what will run and how long it should take."""
-    profile = get_profile(scale)
+    """The matrix's progress reporter, after its first line: what will run and how long it should take.
+    HPOs that already finished in this store (imported from ``results/<scale>/`` or cached) are replayed, not
+    trained: they count neither in the env steps nor in the expected time."""
+    from growlib.archive import complete
+
+    profile, store = get_profile(scale), open_store(scale)
     totals = {f"{e.name}/{a.name}": hpo_settings(a, profile).env_budget_total for e, a in jobs}
     totals |= {f"{e.name}/{a.name}": profile.boundaries(a.stage_steps)[-1] * profile.seeds for e, a in fixed}
-    report = MatrixProgress(scale, totals, n_workers)
-    stages = open_store(scale).frame("stages")
+    finished = [f"{e.name}/{a.name}" for e, a in [*jobs, *fixed] if complete(scale, e.name, a.name, store)]
+    report = MatrixProgress(scale, {k: v for k, v in totals.items() if k not in finished}, n_workers)
+    stages = store.frame("stages")
     measured = store_rate(list(zip(stages["step_end"] - stages["step_start"], stages["wall_s"], strict=True)),
                           n_workers) if len(stages) else None
     rate, source = (measured, "this store's finished stages") if measured else (
         MEASURED_STEPS_PER_S[scale], "measured here on 2026-12-16, 2 workers")
-    shipped = paths.ROOT / "results" / scale
-    covered = f"shipped results in {shipped} are not used yet" if shipped.is_dir() else "no shipped results"
+    covered = f"{len(finished)} of them finished already (shipped or cached): replayed, not trained" if finished \
+        else "nothing finished yet"
     what = f"{len(exps)} experiment(s), {len(jobs)} HPO(s) + {len(fixed)} fixed-configuration run(s)"
     report.announce(what, rate, source, covered)
     return report

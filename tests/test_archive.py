@@ -113,3 +113,16 @@ def test_reproduce_on_shipped_results_trains_nothing(hpo_root, tmp_path, monkeyp
     assert all(r.replayed for r in result.records) and len(result.records) == 2
     assert not paths.runs_dir("ci").exists() or not any(paths.runs_dir("ci").iterdir())
     assert open_store("ci").frame("trials").equals(before)
+
+
+def test_the_first_line_leaves_finished_hpos_out_of_the_work_to_do(hpo_root, tmp_path, monkeypatch, capsys):
+    """`make hpo` over an imported HPO: the announced env steps and time are only what still trains."""
+    shutil.copytree(hpo_root / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    e = experiment(EXP)
+    jobs = [(e, e.approach(APPROACH)), (e, e.approach("static-d4"))]
+    assert len(runner._announce([e], jobs, [], "ci", 1).totals) == 2  # nothing imported yet
+    archive.import_all("ci")
+    report = runner._announce([e], jobs, [], "ci", 1)
+    assert report.totals.keys() == {f"{EXP}/static-d4"}
+    assert "1 of them finished already (shipped or cached): replayed, not trained" in capsys.readouterr().out

@@ -29,6 +29,16 @@ def test_progress_lines_count_steps_and_trials():
     assert lines[3].startswith("[hpo] done e/b: 2 trials, incumbent cost -1.5, 3,000 env steps per seed, ")
 
 
+def test_a_finished_hpo_replayed_adds_trials_not_env_steps():
+    """An HPO that finished before (shipped or cached) is left out of the totals: replaying its journal must not
+    move the progress, or the ETA of what really trains."""
+    out = io.StringIO()
+    report = MatrixProgress("ci", {"e/a": 4000}, every_s=0.0, out=out)
+    report.trial("e/shipped", 2000, replayed=True)
+    report.trial("e/a", 1000, replayed=False)
+    assert out.getvalue().splitlines()[-1].startswith("[hpo] 1,000 / 4,000 env steps (25%), 2 trials, ")
+
+
 def test_progress_lines_are_throttled():
     out = io.StringIO()
     report = MatrixProgress("ci", {"e/a": 10}, every_s=3600.0, out=out)
