@@ -152,6 +152,7 @@ moon (NetHack's phase 2), so no full / new moon and no Friday the 13th, and 08:0
 neither night nor midnight."""
 _CLOCK_SPAN = 12 * 3600  # each transition of the zone restarts NetHack's clock at NETHACK_CLOCK
 _CLOCK_TRANSITIONS = 250  # 125 days from the day before the zone file was written
+_UNSET_TZ = ":/etc/localtime"  # glibc's zone when TZ is unset
 _clock_zone: tuple[int, str] | None = None  # (end of its coverage, TZ value) of this process's zone
 
 
@@ -196,11 +197,10 @@ def _pin_clock(check: bool = False) -> str | None:
 
 
 def _unpin_clock(old: str | None) -> None:
-    """Give the process its own TZ back (see :func:`nethack_clock`)."""
-    if old is None:
-        del os.environ["TZ"]
-    else:
-        os.environ["TZ"] = old
+    """Give the process its own TZ back (see :func:`nethack_clock`). An unset TZ comes back as
+    ``:/etc/localtime``, which is what glibc reads for an unset one: replacing a variable swaps one
+    pointer, while removing one shifts the environment under any thread reading it."""
+    os.environ["TZ"] = _UNSET_TZ if old is None else old
     if time.localtime().tm_year == NETHACK_CLOCK[0]:
         # NetHack's localtime() loaded the pinned zone into the C library's one time-zone state,
         # which every later local time (Python's, the logs') reads: load the process's own again

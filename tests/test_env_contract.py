@@ -93,13 +93,14 @@ def test_monster_rooms_play_the_same_at_midnight(monkeypatch):
     observations in CI at 00:2x UTC); pinned, it gives the recorded ones, and the process's own
     local time is back after every step."""
     name = "Room-Monster-10x10"
-    monkeypatch.setenv("TZ", _local_midnight_tz())
+    tz = _local_midnight_tz()
+    monkeypatch.setenv("TZ", tz)
     time.tzset()
     try:
         assert time.localtime().tm_hour == 0
         for (combo, seeds), sha in zip(COMBOS.items(), OBS_SHA[name], strict=True):
             assert _fingerprint(name, *combo) == (seeds, sha), combo
-        assert time.localtime().tm_hour == 0 and os.environ["TZ"] == _local_midnight_tz()
+        assert time.localtime().tm_hour == 0 and os.environ["TZ"] == tz
     finally:
         monkeypatch.undo()
         time.tzset()
