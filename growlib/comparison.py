@@ -53,12 +53,25 @@ GROWN_DOES_NOT_WIN: dict[tuple[str, str], str] = {
 }
 """(experiment, grown approach) that the thesis finds no better than static of the same size, and where."""
 
+WIDER_DOES_NOT_WIN = "Ch. 6: Net2Wider agents 'cannot beat their respective baselines'"
+"""The thesis's claim on every Net2Wider approach against the static one of its final size."""
+
+GROWTH_CLAIMS: dict[str, tuple[str, bool]] = {
+    # Ch. 6: "when using Net2DeeperNet, knowledge is largely preserved, and there is almost no drop in
+    # performance ... with Net2WiderNet, we observed a substantial performance drop following network
+    # transformations"
+    "deeper-room": ("Net2Deeper keeps performance across growth", True),
+    "deeper-ant": ("Net2Deeper keeps performance across growth", True),
+    "wider-room": ("Net2Wider drops after growth", False),
+}
+"""Family -> (the thesis's claim on the return across growth, whether it is "no drop" (True) or "a drop")."""
+
 CORRELATION_TABLES: dict[str, tuple[str, ...]] = {"deeper-room": ("Tab A.1", "Tab A.2"),
                                                   "wider-room-random": ("Tab A.4a",)}
 """The thesis tables (an id, or an id and its part) each ``correlation_range`` is read off."""
 
 _COLUMNS = ("headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds", "agrees", "criterion",
-            "scale")
+            "p_improvement", "rank_test_p", "verdict", "scale")
 """Columns of :func:`comparison`."""
 
 
@@ -81,6 +94,12 @@ class _Row(NamedTuple):
     """``yes`` / ``no`` / ``sign only`` / ``n/a``, possibly qualified."""
     criterion: str
     """How agreement is judged."""
+    p_improvement: float = np.nan
+    """Grown against static: P(grown better) across seeds (NaN for other rows)."""
+    rank_test_p: float = np.nan
+    """Grown against static: the rank test's p across seeds (NaN for other rows)."""
+    verdict: str = ""
+    """Grown against static: what the study claims by :func:`growlib.stats.verdict` (empty for other rows)."""
 
 
 def _not_judged(headline: str, quantity: str, thesis: str, why: str) -> _Row:
@@ -106,6 +125,10 @@ class _Estimates:
             except LookupError:
                 return None
         return self.done[(exp, approach)]
+
+    def costs(self, exp: str, approach: str) -> np.ndarray:
+        """The incumbent's per-seed costs (call after ``self(exp, approach)`` returned an estimate)."""
+        return np.asarray(results.incumbent_trial(self.scale, exp, approach, store=self.store)["seed_costs"], float)
 
 
 def _ordered(first: stats.Estimate, second: stats.Estimate, thesis_first: bool, seeds: int) -> str:
@@ -137,19 +160,58 @@ def _same_size_pairs(families: Iterable[str]) -> list[tuple[str, str, str]]:
             if (s := e.same_size_static(a.name)) is not None]
 
 
-def _same_size_rows(est: _Estimates, seeds: int) -> list[_Row]:
-    """Whether each grown approach beats the static one of its final size (the families of ``max_gain``)."""
-    headline, rows = "Grown beats static of the same size", []
-    for exp, grown, static in _same_size_pairs(THESIS_REFERENCE["max_gain"]):
+def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> list[_Row]:
+    """Whether each grown approach beats the static one of its final size (the families of ``max_gain``, and
+    Net2Wider's, which the thesis finds does not): the difference of the incumbents' mean costs with its
+    bootstrap CI over seeds, P(improvement) and the rank test, and the study's verdict by the rule of
+    :func:`growlib.stats.verdict`. `rng` draws these CIs (not the estimates' rng, whose order pins their CIs)."""
+    headline, rows, n = "Grown beats static of the same size", [], get_profile(est.scale).bootstrap
+    for exp, grown, static in _same_size_pairs([*THESIS_REFERENCE["max_gain"], "wider-room"]):
         g, s = est(exp, grown), est(exp, static)
-        exception = GROWN_DOES_NOT_WIN.get((exp, grown))
+        exception = WIDER_DOES_NOT_WIN if EXPERIMENTS[exp].family == "wider-room" else GROWN_DOES_NOT_WIN.get(
+            (exp, grown))
         claim = "grown < static" if exception is None else f"grown >= static ({exception})"
         quantity = f"{exp}: cost({grown}) - cost({static})"
         if g is None or s is None:
             rows.append(_not_judged(headline, quantity, claim, "no trials"))
             continue
-        rows.append(_Row(headline, quantity, claim, g.point - s.point, np.nan, np.nan,
-                         _ordered(g, s, exception is None, seeds), "same ordering of the incumbents' mean costs"))
+        cg, cs = est.costs(exp, grown), est.costs(exp, static)
+        diff = stats.difference_ci(cg, cs, n, rng=rng)
+        poi = stats.probability_of_improvement(-cg, -cs, n, rng=rng)
+        rank_p = stats.rank_test_p(-cg, -cs)
+        ordered = "yes" if (diff.point < 0) == (exception is None) else "no"
+        qualifier = " (1 seed: no CI)" if seeds == 1 else " (CI contains 0)" if diff.lo <= 0 <= diff.hi else ""
+        rows.append(_Row(headline, quantity, claim, diff.point, diff.lo, diff.hi, ordered + qualifier,
+                         "same ordering of the incumbents' mean costs; CI of the difference over seeds",
+                         poi.point, rank_p, stats.verdict(poi.lo, poi.hi, rank_p, min(len(cg), len(cs)),
+                                                          f"{grown} better", f"{static} better")))
+    return rows
+
+
+def _growth_rows(scale: str, store: Store | None, rng: np.random.Generator) -> list[_Row]:
+    """The return across growth of every grown approach's incumbent (:func:`growlib.stats.growth_change`
+    per seed), with a bootstrap CI over seeds, against the thesis's claim for its family."""
+    rows, n = [], get_profile(scale).bootstrap
+    for family, (headline, keeps) in GROWTH_CLAIMS.items():
+        for e in experiments(family):
+            for a in e.of_role("grown"):
+                quantity = f"{e.name}/{a.name}: return after growth - before"
+                claim = "no drop" if keeps else "a drop"
+                evals = results.incumbent_evaluations(scale, e.name, [a.name], kind="periodic", store=store)
+                change = stats.growth_change(evals).to_numpy(float) if len(evals) else np.array([])
+                if len(change) == 0:
+                    rows.append(_not_judged(headline, quantity, claim, "no evaluations across a growth"))
+                    continue
+                c = stats.bootstrap_ci(change, np.mean, n, rng=rng)
+                if keeps:
+                    agrees = ("yes" if c.hi >= 0 else "no") + (" (CI contains 0)" if c.lo < 0 <= c.hi else "")
+                    criterion = ("no drop: the 95% CI over seeds of the first evaluation after growth minus the last "
+                                 "before reaches 0")
+                else:
+                    agrees = "yes" if c.hi < 0 else "sign only" if c.point < 0 else "no"
+                    criterion = ("a drop: the 95% CI over seeds of the first evaluation after growth minus the last "
+                                 "before lies below 0; sign only: the mean drops, its CI holds 0")
+                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi, agrees, criterion))
     return rows
 
 
@@ -237,26 +299,34 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
     """Each headline result of the thesis beside this study's at `scale`.
 
     Columns: ``headline`` (the claim), ``quantity``, ``thesis`` (reference value, as text),
-    ``this_study`` (point estimate), ``ci_lo``, ``ci_hi`` (95% bootstrap CI over PPO seeds of the
-    incumbent's per-seed costs; NaN where not applicable), ``n_seeds``, ``agrees`` (``yes`` / ``no``
-    / ``n/a``), ``criterion`` (how agreement is judged) and ``scale``. Costs are the incumbents'
-    (best configuration on the highest budget; -mean final return). A cost agrees when its CI
-    contains the thesis value (with one seed the CI has zero width); an ordering agrees when the
-    point estimates are ordered as in the thesis (qualified ``CIs overlap`` when they do, ``1
-    seed: no CI`` at ci scale); the largest relative gain agrees when it is within +-50% of the
-    thesis's (``sign only`` when grown wins by another margin); correlations agree when this
-    study's range of off-diagonal entries overlaps the thesis's.
+    ``this_study`` (point estimate), ``ci_lo``, ``ci_hi`` (95% bootstrap CI over PPO seeds; NaN where
+    not applicable), ``n_seeds``, ``agrees`` (``yes`` / ``no`` / ``sign only`` / ``n/a``, possibly
+    qualified), ``criterion`` (how agreement is judged), ``p_improvement``, ``rank_test_p`` and
+    ``verdict`` (grown against static of the same size only: P(grown better), the rank test across
+    seeds and what the study claims by :func:`growlib.stats.verdict`, notebook 09's rule) and
+    ``scale``. Costs are the incumbents' (best configuration on the highest budget; -mean final
+    return). A cost agrees when its CI contains the thesis value (with one seed the CI has zero
+    width); grown against static agrees when the difference of mean costs has the thesis's sign
+    (qualified ``CI contains 0``); "static depth 1 is best" when its mean cost is the lowest
+    (qualified ``CIs overlap``); the largest relative gain when it is within +-50% of the thesis's
+    (``sign only`` when grown wins by another margin); correlations when this study's range of
+    off-diagonal entries overlaps the thesis's; the return across growth when the CI of (first
+    evaluation after growth - last before) reaches 0 for Net2Deeper ("no drop") and lies below 0 for
+    Net2Wider ("a drop").
     """
     seeds, ref = get_profile(scale).seeds, THESIS_REFERENCE
-    est = _Estimates(scale, store, rng if rng is not None else np.random.default_rng(0))
+    rng = rng if rng is not None else np.random.default_rng(0)
+    pairs_rng, growth_rng = rng.spawn(2)  # children: the estimates' own draws stay as they were
+    est = _Estimates(scale, store, rng)
     rows = [  # in this order: the estimates share one rng
         *_cost_rows(est, ANT, ref["ant_cost"], "Ant: incumbent cost after the full budget"),
         *_cost_rows(est, DR, ref["room_random_cost"], "Room Random 10x10: incumbent cost"),
-        *_same_size_rows(est, seeds),
+        *_same_size_rows(est, seeds, pairs_rng),
         _best_row(est, DR, ref["room_random_cost"],
                   "Room Random 10x10: static depth 1 is the best approach", seeds),
         *_gain_rows(est),
         *_correlation_rows(scale, store),
+        *_growth_rows(scale, store, growth_rng),
     ]
     return pd.DataFrame([dict(zip(_COLUMNS, (*r[:6], seeds, *r[6:], scale), strict=True)) for r in rows])
 

@@ -395,20 +395,50 @@ def verdict(p_lo: float, p_hi: float, rank_p: float, seeds: int, better: str, wo
     return f"{side} on every seed pair, but not significant ({seeds} seeds: rank test p = {rank_p:.2f})"
 
 
+def _two_sample_ci(x: npt.ArrayLike, y: npt.ArrayLike, f: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                   n_resamples: int, confidence: float, rng: np.random.Generator, what: str) -> Estimate:
+    """``f(x, y)`` (row-wise over a leading resample axis) with a percentile bootstrap CI resampling `x` and `y`
+    independently."""
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if xa.size == 0 or ya.size == 0:
+        raise ValueError(f"{what} needs two non-empty samples")
+    xs = xa[rng.integers(0, xa.size, (n_resamples, xa.size))]
+    ys = ya[rng.integers(0, ya.size, (n_resamples, ya.size))]
+    lo, hi = _percentile_interval(f(xs, ys), confidence)
+    return Estimate(float(f(xa[None], ya[None])[0]), lo, hi)
+
+
 def improvement_ci(x: npt.ArrayLike, y: npt.ArrayLike, statistic: Callable[..., Any] = iqm, n_resamples: int = 2000,
                    confidence: float = 0.95, *, rng: np.random.Generator) -> Estimate:
     """The relative improvement of `x` over `y` in %, ``100 * (s(x) - s(y)) / |s(y)|`` for the statistic `s`
     of each sample (higher is better), with a percentile bootstrap CI resampling `x` and `y` independently."""
-    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
-    if xa.size == 0 or ya.size == 0:
-        raise ValueError("improvement_ci needs two non-empty samples")
 
     def rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         sa, sb = np.asarray(statistic(a, axis=-1), float), np.asarray(statistic(b, axis=-1), float)
         return 100.0 * (sa - sb) / np.abs(sb)
 
-    xs = xa[rng.integers(0, xa.size, (n_resamples, xa.size))]
-    ys = ya[rng.integers(0, ya.size, (n_resamples, ya.size))]
-    reps = rel(xs, ys)
-    lo, hi = _percentile_interval(reps, confidence)
-    return Estimate(float(rel(xa[None], ya[None])[0]), lo, hi)
+    return _two_sample_ci(x, y, rel, n_resamples, confidence, rng, "improvement_ci")
+
+
+def difference_ci(x: npt.ArrayLike, y: npt.ArrayLike, n_resamples: int = 2000, confidence: float = 0.95, *,
+                  rng: np.random.Generator) -> Estimate:
+    """``mean(x) - mean(y)`` with a percentile bootstrap CI resampling `x` and `y` independently (e.g. the
+    per-seed costs of two approaches)."""
+    return _two_sample_ci(x, y, lambda a, b: a.mean(axis=-1) - b.mean(axis=-1), n_resamples, confidence, rng,
+                          "difference_ci")
+
+
+def growth_change(evals: pd.DataFrame) -> pd.Series:
+    """Per run (``run_key``): the mean over its growths of the change in evaluation return across growth, i.e.
+    the mean return of the first evaluation of stage k minus that of the last evaluation of stage k - 1, for
+    every k >= 1 the run has both of (a periodic evaluation stream: one timestep, many episodes). Runs that
+    never grew are left out."""
+    _require(evals, ["run_key", "stage", "timestep", "return"], "growth_change")
+    by_time = evals.groupby(["run_key", "stage", "timestep"], sort=True)["return"].mean().reset_index()
+    out = {}
+    for key, run in by_time.groupby("run_key", sort=True):
+        first, last = run.groupby("stage")["return"].first(), run.groupby("stage")["return"].last()
+        changes = [first[k] - last[k - 1] for k in first.index if k >= 1 and k - 1 in last.index]
+        if changes:
+            out[key] = float(np.mean(changes))
+    return pd.Series(out, name="growth_change", dtype=float)

@@ -47,6 +47,10 @@ index
 # The thesis column holds REFERENCE values (`growlib.comparison.THESIS_REFERENCE`, quoted from PROTOCOL.md).
 # Below full scale the runs are far shorter than the thesis's 100M interactions per seed, so most costs
 # cannot agree; the orderings are the meaningful check there, and with one seed (ci) CIs have zero width.
+# Grown against static of the same size also gets P(improvement), the rank test across seeds and the
+# study's verdict by notebook 09's rule (`growlib.stats.verdict`); the return across growth is the first
+# evaluation after each growth minus the last before it, per seed (the thesis: Net2Deeper "almost no drop",
+# Net2Wider "a substantial performance drop").
 
 # %%
 table = comparison.comparison(scale)

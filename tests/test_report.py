@@ -123,8 +123,46 @@ def test_comparison_known_answers(tmp_path):
     corr = rows.loc["deeper-room: off-diagonal Spearman (mean; range in CI columns)"]
     assert corr["this_study"] == pytest.approx(0.5) and corr["agrees"] == "no"  # 0.5 is outside 0.58-0.94
     assert rows.loc["wider-room-random: off-diagonal Spearman range", "agrees"] == "n/a"
-    assert comparison.summary_line(table) == ("scale=small: 4 of 22 comparisons agree with the thesis, 1 in sign only, "
-                                          "2 disagree, 15 cannot be judged.")
+    assert comparison.summary_line(table) == ("scale=small: 4 of 36 comparisons agree with the thesis, 1 in sign only, "
+                                          "2 disagree, 29 cannot be judged.")
+
+
+def _growth_run(st: Store, key: str, returns: list[list[float]]) -> None:
+    """A run whose periodic evaluations give, per stage, one mean return per timestep (4096 steps apart)."""
+    with st.transaction() as con:
+        con.execute("INSERT INTO runs (run_key, spec_json, seed, n_stages, status, created) VALUES (?, '{}', 0, ?, "
+                    "'finished', 0)", (key, len(returns)))
+        t = 0
+        for stage, rets in enumerate(returns):
+            for r in rets:
+                t += 4096
+                con.execute("INSERT INTO evaluations VALUES (?, ?, 'periodic', ?, 0, ?, 10, 'timeout', NULL)",
+                            (key, stage, t, r))
+
+
+def test_comparison_judges_the_return_across_growth(tmp_path):
+    """Net2Deeper "no drop": the CI over seeds of (first after growth - last before) reaches 0; Net2Wider "a
+    drop": it lies below 0."""
+    st = Store(tmp_path / "results.sqlite")
+    for exp, approach, runs in [
+        ("deeper-room-random", "grown-d2", {"d0": [[-0.9, -0.5], [-0.4]], "d1": [[-0.6], [-0.9, 0.0]]}),  # +0.1, -0.3
+        ("wider-room-random", "grown-w1024", {"w0": [[0.2], [-0.8]], "w1": [[0.0], [-0.5]]}),  # -1.0, -0.5
+        ("wider-room-monster", "grown-w1024", {"m0": [[0.0], [0.5]], "m1": [[0.1], [0.2]]}),  # +0.5, +0.1
+    ]:
+        for key, returns in runs.items():
+            _growth_run(st, key, returns)
+        st.write_trial(TrialRow(exp, approach, 0, "A", json.dumps({"batch_size": 32}), 2, 0, 0, "random", None, 0.0,
+                                json.dumps([0.0, 0.0]), 100, 1.0, "ok", json.dumps(list(runs))))
+    rows = comparison.comparison("small", store=st).set_index("quantity")
+    deeper = rows.loc["deeper-room-random/grown-d2: return after growth - before"]
+    assert deeper["this_study"] == pytest.approx(-0.1)
+    assert (deeper["ci_lo"], deeper["ci_hi"]) == pytest.approx((-0.3, 0.1))
+    assert deeper["agrees"] == "yes (CI contains 0)"
+    assert deeper["headline"] == "Net2Deeper keeps performance across growth"
+    wider = rows.loc["wider-room-random/grown-w1024: return after growth - before"]
+    assert wider["this_study"] == pytest.approx(-0.75) and wider["agrees"] == "yes"
+    assert rows.loc["wider-room-monster/grown-w1024: return after growth - before", "agrees"] == "no"
+    assert rows.loc["deeper-ant/grown-d8: return after growth - before", "agrees"] == "n/a"
 
 
 def test_reference_values_are_the_protocols():
@@ -260,12 +298,14 @@ TODAY_RICH_COMPARISON = [  # (quantity, this_study, ci_lo, ci_hi, agrees) of the
     ("deeper-room-random/grown-d2 cost", -0.28500000000000003, -0.39000000000000007, -0.16500000000000004, "no"),
     ("deeper-room-random/static-d2 cost", -0.5450000000000002, -0.5800000000000001, -0.5050000000000001, "no"),
     ("deeper-room-random/static-d4 cost", -0.63, -0.7700000000000001, -0.47000000000000003, "no"),
-    ("deeper-ant: cost(grown-d4) - cost(static-d4)", 2550.0, nan, nan, "no"),
-    ("deeper-ant: cost(grown-d8) - cost(static-d8)", -600.0, nan, nan, "yes (CIs overlap)"),
-    ("deeper-room-random: cost(grown-d2) - cost(static-d2)", 0.2600000000000001, nan, nan, "no"),
-    ("deeper-room-random: cost(grown-d4) - cost(static-d4)", 0.14500000000000002, nan, nan, "no (CIs overlap)"),
-    ("deeper-room-monster: cost(grown-d2) - cost(static-d2)", 0.1499999999999999, nan, nan, "no (CIs overlap)"),
-    ("deeper-room-monster: cost(grown-d4) - cost(static-d4)", 0.060000000000000164, nan, nan, "yes (CIs overlap)"),
+    ("deeper-ant: cost(grown-d4) - cost(static-d4)", 2550.0, 1800.0, 3450.0, "no"),
+    ("deeper-ant: cost(grown-d8) - cost(static-d8)", -600.0, -2300.0, 1000.0, "yes (CI contains 0)"),
+    ("deeper-room-random: cost(grown-d2) - cost(static-d2)", 0.26, 0.145, 0.38, "no"),
+    ("deeper-room-random: cost(grown-d4) - cost(static-d4)", 0.145, -0.05, 0.33, "no (CI contains 0)"),
+    ("deeper-room-monster: cost(grown-d2) - cost(static-d2)", 0.15, -1.1102230246251565e-16, 0.3, "no (CI contains 0)"),
+    ("deeper-room-monster: cost(grown-d4) - cost(static-d4)", 0.06, -0.055, 0.185, "yes (CI contains 0)"),
+    *((f"{e}: cost(grown-{w}) - cost(static-{w})", nan, nan, nan, "n/a")
+      for e in ("wider-room-random", "wider-room-monster") for w in ("w1024", "w4096")),
     ("cost(static-d1) - min(cost of the others)", 0.19500000000000006, nan, nan, "no (CIs overlap)"),
     ("deeper-ant: max (cost_s - cost_g) / |cost_s|", 0.09523809523809523, nan, nan, "sign only"),
     ("deeper-room: max (cost_s - cost_g) / |cost_s|", -0.11009174311926632, nan, nan, "no"),
@@ -274,18 +314,31 @@ TODAY_RICH_COMPARISON = [  # (quantity, this_study, ci_lo, ci_hi, agrees) of the
     ("wider-room-random: off-diagonal Spearman (mean; range in CI columns)", -0.06666666666666665,
      -0.6000000000000001, 1.0, "yes"),
     ("mean(Net2Wider Room Random) - mean(Net2Deeper Room)", 0.07619047619047623, nan, nan, "no"),
+    *((f"{e}/{a}: return after growth - before", nan, nan, nan, "n/a") for e, a in (  # no evaluations in it
+        ("deeper-room-random", "grown-d2"), ("deeper-room-random", "grown-d4"), ("deeper-room-monster", "grown-d2"),
+        ("deeper-room-monster", "grown-d4"), ("deeper-ant", "grown-d4"), ("deeper-ant", "grown-d8"),
+        ("wider-room-random", "grown-w1024"), ("wider-room-random", "grown-w4096"),
+        ("wider-room-monster", "grown-w1024"), ("wider-room-monster", "grown-w4096"))),
 ]
+"""Before the growth rows, the verdicts and the CIs of grown against static, all rows as the code before the
+refactor gave them (the new rows' CIs draw from children of the rng: the estimates' CIs are unchanged)."""
 
 
 def test_comparison_is_todays_on_a_rich_store(tmp_path):
     """Every row, in order, as before the refactor: the CIs pin the order in which estimates draw from the rng."""
     table = comparison.comparison("small", store=_rich_store(tmp_path / "results.sqlite"))
     assert list(table.columns) == ["headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds",
-                                   "agrees", "criterion", "scale"]
+                                   "agrees", "criterion", "p_improvement", "rank_test_p", "verdict", "scale"]
     got = list(table[["quantity", "this_study", "ci_lo", "ci_hi", "agrees"]].itertuples(index=False, name=None))
     assert [(q, a) for q, *_, a in got] == [(q, a) for q, *_, a in TODAY_RICH_COMPARISON]
     for row, pinned in zip(got, TODAY_RICH_COMPARISON, strict=True):
         assert row[1:4] == pytest.approx(pinned[1:4], rel=1e-9, nan_ok=True), row
     assert set(table["n_seeds"]) == {2} and set(table["scale"]) == {"small"}
-    assert comparison.summary_line(table) == ("scale=small: 4 of 22 comparisons agree with the thesis, 1 in sign only, "
-                                          "17 disagree, 0 cannot be judged.")
+    assert comparison.summary_line(table) == ("scale=small: 4 of 36 comparisons agree with the thesis, 1 in sign only, "
+                                          "17 disagree, 14 cannot be judged.")
+    pairs = table.set_index("quantity").loc[[q for q, *_ in TODAY_RICH_COMPARISON[10:14]]]
+    assert pairs["verdict"].tolist() == ["static-d4 better", "no clear difference (the 95% CI of P(improvement) "
+                                         "contains 0.5)", "static-d2 better", "no clear difference (the 95% CI of "
+                                         "P(improvement) contains 0.5)"]
+    assert pairs["p_improvement"].tolist() == [0.0, 0.58, 0.0, 0.26]
+    assert pairs["rank_test_p"].iloc[0] == pytest.approx(2 / 252)  # 5 against 5, separated: the exact p

@@ -301,3 +301,22 @@ def test_rank_test_p_known_answers() -> None:
     assert stats.rank_test_p(np.arange(5.0) + 10, np.arange(5.0)) == pytest.approx(2 / 252)
     assert stats.rank_test_p([1.0, 2.0, 3.0], [1.5, 2.5]) > 0.5
     assert stats.rank_test_p([1.0], [0.0, 2.0]) == 1.0  # one run: nothing to test
+
+
+def test_difference_ci_known_answers():
+    est = stats.difference_ci([1.0, 1.0], [0.0, 0.0], 50, rng=np.random.default_rng(0))
+    assert (est.point, est.lo, est.hi) == (1.0, 1.0, 1.0)
+    est = stats.difference_ci([0.0, 2.0], [1.0], 2000, rng=np.random.default_rng(0))
+    assert est.point == 0.0 and est.lo == -1.0 and est.hi == 1.0  # resampled means of x: 0, 1 or 2
+    with pytest.raises(ValueError, match="difference_ci needs two non-empty samples"):
+        stats.difference_ci([], [1.0], rng=np.random.default_rng(0))
+
+
+def test_growth_change_is_first_after_minus_last_before_per_run():
+    rows = [("a", 0, 0, [0.0, 0.0]), ("a", 0, 100, [1.0, 1.0]), ("a", 1, 200, [0.5, 0.5]), ("a", 1, 300, [2.0, 2.0]),
+            ("a", 2, 400, [1.0, 3.0]), ("b", 0, 0, [5.0]), ("c", 0, 100, [1.0]), ("c", 2, 300, [4.0])]
+    evals = pd.DataFrame([(k, st, t, r) for k, st, t, rets in rows for r in rets],
+                         columns=["run_key", "stage", "timestep", "return"])
+    change = stats.growth_change(evals)
+    # a: stage 1 starts 0.5 after 1.0 (-0.5), stage 2 starts 2.0 after 2.0 (0); b never grew; c: no stage 1
+    assert change.to_dict() == {"a": -0.25}
