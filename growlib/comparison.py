@@ -203,16 +203,21 @@ def _growth_rows(scale: str, store: Store | None, rng: np.random.Generator) -> l
                     rows.append(_not_judged(headline, quantity, claim, "no evaluations across a growth"))
                     continue
                 c = stats.bootstrap_ci(change, np.mean, n, rng=rng)
-                if keeps:
-                    agrees = ("yes" if c.hi >= 0 else "no") + (" (CI contains 0)" if c.lo < 0 <= c.hi else "")
-                    criterion = ("no drop: the 95% CI over seeds of the first evaluation after growth minus the last "
-                                 "before reaches 0")
-                else:
-                    agrees = "yes" if c.hi < 0 else "sign only" if c.point < 0 else "no"
-                    criterion = ("a drop: the 95% CI over seeds of the first evaluation after growth minus the last "
-                                 "before lies below 0; sign only: the mean drops, its CI holds 0")
-                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi, agrees, criterion))
+                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi, *growth_judgement(c, keeps)))
     return rows
+
+
+def growth_judgement(change: stats.Estimate, keeps: bool) -> tuple[str, str]:
+    """(agrees, criterion) of the return across growth (mean over seeds of :func:`growlib.stats.growth_change`
+    with its CI) against a :data:`GROWTH_CLAIMS` claim: "no drop" (`keeps`) agrees when the CI reaches 0 or
+    above, "a drop" when it lies below 0 (``sign only`` when only the mean drops)."""
+    if keeps:
+        agrees = ("yes" if change.hi >= 0 else "no") + (" (CI contains 0)" if change.lo < 0 <= change.hi else "")
+        return agrees, "no drop: the 95% CI over seeds of the first evaluation after growth minus the last before " \
+                       "reaches 0"
+    agrees = "yes" if change.hi < 0 else "sign only" if change.point < 0 else "no"
+    return agrees, ("a drop: the 95% CI over seeds of the first evaluation after growth minus the last before "
+                    "lies below 0; sign only: the mean drops, its CI holds 0")
 
 
 def _best_row(est: _Estimates, exp: str, costs: dict[str, float], headline: str, seeds: int) -> _Row:

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from growlib import stats
-from growlib.comparison import THESIS_REFERENCE
+from growlib.comparison import GROWTH_CLAIMS, THESIS_REFERENCE, growth_judgement
 from growlib.experiments import experiment
 from growlib.replicate import Setting, replication
 
@@ -85,3 +85,27 @@ def _pair_row(setting: Setting, grown: str, static: str, g: np.ndarray, s: np.nd
             "static_lo": si.lo, "static_hi": si.hi, "improvement_pct": imp.point, "improvement_lo": imp.lo,
             "improvement_hi": imp.hi, "p_improvement": poi.point, "p_improvement_lo": poi.lo,
             "p_improvement_hi": poi.hi, "rank_test_p": p, "verdict": verdict}
+
+
+def growth_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str = "ant") -> pd.DataFrame:
+    """Per setting and grown approach of replication `exp`: the return across growth (the first periodic
+    evaluation after each growth minus the last before it, :func:`growlib.stats.growth_change`, mean over its
+    growths per seed), the mean over seeds with a 95% bootstrap CI, and whether it agrees with the thesis's claim
+    for the family (:data:`growlib.comparison.GROWTH_CLAIMS`: Net2Deeper "almost no drop")."""
+    rep = replication(exp)
+    headline, keeps = GROWTH_CLAIMS[experiment(rep.experiment).family]
+    periodic = evals[evals["kind"] == "periodic"].assign(run_key=lambda d: d["seed"].astype(str))
+    rows = []
+    for setting in rep.settings.values():
+        for grown, _ in setting.pairs:
+            runs = periodic[(periodic["setting"] == setting.name) & (periodic["approach"] == grown)]
+            change = stats.growth_change(runs).to_numpy(float) if len(runs) else np.array([])
+            row: dict[str, Any] = {"setting": setting.name, "approach": grown, "claim": headline, "seeds": len(change)}
+            if len(change) == 0:
+                rows.append({**row, "agrees": "not run yet"})
+                continue
+            c = stats.bootstrap_ci(change, np.mean, n_resamples, rng=rng)
+            agrees, criterion = growth_judgement(c, keeps)
+            rows.append({**row, "change": c.point, "change_lo": c.lo, "change_hi": c.hi, "agrees": agrees,
+                         "criterion": criterion})
+    return pd.DataFrame(rows)

@@ -107,3 +107,14 @@ for key, rep in replicate.REPLICATIONS.items():
                          caption=f"{rep.description} ({replication_scale} length)")
     print(rep.description)
     display(table)
+
+# %% [markdown]
+# ## The return across growth (the thesis: Net2Deeper "almost no drop in performance")
+# The first evaluation after each growth minus the last before it, per seed; mean over seeds with a 95% CI.
+
+# %%
+for key, rep in replicate.REPLICATIONS.items():
+    growth = replicate_analysis.growth_table(evals[key], n_boot, rngs[key], exp=key)
+    plots.table_to_files(growth, figures_dir(scale) / f"tab_{rep.stem}_growth",
+                         caption=f"{rep.description}: return across growth ({replication_scale} length)")
+    display(growth)

@@ -218,6 +218,8 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeyp
         assert room["verdict"].iloc[0].startswith("inconclusive: 1 seed")
     else:
         assert set(room["verdict"]) == {"not run yet"}
+    growth = pd.read_csv(figures / "tab_replicate_ant_growth.csv")
+    assert list(growth["approach"]) == ["grown-d8", "grown-d4", "grown-d8"]
     assert not list(figures.glob("replicate_room_action_size_*"))  # MiniHack has no action size: no figure
     assert bool(list(figures.glob("replicate_ant_*"))) == (which == "shipped")  # no figure from no data
     cells = nbformat.read(tmp_path / "nb.ipynb", 4).cells
@@ -242,3 +244,20 @@ def test_headline_table_on_known_scores():
     swapped = evals.assign(approach=evals["approach"].map({"grown-d8": "static-d8", "static-d8": "grown-d8"}))
     row = replicate_analysis.headline_table(swapped, 200, np.random.default_rng(0), {}).iloc[0]
     assert row["verdict"] == "not replicated"
+
+
+def test_growth_table_on_known_curves():
+    """grown-d8's periodic returns drop by 10 across every growth on seed 0 and rise by 30 on seed 1: the mean
+    change +10, CI [-10, 30] (2 seeds), "no drop" agrees; an unrun approach says so."""
+    rows = []
+    for seed, step in ((0, -10.0), (1, 30.0)):
+        for stage in range(8):
+            for t, base in ((0, 0.0), (1, 100.0)):  # two evaluations per stage; the stage's first starts at +step
+                rows.append({"setting": "a", "approach": "grown-d8", "seed": seed, "stage": stage, "kind": "periodic",
+                             "timestep": 1000 * stage + 500 * t, "episode": 0,
+                             "return": stage * (100.0 + step) + base, "action_size": 1.0})
+    table = replicate_analysis.growth_table(pd.DataFrame(rows), 200, np.random.default_rng(0))
+    row = table.set_index(["setting", "approach"]).loc[("a", "grown-d8")]
+    assert row["change"] == pytest.approx(10.0) and (row["change_lo"], row["change_hi"]) == pytest.approx((-10, 30))
+    assert row["agrees"] == "yes (CI contains 0)" and row["seeds"] == 2
+    assert table.set_index(["setting", "approach"]).loc[("a", "grown-d4"), "agrees"] == "not run yet"
