@@ -270,23 +270,43 @@ def parse_inventory(markdown: str) -> list[str]:
     return sorted(ids, key=_id_key)
 
 
-def index_frame(scale: str) -> pd.DataFrame:
+def index_frame(scale: str, *, store: Store | None = None) -> pd.DataFrame:
     """One row per inventory id: ``thesis_id, files`` (``;``-separated, relative to
     ``figures_dir(scale)``), ``notebook``, ``experiment`` (``;``-separated if several),
-    ``scale``, and ``exists`` (all its files are on disk). Raises if an id has no artifact."""
+    ``scale``, ``exists`` (all its files are on disk) and ``with_trials`` (``k/n``: how many of the
+    approaches it shows have recorded trials in `store`, None: the scale's; a figure drawn from part
+    of a matrix, e.g. Net2Wider's optimization plot with only the shared depth-1 baseline, is
+    partial). Raises if an id has no artifact."""
+    have = results.tuned(scale, store=store)
     rows = []
     for thesis_id in inventory():
         mine = [a for a in ARTIFACTS if thesis_id in a.ids]
         if not mine:
             raise LookupError(f"{thesis_id} is in the experiment matrix but no artifact regenerates it")
         files = [f for a in mine for f in a.files(scale)]
+        shown = list(dict.fromkeys((e, ap) for a in mine for e in a.experiments for ap in a.approaches))
         rows.append({
             "thesis_id": thesis_id, "files": ";".join(f.name for f in files),
             "notebook": ";".join(dict.fromkeys(a.notebook for a in mine)),
             "experiment": ";".join(dict.fromkeys(e for a in mine for e in a.experiments)),
             "scale": scale, "exists": all(f.exists() for f in files),
+            "with_trials": f"{sum(k in have for k in shown)}/{len(shown)}",
         })
     return pd.DataFrame(rows)
+
+
+def _present(exists: bool, with_trials: str) -> str:
+    """INDEX.md's "present" cell: ``yes``, ``partial (k of n approaches have trials)`` or ``NO``."""
+    k, n = with_trials.split("/")
+    return "NO" if not exists else "yes" if k == n else f"partial ({k} of {n} approaches have trials)"
+
+
+def index_summary(index: pd.DataFrame) -> str:
+    """One line: how many ids :func:`index_frame` lists, which have missing files, which are partial."""
+    missing = index[~index["exists"]]["thesis_id"]
+    partial = [r.thesis_id for r in index.itertuples() if _present(r.exists, r.with_trials).startswith("partial")]
+    return (f"{len(index)} thesis ids, {len(missing)} with missing files: {', '.join(missing) or 'none'}; "
+            f"{len(partial)} drawn from part of their approaches: {', '.join(partial) or 'none'}")
 
 
 def index_markdown(index: pd.DataFrame) -> str:
@@ -298,6 +318,7 @@ def index_markdown(index: pd.DataFrame) -> str:
              "| thesis id | experiment | notebook | files | present |", "|---|---|---|---|---|"]
     for r in index.itertuples():
         links = ", ".join(f"[{f}]({f})" for f in r.files.split(";"))
-        lines.append(f"| {r.thesis_id} | {r.experiment} | {r.notebook} | {links} | {'yes' if r.exists else 'NO'} |")
+        present = _present(r.exists, r.with_trials)
+        lines.append(f"| {r.thesis_id} | {r.experiment} | {r.notebook} | {links} | {present} |")
     notes = [f"- {' = '.join(a.ids)}: {a.note}" for a in ARTIFACTS if a.note]
     return "\n".join([*lines, "", "## How captions were read", "", *notes, ""])

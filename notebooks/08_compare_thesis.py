@@ -16,8 +16,9 @@
 #
 # **Reads:** the files written by notebooks 03-07 in `growlib.paths.figures_dir(scale)` (it only checks they
 # exist) and the incumbents' per-seed costs and budget correlations in `data/<scale>/results.sqlite`.
-# **Writes** to `figures_dir(scale)`: `index.csv` (`thesis_id, files, notebook, experiment, scale, exists`: every
-# figure / table id of the inventory and the files that regenerate it), `INDEX.md` (the same, readable), and
+# **Writes** to `figures_dir(scale)`: `index.csv` (`thesis_id, files, notebook, experiment, scale, with_trials`:
+# every figure / table id of the inventory, the files that regenerate it and how many of the approaches it shows
+# have trials), `INDEX.md` (the same, readable: a figure drawn from part of the matrix says "partial"), and
 # `comparison.{csv,tex}`: each headline result of the thesis beside this study's at `scale`, with 95% CIs
 # over seeds and whether they agree. Runs last: it indexes the other notebooks' outputs.
 #
@@ -38,8 +39,7 @@ pd.set_option("display.max_colwidth", 80)
 index = report.index_frame(scale)
 index.drop(columns="exists").to_csv(figures_dir(scale) / "index.csv", index=False)
 (figures_dir(scale) / "INDEX.md").write_text(report.index_markdown(index))
-missing = index[~index["exists"]]
-print(f"{len(index)} thesis ids, {len(missing)} with missing files: {', '.join(missing['thesis_id']) or 'none'}")
+print(report.index_summary(index))
 index
 
 # %% [markdown]

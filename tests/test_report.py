@@ -79,18 +79,29 @@ def test_index_frame_and_markdown(tmp_path, monkeypatch):
     a = next(a for a in report.ARTIFACTS if a.ids == ("Fig 5.1",))
     for f in a.files("ci"):
         f.write_text("x")
-    index = report.index_frame("ci")
-    assert list(index.columns) == ["thesis_id", "files", "notebook", "experiment", "scale", "exists"]
+    st = Store(tmp_path / "results.sqlite")
+    _trial(st, "static-d1", 0, "F", 1, [-1.0], "deeper-room-random")  # Fig 5.7's shared baseline, nothing else
+    for approach in ("grown-d2", "grown-d4", "static-d1", "static-d2", "static-d4"):
+        _trial(st, approach, 0, "A", 1, [0.0], "deeper-room-random")
+    for stem in ("fig_5_7_optimization_wider-room-random",):
+        for suffix in (".png", ".pdf"):
+            (tmp_path / f"{stem}{suffix}").write_text("x")
+    index = report.index_frame("ci", store=st)
+    assert list(index.columns) == ["thesis_id", "files", "notebook", "experiment", "scale", "exists", "with_trials"]
     assert list(index["thesis_id"]) == report.inventory()
     row = index.set_index("thesis_id").loc["Fig 5.1"]
     assert row["files"] == "fig_5_1_optimization_deeper-room-random.png;fig_5_1_optimization_deeper-room-random.pdf"
     assert row["exists"] and row["notebook"] == "03_plot_optimization" and row["scale"] == "ci"
-    assert index["exists"].sum() == 1
+    assert index["exists"].sum() == 2 and row["with_trials"] == "5/5"
+    assert index.set_index("thesis_id").loc["Fig 5.7", "with_trials"] == "1/5"  # static-d1, shared
     two = index.set_index("thesis_id").loc["Tab A.3"]
     assert two["experiment"] == "deeper-room-random;deeper-room-monster"
     assert len(index.set_index("thesis_id").loc["Tab A.1", "files"].split(";")) == 8  # (a) and (b), 4 files each
     md = report.index_markdown(index)
     assert all(f"| {i} |" in md for i in report.inventory()) and "| NO |" in md
+    assert "fig_5_1_optimization_deeper-room-random.pdf) | yes |" in md
+    assert "fig_5_7_optimization_wider-room-random.pdf) | partial (1 of 5 approaches have trials) |" in md
+    assert report.index_summary(index).endswith("1 drawn from part of their approaches: Fig 5.7")
 
 
 def _trial(store: Store, approach: str, trial: int, config: str, budget: int, seed_costs: list[float],
