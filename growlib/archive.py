@@ -94,6 +94,27 @@ def complete(scale: str, experiment_name: str, approach: str, store: Store | Non
     return 2 * (settings.env_budget_total - spent) < last or len(trials) >= settings.max_trials
 
 
+_TRIAL_IDENTITY = ["trial", "config_id", "budget", "cost", "seed_costs", "run_keys"]
+
+
+def as_shipped(scale: str, experiment_name: str, approach: str, store: Store | None = None) -> bool:
+    """Whether the working store's trials of an HPO are exactly its shipped ones (imported by ``make hpo``, or
+    shipped before): ``make ship`` leaves those as they are (an imported HPO has no checkpoints to export)."""
+    path = hpo_dir(scale, experiment_name, approach) / "store.sqlite"
+    if not path.is_file():
+        return False
+    store = store if store is not None else open_store(scale)
+    mine = _trials(store, experiment_name, approach)[_TRIAL_IDENTITY].reset_index(drop=True)
+    # immutable: a shipped file is checksummed, and a reader must not leave -wal / -shm files beside it
+    con = sqlite3.connect(f"{path.resolve().as_uri()}?immutable=1", uri=True)
+    try:
+        theirs = pd.read_sql_query("SELECT * FROM trials WHERE experiment = ? AND approach = ? ORDER BY trial", con,
+                                   params=(experiment_name, approach))[_TRIAL_IDENTITY]
+    finally:
+        con.close()
+    return mine.equals(theirs)
+
+
 def export(scale: str, experiment_name: str, approach: str, store: Store | None = None) -> Path:
     """Ship one complete HPO of the scale's working store (raises if it is not complete: an unfinished HPO is
     never shipped as if it were)."""
@@ -292,12 +313,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--cheapest", action="store_true", help="verify: the cheapest trials to retrain, not random")
     args = ap.parse_args(argv)
     if args.action == "ship":
-        trials = open_store(args.scale).frame("trials")
+        store = open_store(args.scale)
+        trials = store.frame("trials")
         for exp, approach in sorted(set(zip(trials["experiment"], trials["approach"], strict=True))):
-            if complete(args.scale, exp, approach):
-                print(f"[ship] {exp}/{approach} -> {export(args.scale, exp, approach)}")
-            else:
+            if not complete(args.scale, exp, approach, store):
                 print(f"[ship] {exp}/{approach}: not finished, not shipped")
+            elif as_shipped(args.scale, exp, approach, store):
+                print(f"[ship] {exp}/{approach}: shipped already, its trials unchanged")
+            else:
+                print(f"[ship] {exp}/{approach} -> {export(args.scale, exp, approach, store)}")
         return 0
     if args.action == "import":
         names = import_all(args.scale)

@@ -126,3 +126,22 @@ def test_the_first_line_leaves_finished_hpos_out_of_the_work_to_do(hpo_root, tmp
     report = runner._announce([e], jobs, [], "ci", 1)
     assert report.totals.keys() == {f"{EXP}/static-d4"}
     assert "1 of them finished already (shipped or cached): replayed, not trained" in capsys.readouterr().out
+
+
+def test_make_ship_after_an_import_leaves_the_imported_hpo_alone(hpo_root, tmp_path, monkeypatch, capsys):
+    """`make hpo` imports the shipped HPOs first; `make ship` then must not try to re-export them (their
+    checkpoints are not in a clone) and must leave their files as they are."""
+    shutil.copytree(hpo_root / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    archive.import_all("ci")
+    before = {p: p.read_bytes() for p in (tmp_path / "results").rglob("*") if p.is_file()}
+    assert archive.as_shipped("ci", EXP, APPROACH)
+    assert archive.main(["ship", "--scale", "ci"]) == 0
+    assert f"[ship] {EXP}/{APPROACH}: shipped already, its trials unchanged" in capsys.readouterr().out
+    assert {p: p.read_bytes() for p in (tmp_path / "results").rglob("*") if p.is_file()} == before
+    archive.shipped("ci", check=True)  # every checksum still holds
+    con = sqlite3.connect(paths.db_path("ci"))
+    con.execute("UPDATE trials SET cost = cost + 1 WHERE trial = 1")
+    con.commit()
+    con.close()
+    assert not archive.as_shipped("ci", EXP, APPROACH)  # retrained differently: ship exports it again
