@@ -151,7 +151,7 @@ NETHACK_CLOCK = (2000, 1, 12, 8)
 moon (NetHack's phase 2), so no full / new moon and no Friday the 13th, and 08:00-19:59, so
 neither night nor midnight."""
 _CLOCK_SPAN = 12 * 3600  # each transition of the zone restarts NetHack's clock at NETHACK_CLOCK
-_CLOCK_TRANSITIONS = 250  # 125 days from the day before the zone file was written
+_CLOCK_TRANSITIONS = 250  # 125 days from the day before the zone file was written (at most 256: one type each)
 _UNSET_TZ = ":/etc/localtime"  # glibc's zone when TZ is unset
 _clock_zone: tuple[int, str] | None = None  # (end of its coverage, TZ value) of this process's zone
 
