@@ -89,7 +89,7 @@ def test_index_lists_every_id_and_its_files_exist(hpo_root, monkeypatch):
         for nb in [nb for nb in NOTEBOOKS if ANALYSIS <= nb.name[:2] <= "08"]:
             _execute(nb, hpo_root)
     index = pd.read_csv(figures / "index.csv")
-    assert list(index.columns) == ["thesis_id", "files", "notebook", "experiment", "scale"]
+    assert list(index.columns) == ["thesis_id", "files", "notebook", "experiment", "scale", "with_trials"]
     assert list(index["thesis_id"]) == report.inventory() and set(index["scale"]) == {"ci"}
     rows = index.set_index("thesis_id")
     for thesis_id in SUBSET_IDS:
@@ -117,3 +117,5 @@ def test_ci_run_regenerates_every_inventory_id():
     missing = [f"{r.thesis_id}: {name}" for r in index.itertuples() for name in r.files.split(";")
                if not (REAL_CI_INDEX.parent / name).exists()]
     assert not missing, missing
+    partial = [r.thesis_id for r in index.itertuples() if len(set(r.with_trials.split("/"))) > 1]
+    assert not partial, partial  # the whole matrix ran: no figure is drawn from part of its approaches
