@@ -198,13 +198,21 @@ def _growth_rows(scale: str, store: Store | None, rng: np.random.Generator) -> l
                 quantity = f"{e.name}/{a.name}: return after growth - before"
                 claim = "no drop" if keeps else "a drop"
                 evals = results.incumbent_evaluations(scale, e.name, [a.name], kind="periodic", store=store)
-                change = stats.growth_change(evals).to_numpy(float) if len(evals) else np.array([])
-                if len(change) == 0:
+                c, _ = growth_estimate(evals, n, rng)
+                if c is None:
                     rows.append(_not_judged(headline, quantity, claim, "no evaluations across a growth"))
                     continue
-                c = stats.bootstrap_ci(change, np.mean, n, rng=rng)
                 rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi, *growth_judgement(c, keeps)))
     return rows
+
+
+def growth_estimate(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
+                    ) -> tuple[stats.Estimate | None, int]:
+    """The mean over runs of :func:`growlib.stats.growth_change` of periodic evaluations `evals`, with a 95%
+    bootstrap CI over runs (seeds), and the number of those runs; None when no run has evaluations on both
+    sides of a growth."""
+    change = stats.growth_change(evals).to_numpy(float)
+    return (stats.bootstrap_ci(change, np.mean, n_resamples, rng=rng) if len(change) else None), len(change)
 
 
 def growth_judgement(change: stats.Estimate, keeps: bool) -> tuple[str, str]:

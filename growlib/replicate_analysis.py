@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from growlib import stats
-from growlib.comparison import GROWTH_CLAIMS, THESIS_REFERENCE, growth_judgement
+from growlib.comparison import GROWTH_CLAIMS, THESIS_REFERENCE, growth_estimate, growth_judgement
 from growlib.experiments import experiment
 from growlib.replicate import Setting, replication
 
@@ -99,12 +99,11 @@ def growth_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator
     for setting in rep.settings.values():
         for grown, _ in setting.pairs:
             runs = periodic[(periodic["setting"] == setting.name) & (periodic["approach"] == grown)]
-            change = stats.growth_change(runs).to_numpy(float) if len(runs) else np.array([])
-            row: dict[str, Any] = {"setting": setting.name, "approach": grown, "claim": headline, "seeds": len(change)}
-            if len(change) == 0:
+            c, seeds = growth_estimate(runs, n_resamples, rng)
+            row: dict[str, Any] = {"setting": setting.name, "approach": grown, "claim": headline, "seeds": seeds}
+            if c is None:
                 rows.append({**row, "agrees": "not run yet"})
                 continue
-            c = stats.bootstrap_ci(change, np.mean, n_resamples, rng=rng)
             agrees, criterion = growth_judgement(c, keeps)
             rows.append({**row, "change": c.point, "change_lo": c.lo, "change_hi": c.hi, "agrees": agrees,
                          "criterion": criterion})
