@@ -15,7 +15,7 @@ import pandas as pd
 
 from growlib import results, stats
 from growlib.experiments import EXPERIMENTS, experiments, get_profile
-from growlib.report import ANT, ARTIFACTS, DR
+from growlib.report import ANT, ARTIFACTS, CUR, DR
 from growlib.store import Store
 
 
@@ -52,6 +52,11 @@ GROWN_DOES_NOT_WIN: dict[tuple[str, str], str] = {
     ("deeper-room-monster", "grown-d4"): "Fig 5.2: growth to 4 does not win",
 }
 """(experiment, grown approach) that the thesis finds no better than static of the same size, and where."""
+
+CURRICULUM_BEST = "static-d1-mid"
+"""The curriculum approach the thesis finds best at the end of its HPO (Sec 5.2: the depth one baseline, "if
+configured to transition between difficulties after 1 Million timesteps, beats all other approaches"; its other
+claim there, "all network growth approaches outperform their respective max depth baselines", is a same-size row)."""
 
 WIDER_DOES_NOT_WIN = "Ch. 6: Net2Wider agents 'cannot beat their respective baselines'"
 """The thesis's claim on every Net2Wider approach against the static one of its final size."""
@@ -164,9 +169,11 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
     """Whether each grown approach beats the static one of its final size (the families of ``max_gain``, and
     Net2Wider's, which the thesis finds does not): the difference of the incumbents' mean costs with its
     bootstrap CI over seeds, P(improvement) and the rank test, and the study's verdict by the rule of
-    :func:`growlib.stats.verdict`. `rng` draws these CIs (not the estimates' rng, whose order pins their CIs)."""
+    :func:`growlib.stats.verdict`. `rng` draws these CIs (not the estimates' rng, whose order pins their CIs).
+    The curriculum's pairs switch to 15x15 at the same step (Sec 5.2: "all network growth approaches outperform
+    their respective max depth baselines")."""
     headline, rows, n = "Grown beats static of the same size", [], get_profile(est.scale).bootstrap
-    for exp, grown, static in _same_size_pairs([*THESIS_REFERENCE["max_gain"], "wider-room"]):
+    for exp, grown, static in _same_size_pairs([*THESIS_REFERENCE["max_gain"], "wider-room", "curriculum"]):
         g, s = est(exp, grown), est(exp, static)
         exception = WIDER_DOES_NOT_WIN if EXPERIMENTS[exp].family == "wider-room" else GROWN_DOES_NOT_WIN.get(
             (exp, grown))
@@ -228,11 +235,10 @@ def growth_judgement(change: stats.Estimate, keeps: bool) -> tuple[str, str]:
                     "lies below 0; sign only: the mean drops, its CI holds 0")
 
 
-def _best_row(est: _Estimates, exp: str, costs: dict[str, float], headline: str, seeds: int) -> _Row:
-    """Whether the approach of `exp` the thesis finds best (lowest cost of `costs`) has the lowest mean cost."""
-    best = min(costs, key=costs.__getitem__)
-    quantity, claim = f"cost({best}) - min(cost of the others)", f"{best} best"
-    found = {a: est(exp, a) for a in costs}
+def _best_row(est: _Estimates, exp: str, best: str, approaches: Iterable[str], headline: str, seeds: int) -> _Row:
+    """Whether `best`, the approach of `exp` the thesis finds best among `approaches`, has the lowest mean cost."""
+    quantity, claim = f"{exp}: cost({best}) - min(cost of the others)", f"{best} best"
+    found = {a: est(exp, a) for a in approaches}
     mine, others = found[best], [e for a, e in found.items() if a != best and e is not None]
     if mine is None or not others:
         return _not_judged(headline, quantity, claim, "no trials")
@@ -335,8 +341,10 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
         *_cost_rows(est, ANT, ref["ant_cost"], "Ant: incumbent cost after the full budget"),
         *_cost_rows(est, DR, ref["room_random_cost"], "Room Random 10x10: incumbent cost"),
         *_same_size_rows(est, seeds, pairs_rng),
-        _best_row(est, DR, ref["room_random_cost"],
+        _best_row(est, DR, min(room := ref["room_random_cost"], key=room.__getitem__), room,
                   "Room Random 10x10: static depth 1 is the best approach", seeds),
+        _best_row(est, CUR, CURRICULUM_BEST, [a.name for a in EXPERIMENTS[CUR].approaches],
+                  "Curriculum 10x10 -> 15x15: static depth 1 switching at 1M is the best approach", seeds),
         *_gain_rows(est),
         *_correlation_rows(scale, store),
         *_growth_rows(scale, store, growth_rng),

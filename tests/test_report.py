@@ -128,14 +128,34 @@ def test_comparison_known_answers(tmp_path):
     assert rows.loc["deeper-ant/grown-d8 cost", "agrees"] == "n/a"
     assert rows.loc["deeper-room-random: cost(grown-d2) - cost(static-d2)", "agrees"] == "yes"  # separated CIs
     assert rows.loc["deeper-room-random: cost(grown-d2) - cost(static-d2)", "this_study"] == pytest.approx(-1.1)
-    assert rows.loc["cost(static-d1) - min(cost of the others)", "agrees"] == "yes"
+    assert rows.loc["deeper-room-random: cost(static-d1) - min(cost of the others)", "agrees"] == "yes"
     gain = rows.loc["deeper-room: max (cost_s - cost_g) / |cost_s|"]
     assert gain["this_study"] == pytest.approx(1.1 / 0.3) and gain["agrees"] == "sign only"
     corr = rows.loc["deeper-room: off-diagonal Spearman (mean; range in CI columns)"]
     assert corr["this_study"] == pytest.approx(0.5) and corr["agrees"] == "no"  # 0.5 is outside 0.58-0.94
     assert rows.loc["wider-room-random: off-diagonal Spearman range", "agrees"] == "n/a"
-    assert comparison.summary_line(table) == ("scale=small: 4 of 36 comparisons agree with the thesis, 1 in sign only, "
-                                          "2 disagree, 29 cannot be judged.")
+    assert comparison.summary_line(table) == ("scale=small: 4 of 40 comparisons agree with the thesis, 1 in sign only, "
+                                          "2 disagree, 33 cannot be judged.")
+
+
+def test_comparison_judges_the_curriculum(tmp_path):
+    """Sec 5.2's claims: every grown approach beats the static one of its final depth switching at the same step,
+    and static depth 1 switching at 1M is the best approach."""
+    st = Store(tmp_path / "results.sqlite")
+    for approach, budget, seed_costs in [("grown-d2-mid", 2, [0.1, 0.3]), ("static-d2-mid", 1, [0.5, 0.7]),
+                                         ("grown-d4-end", 4, [0.9, 1.1]), ("static-d4-end", 1, [0.4, 0.6]),
+                                         ("static-d1-mid", 1, [-0.2, 0.0]), ("static-d1-end", 1, [0.0, 0.2])]:
+        _trial(st, approach, 0, "A", budget, seed_costs, "curriculum")  # each on its highest budget
+    rows = comparison.comparison("small", store=st).set_index("quantity")
+    d2 = rows.loc["curriculum: cost(grown-d2-mid) - cost(static-d2-mid)"]
+    assert d2["this_study"] == pytest.approx(-0.4) and d2["agrees"] == "yes" and d2["thesis"] == "grown < static"
+    assert d2["p_improvement"] == 1.0 and d2["verdict"].startswith("grown-d2-mid better on every seed pair")
+    d4 = rows.loc["curriculum: cost(grown-d4-end) - cost(static-d4-end)"]
+    assert d4["this_study"] == pytest.approx(0.5) and d4["agrees"] == "no"
+    assert rows.loc["curriculum: cost(grown-d4-mid) - cost(static-d4-mid)", "agrees"] == "n/a"  # no trials
+    best = rows.loc["curriculum: cost(static-d1-mid) - min(cost of the others)"]
+    assert best["this_study"] == pytest.approx(-0.2) and best["agrees"] == "yes (CIs overlap)"  # [-.2, 0] vs [0, .2]
+    assert best["headline"].startswith("Curriculum")
 
 
 def _growth_run(st: Store, key: str, returns: list[list[float]]) -> None:
@@ -317,7 +337,11 @@ TODAY_RICH_COMPARISON = [  # (quantity, this_study, ci_lo, ci_hi, agrees) of the
     ("deeper-room-monster: cost(grown-d4) - cost(static-d4)", 0.06, -0.055, 0.185, "yes (CI contains 0)"),
     *((f"{e}: cost(grown-{w}) - cost(static-{w})", nan, nan, nan, "n/a")
       for e in ("wider-room-random", "wider-room-monster") for w in ("w1024", "w4096")),
-    ("cost(static-d1) - min(cost of the others)", 0.19500000000000006, nan, nan, "no (CIs overlap)"),
+    *((f"curriculum: cost(grown-{s}) - cost(static-{s})", nan, nan, nan, "n/a")
+      for s in ("d2-mid", "d4-mid", "d4-end")),
+    ("deeper-room-random: cost(static-d1) - min(cost of the others)", 0.19500000000000006, nan, nan,
+     "no (CIs overlap)"),
+    ("curriculum: cost(static-d1-mid) - min(cost of the others)", nan, nan, nan, "n/a"),
     ("deeper-ant: max (cost_s - cost_g) / |cost_s|", 0.09523809523809523, nan, nan, "sign only"),
     ("deeper-room: max (cost_s - cost_g) / |cost_s|", -0.11009174311926632, nan, nan, "no"),
     ("deeper-room: off-diagonal Spearman (mean; range in CI columns)", -0.14285714285714288, -0.6000000000000001, 1.0,
@@ -345,8 +369,8 @@ def test_comparison_is_todays_on_a_rich_store(tmp_path):
     for row, pinned in zip(got, TODAY_RICH_COMPARISON, strict=True):
         assert row[1:4] == pytest.approx(pinned[1:4], rel=1e-9, nan_ok=True), row
     assert set(table["n_seeds"]) == {2} and set(table["scale"]) == {"small"}
-    assert comparison.summary_line(table) == ("scale=small: 4 of 36 comparisons agree with the thesis, 1 in sign only, "
-                                          "17 disagree, 14 cannot be judged.")
+    assert comparison.summary_line(table) == ("scale=small: 4 of 40 comparisons agree with the thesis, 1 in sign only, "
+                                          "17 disagree, 18 cannot be judged.")
     pairs = table.set_index("quantity").loc[[q for q, *_ in TODAY_RICH_COMPARISON[10:14]]]
     assert pairs["verdict"].tolist() == ["static-d4 better", "no clear difference (the 95% CI of P(improvement) "
                                          "contains 0.5)", "static-d2 better", "no clear difference (the 95% CI of "
