@@ -37,7 +37,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from growlib import paths, shipping
+from growlib import checkpoints, paths, shipping
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.experiments import experiment, get_profile, run_spec, timeline
 from growlib.perf import RUN_THREADS, configure_torch
@@ -342,16 +342,21 @@ def manifests(scale: str = "full", check: bool = False, exp: str = "ant") -> lis
 def status(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant", check: bool = False,
            ) -> pd.DataFrame:
     """One row per run of replication `exp` at `scale`, in campaign order: ``label``, ``run_key``, ``state``
-    (``shipped``, ``stale``: shipped with another key, or ``missing``), and the shipped run's ``commit`` and
-    ``wall_s`` (`check`: every shipped file verified against its MANIFEST)."""
+    (``shipped``, ``stale``: shipped with another key, or ``missing``), ``stages`` (its stage count), ``banked`` (the
+    stages of a run not shipped that are finished in this machine's runs folder, which a rerun resumes after; 0 for a
+    shipped run), and the shipped run's ``commit`` and ``wall_s`` (`check`: every shipped file verified against
+    its MANIFEST)."""
     shipped = {m["label"]: m for m in manifests(scale, check, exp)}
+    runs_root = paths.runs_dir(scale)
     rows = []
     for r in runs(scale, settings, exp):
         m = shipped.get(r.label)
         state = "missing" if m is None else "stale" if m["stale"] else "shipped"
-        rows.append({"label": r.label, "run_key": r.spec.key, "state": state,
-                     "commit": None if m is None else m["commit"], "wall_s": np.nan if m is None else m["wall_s"]})
-    return pd.DataFrame(rows, columns=["label", "run_key", "state", "commit", "wall_s"])
+        banked = 0 if state == "shipped" else len(checkpoints.read_sidecars(runs_root, r.spec.key, len(r.spec.stages)))
+        rows.append({"label": r.label, "run_key": r.spec.key, "state": state, "stages": len(r.spec.stages),
+                     "banked": banked, "commit": None if m is None else m["commit"],
+                     "wall_s": np.nan if m is None else m["wall_s"]})
+    return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "banked", "commit", "wall_s"])
 
 
 def nothing_shipped(scale: str = "full", exp: str = "ant") -> str:
@@ -462,7 +467,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"[replicate] shipped {run.label} -> {shipped_dir(args.scale, exp) / run.label}")
     elif args.action == "list":
         for row in status(args.scale, settings, exp).itertuples():
-            print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state))
+            banked = f" ({row.banked} of {row.stages} stages banked here; a rerun resumes)" if row.banked else ""
+            print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
     else:
         lines = verify(args.scale, None, args.stages or None, exp=exp)
         print("\n".join(lines) if lines else

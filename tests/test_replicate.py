@@ -17,6 +17,7 @@ import pytest
 from growlib import paths, replicate, replicate_analysis
 from growlib.experiments import experiment, get_profile
 from growlib.store import open_store
+from growlib.train import train
 
 REPO = Path(__file__).resolve().parent.parent
 THESIS = {"grown-d8": -1875.0, "static-d8": -1090.0}
@@ -169,6 +170,14 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     keys = {r.label: r.spec.key for r in replicate.runs("ci", exp="room")}
     assert [(lbl, key) for lbl, key, _ in listed] == list(keys.items())
     assert [state for *_, state in listed] == ["shipped"] * 2 + ["missing"] * 4
+    # a run interrupted after its first stage is listed with what a rerun resumes from
+    partial = replicate.runs("ci", ["a"], "room")[2]
+    train(partial.spec, paths.runs_dir("ci"), upto=1, progress=False, tensorboard=False)
+    row = replicate.status("ci", ["a"], "room").set_index("label").loc[partial.label]
+    assert (row["state"], row["banked"], row["stages"]) == ("missing", 1, len(partial.spec.stages)), row
+    assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(partial.label))
+    assert line.endswith(f"missing (1 of {len(partial.spec.stages)} stages banked here; a rerun resumes)"), line
 
     evals = replicate.shipped_evaluations("ci", "room")
     assert set(evals["approach"]) == {"grown-d4", "static-d4"} and evals["action_size"].isna().all()
