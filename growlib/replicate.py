@@ -200,9 +200,11 @@ def runs(scale: str = "full", settings: Iterable[str] | None = None, exp: str = 
 
 
 def _provenance(runs_root: Path, spec: RunSpec) -> None:
-    """Write who trains the run (commit, machine, start time) into its folder, once."""
+    """Write who trains the run (commit, machine, start time) into its folder: once its first stage is banked it
+    is kept across resumes; before that it is rewritten, so an attempt killed before it banked anything does not
+    name its commit and start time in the MANIFEST of the attempt that trained the run."""
     path = runs_root / spec.key / "provenance.json"
-    if not path.exists():
+    if not path.exists() or not checkpoints.read_sidecars(runs_root, spec.key, len(spec.stages)):
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"commit": shipping.commit(), "machine": shipping.machine(),
                                     "started": shipping.now()}, indent=1))
