@@ -49,7 +49,9 @@ def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generat
     the improvement of grown over static in % with its CI, P(improvement), the rank test, the thesis's improvement
     (from `thesis`: its final cost per approach; None: the replication's in
     :data:`~growlib.comparison.THESIS_REFERENCE`), the paper's largest gain of grown over static of the same size
-    in the experiment's family (``paper_max_gain_pct``, NaN where it states none) and the verdict
+    in the experiment's family (``paper_max_gain_pct``, NaN where it states none), whether the thesis's
+    improvement lies inside the improvement's 95% CI (``thesis_within_ci``: False rules an effect that large out
+    at these seeds, whatever the verdict; NaN without a thesis number) and the verdict
     (:func:`growlib.stats.verdict`): ``replicated``, ``not replicated`` or ``inconclusive`` (with why). Pairs
     without a finished run on both sides are listed as such."""
     rep = replication(exp)
@@ -84,7 +86,9 @@ def _pair_row(setting: Setting, grown: str, static: str, g: np.ndarray, s: np.nd
     return {**row, "grown_iqm": gi.point, "grown_lo": gi.lo, "grown_hi": gi.hi, "static_iqm": si.point,
             "static_lo": si.lo, "static_hi": si.hi, "improvement_pct": imp.point, "improvement_lo": imp.lo,
             "improvement_hi": imp.hi, "p_improvement": poi.point, "p_improvement_lo": poi.lo,
-            "p_improvement_hi": poi.hi, "rank_test_p": p, "verdict": verdict}
+            "p_improvement_hi": poi.hi, "rank_test_p": p,
+            "thesis_within_ci": np.nan if np.isnan(thesis_pct) else bool(imp.lo <= thesis_pct <= imp.hi),
+            "verdict": verdict}
 
 
 def growth_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str = "ant") -> pd.DataFrame:

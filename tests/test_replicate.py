@@ -178,6 +178,15 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(partial.label))
     assert line.endswith(f"missing (1 of {len(partial.spec.stages)} stages banked here; a rerun resumes)"), line
+    # who trained a run: kept once a stage is banked, rewritten over an attempt that banked nothing
+    for run in (partial, replicate.runs("ci", ["a"], "room")[3]):
+        (paths.runs_dir("ci") / run.spec.key).mkdir(parents=True, exist_ok=True)
+        (paths.runs_dir("ci") / run.spec.key / "provenance.json").write_text('{"commit": "earlier attempt"}')
+        replicate._provenance(paths.runs_dir("ci"), run.spec)
+    prov = [json.loads((paths.runs_dir("ci") / r.spec.key / "provenance.json").read_text())
+            for r in replicate.runs("ci", ["a"], "room")[2:4]]
+    assert prov[0] == {"commit": "earlier attempt"} and prov[1]["commit"] != "earlier attempt", prov
+    assert set(prov[1]) == {"commit", "machine", "started"}
 
     evals = replicate.shipped_evaluations("ci", "room")
     assert set(evals["approach"]) == {"grown-d4", "static-d4"} and evals["action_size"].isna().all()
@@ -249,10 +258,14 @@ def test_headline_table_on_known_scores():
     row = table.set_index(["setting", "pair"]).loc[("a", "grown-d8 vs static-d8")]
     assert row["p_improvement"] == 1.0 and row["rank_test_p"] < 0.01 and row["verdict"] == "replicated"
     assert row["improvement_pct"] == pytest.approx(100 * (2021 - 1021) / 1021)
+    assert row["thesis_within_ci"] is False  # +98% [~96, ~100] leaves the thesis's +72% out
+    at_point = {"grown-d8": -2021.0, "static-d8": -1021.0}  # a thesis whose improvement is the point estimate
+    assert replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), at_point).iloc[0][
+        "thesis_within_ci"] is True
     assert table.set_index(["setting", "pair"]).loc[("a", "grown-d4 vs static-d4"), "verdict"] == "not run yet"
     swapped = evals.assign(approach=evals["approach"].map({"grown-d8": "static-d8", "static-d8": "grown-d8"}))
     row = replicate_analysis.headline_table(swapped, 200, np.random.default_rng(0), {}).iloc[0]
-    assert row["verdict"] == "not replicated"
+    assert row["verdict"] == "not replicated" and pd.isna(row["thesis_within_ci"])
 
 
 def test_growth_table_on_known_curves():
