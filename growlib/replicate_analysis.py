@@ -53,7 +53,8 @@ def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generat
     improvement lies inside the improvement's 95% CI (``thesis_within_ci``: False rules an effect that large out
     at these seeds, whatever the verdict; NaN without a thesis number) and the verdict
     (:func:`growlib.stats.verdict`): ``replicated``, ``not replicated`` or ``inconclusive`` (with why). Pairs
-    without a finished run on both sides are listed as such."""
+    without a finished run on both sides are listed as such. Each pair draws from its own child of `rng`, spawned
+    in the table's fixed order, so runs added to one pair leave every other pair's CIs as they were."""
     rep = replication(exp)
     thesis = THESIS_REFERENCE[rep.thesis_costs] if thesis is None else thesis
     paper_pct = 100.0 * THESIS_REFERENCE["max_gain"].get(experiment(rep.experiment).family, np.nan)
@@ -63,7 +64,7 @@ def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generat
         for grown, static in setting.pairs:
             g = scores[(scores.setting == setting.name) & (scores.approach == grown)]["score"].to_numpy()
             s = scores[(scores.setting == setting.name) & (scores.approach == static)]["score"].to_numpy()
-            rows.append(_pair_row(setting, grown, static, g, s, n_resamples, rng, thesis, paper_pct))
+            rows.append(_pair_row(setting, grown, static, g, s, n_resamples, rng.spawn(1)[0], thesis, paper_pct))
     return pd.DataFrame(rows)
 
 
@@ -95,7 +96,8 @@ def growth_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator
     """Per setting and grown approach of replication `exp`: the return across growth (the first periodic
     evaluation after each growth minus the last before it, :func:`growlib.stats.growth_change`, mean over its
     growths per seed), the mean over seeds with a 95% bootstrap CI, and whether it agrees with the thesis's claim
-    for the family (:data:`growlib.comparison.GROWTH_CLAIMS`: Net2Deeper "almost no drop")."""
+    for the family (:data:`growlib.comparison.GROWTH_CLAIMS`: Net2Deeper "almost no drop"). Each approach draws
+    from its own child of `rng`, as in :func:`headline_table`."""
     rep = replication(exp)
     headline, keeps = GROWTH_CLAIMS[experiment(rep.experiment).family]
     periodic = evals[evals["kind"] == "periodic"].assign(run_key=lambda d: d["seed"].astype(str))
@@ -103,7 +105,7 @@ def growth_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator
     for setting in rep.settings.values():
         for grown, _ in setting.pairs:
             runs = periodic[(periodic["setting"] == setting.name) & (periodic["approach"] == grown)]
-            c, seeds = growth_estimate(runs, n_resamples, rng)
+            c, seeds = growth_estimate(runs, n_resamples, rng.spawn(1)[0])
             row: dict[str, Any] = {"setting": setting.name, "approach": grown, "claim": headline, "seeds": seeds}
             if c is None:
                 rows.append({**row, "agrees": "not run yet"})

@@ -263,6 +263,12 @@ def test_headline_table_on_known_scores():
     assert replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), at_point).iloc[0][
         "thesis_within_ci"] is True
     assert table.set_index(["setting", "pair"]).loc[("a", "grown-d4 vs static-d4"), "verdict"] == "not run yet"
+    # each pair has its own random stream: runs added to an earlier pair leave a later pair's CIs as they were
+    both = pd.concat([evals, evals.assign(setting="b")])
+    later = replicate_analysis.headline_table(both, 200, np.random.default_rng(0), THESIS).iloc[2]
+    d4 = evals.assign(approach=evals["approach"].str.replace("d8", "d4"), **{"return": evals["return"] * 0.5})
+    again = replicate_analysis.headline_table(pd.concat([both, d4]), 200, np.random.default_rng(0), THESIS)
+    assert again.iloc[1]["verdict"] == "replicated" and again.iloc[2].equals(later), (again.iloc[2], later)
     swapped = evals.assign(approach=evals["approach"].map({"grown-d8": "static-d8", "static-d8": "grown-d8"}))
     row = replicate_analysis.headline_table(swapped, 200, np.random.default_rng(0), {}).iloc[0]
     assert row["verdict"] == "not replicated" and pd.isna(row["thesis_within_ci"])
