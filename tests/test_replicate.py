@@ -276,7 +276,8 @@ def test_headline_table_on_known_scores():
 
 def test_growth_table_on_known_curves():
     """grown-d8's periodic returns drop by 10 across every growth on seed 0 and rise by 30 on seed 1: the mean
-    change +10, CI [-10, 30] (2 seeds), "no drop" agrees; an unrun approach says so."""
+    change +10, CI [-10, 30] (2 seeds), "no drop" agrees; an unrun approach says so;
+    one seed alone is not judged."""
     rows = []
     for seed, step in ((0, -10.0), (1, 30.0)):
         for stage in range(8):
@@ -289,3 +290,5 @@ def test_growth_table_on_known_curves():
     assert row["change"] == pytest.approx(10.0) and (row["change_lo"], row["change_hi"]) == pytest.approx((-10, 30))
     assert row["agrees"] == "yes (CI contains 0)" and row["seeds"] == 2
     assert table.set_index(["setting", "approach"]).loc[("a", "grown-d4"), "agrees"] == "not run yet"
+    one = replicate_analysis.growth_table(pd.DataFrame(rows).query("seed == 1"), 200, np.random.default_rng(0))
+    assert one.set_index(["setting", "approach"]).loc[("a", "grown-d8"), "agrees"] == "1 seed: no CI"
