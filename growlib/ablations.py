@@ -248,7 +248,7 @@ def _dormancy_rows(scale: str, exp: str, depth: int, grown: str, static: str, st
         return []
     g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]
     fewer = "grown has fewer" if g.hi < s.lo else "grown has more" if g.lo > s.hi else "no clear difference"
-    fewer = fewer if min(g.n_seeds, s.n_seeds) >= 2 else f"{fewer} (1 seed: no CI)"
+    fewer = fewer if min(g.n_seeds, s.n_seeds) >= 2 else f"{fewer} ({stats.ONE_SEED})"
     return [{"experiment": exp, "depth": depth, "question": "dormant units at the end (tau 0.1)",
              "measure": f"{grown} [{static}: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]",
              "value": g["mean"], "lo": g.lo, "hi": g.hi, "answer": fewer}]

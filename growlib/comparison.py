@@ -140,7 +140,7 @@ def _ordered(first: stats.Estimate, second: stats.Estimate, thesis_first: bool, 
     """``yes``/``no``: the point estimates order as in the thesis; qualified when not significant."""
     verdict = "yes" if (first.point < second.point) == thesis_first else "no"
     if seeds == 1:
-        return verdict + " (1 seed: no CI)"
+        return f"{verdict} ({stats.ONE_SEED})"
     overlap = first.lo <= second.hi and second.lo <= first.hi
     return verdict + (" (CIs overlap)" if overlap else "")
 
@@ -187,7 +187,7 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
         poi = stats.probability_of_improvement(-cg, -cs, n, rng=rng)
         rank_p = stats.rank_test_p(-cg, -cs)
         ordered = "yes" if (diff.point < 0) == (exception is None) else "no"
-        qualifier = " (1 seed: no CI)" if seeds == 1 else " (CI contains 0)" if diff.lo <= 0 <= diff.hi else ""
+        qualifier = f" ({stats.ONE_SEED})" if seeds == 1 else " (CI contains 0)" if diff.lo <= 0 <= diff.hi else ""
         rows.append(_Row(headline, quantity, claim, diff.point, diff.lo, diff.hi, ordered + qualifier,
                          "same ordering of the incumbents' mean costs; CI of the difference over seeds",
                          poi.point, rank_p, stats.verdict(poi.lo, poi.hi, rank_p, min(len(cg), len(cs)),
@@ -205,11 +205,11 @@ def _growth_rows(scale: str, store: Store | None, rng: np.random.Generator) -> l
                 quantity = f"{e.name}/{a.name}: return after growth - before"
                 claim = "no drop" if keeps else "a drop"
                 evals = results.incumbent_evaluations(scale, e.name, [a.name], kind="periodic", store=store)
-                c, _ = growth_estimate(evals, n, rng)
+                c, seeds = growth_estimate(evals, n, rng)
                 if c is None:
                     rows.append(_not_judged(headline, quantity, claim, "no evaluations across a growth"))
                     continue
-                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi, *growth_judgement(c, keeps)))
+                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi, *growth_judgement(c, keeps, seeds)))
     return rows
 
 
@@ -222,10 +222,13 @@ def growth_estimate(evals: pd.DataFrame, n_resamples: int, rng: np.random.Genera
     return (stats.bootstrap_ci(change, np.mean, n_resamples, rng=rng) if len(change) else None), len(change)
 
 
-def growth_judgement(change: stats.Estimate, keeps: bool) -> tuple[str, str]:
-    """(agrees, criterion) of the return across growth (mean over seeds of :func:`growlib.stats.growth_change`
-    with its CI) against a :data:`GROWTH_CLAIMS` claim: "no drop" (`keeps`) agrees when the CI reaches 0 or
-    above, "a drop" when it lies below 0 (``sign only`` when only the mean drops)."""
+def growth_judgement(change: stats.Estimate, keeps: bool, seeds: int) -> tuple[str, str]:
+    """(agrees, criterion) of the return across growth (mean over `seeds` seeds of
+    :func:`growlib.stats.growth_change` with its CI) against a :data:`GROWTH_CLAIMS` claim: "no drop" (`keeps`)
+    agrees when the CI reaches 0 or above, "a drop" when it lies below 0 (``sign only`` when only the mean
+    drops). One seed's CI is the seed itself: it is not judged, as in :func:`growlib.stats.verdict`."""
+    if seeds < 2:
+        return stats.ONE_SEED, ""
     if keeps:
         agrees = ("yes" if change.hi >= 0 else "no") + (" (CI contains 0)" if change.lo < 0 <= change.hi else "")
         return agrees, "no drop: the 95% CI over seeds of the first evaluation after growth minus the last before " \
@@ -357,4 +360,4 @@ def summary_line(table: pd.DataFrame) -> str:
     counts = table["agrees"].str.split(" (", regex=False).str[0].value_counts()
     return (f"scale={table['scale'].iloc[0]}: {counts.get('yes', 0)} of {len(table)} comparisons agree with the "
             f"thesis, {counts.get('sign only', 0)} in sign only, {counts.get('no', 0)} disagree, "
-            f"{counts.get('n/a', 0)} cannot be judged.")
+            f"{counts.get('n/a', 0) + counts.get(stats.ONE_SEED, 0)} cannot be judged.")

@@ -110,8 +110,7 @@ def growth_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator
             if c is None:
                 rows.append({**row, "agrees": "not run yet"})
                 continue
-            # one seed's CI is the seed itself: judge from 2 seeds on, as :func:`growlib.stats.verdict` does
-            agrees, criterion = growth_judgement(c, keeps) if seeds >= 2 else ("1 seed: no CI", "")
+            agrees, criterion = growth_judgement(c, keeps, seeds)
             rows.append({**row, "change": c.point, "change_lo": c.lo, "change_hi": c.hi, "agrees": agrees,
                          "criterion": criterion})
     return pd.DataFrame(rows)

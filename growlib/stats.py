@@ -380,13 +380,17 @@ def dormant_fraction(activations: npt.ArrayLike, tau: float) -> float:
     return float(np.mean(per_unit / layer_mean <= tau))
 
 
+ONE_SEED = "1 seed: no CI"
+"""What every judged row says in place of a judgement when it rests on one seed, whose CI is the seed itself."""
+
+
 def verdict(p_lo: float, p_hi: float, rank_p: float, seeds: int, better: str, worse: str) -> str:
     """THE rule by which the study claims a difference between two approaches: only when the bootstrap CI
     [`p_lo`, `p_hi`] of P(improvement) excludes 0.5 and the rank test across seeds agrees (`rank_p` < 0.05);
     with 2 seeds the bootstrap CI collapses to [1, 1] on a clean sweep, which the exact test (p = 1/3) does not
     support. Returns `better`, `worse`, or why neither is claimed (`seeds`: the fewer seeds of the two)."""
     if seeds < 2:
-        return "1 seed: no CI"
+        return ONE_SEED
     if p_lo <= 0.5 <= p_hi:
         return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
     side = better if p_lo > 0.5 else worse

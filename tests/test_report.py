@@ -173,12 +173,13 @@ def _growth_run(st: Store, key: str, returns: list[list[float]]) -> None:
 
 def test_comparison_judges_the_return_across_growth(tmp_path):
     """Net2Deeper "no drop": the CI over seeds of (first after growth - last before) reaches 0; Net2Wider "a
-    drop": it lies below 0."""
+    drop": it lies below 0; one seed is not judged."""
     st = Store(tmp_path / "results.sqlite")
     for exp, approach, runs in [
         ("deeper-room-random", "grown-d2", {"d0": [[-0.9, -0.5], [-0.4]], "d1": [[-0.6], [-0.9, 0.0]]}),  # +0.1, -0.3
         ("wider-room-random", "grown-w1024", {"w0": [[0.2], [-0.8]], "w1": [[0.0], [-0.5]]}),  # -1.0, -0.5
         ("wider-room-monster", "grown-w1024", {"m0": [[0.0], [0.5]], "m1": [[0.1], [0.2]]}),  # +0.5, +0.1
+        ("deeper-room-monster", "grown-d2", {"o0": [[0.0], [0.5]]}),  # +0.5 on one seed: not judged
     ]:
         for key, returns in runs.items():
             _growth_run(st, key, returns)
@@ -193,7 +194,11 @@ def test_comparison_judges_the_return_across_growth(tmp_path):
     wider = rows.loc["wider-room-random/grown-w1024: return after growth - before"]
     assert wider["this_study"] == pytest.approx(-0.75) and wider["agrees"] == "yes"
     assert rows.loc["wider-room-monster/grown-w1024: return after growth - before", "agrees"] == "no"
+    one = rows.loc["deeper-room-monster/grown-d2: return after growth - before"]
+    assert one["this_study"] == pytest.approx(0.5) and (one["agrees"], one["criterion"]) == ("1 seed: no CI", "")
     assert rows.loc["deeper-ant/grown-d8: return after growth - before", "agrees"] == "n/a"
+    unjudged = rows["agrees"].eq("n/a").sum() + 1  # the n/a rows and the one-seed row
+    assert comparison.summary_line(rows.reset_index()).endswith(f" {unjudged} cannot be judged.")
 
 
 def test_reference_values_are_the_protocols():
