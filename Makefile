@@ -173,7 +173,7 @@ replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|roo
 	  $(if $(LIMIT),--limit $(LIMIT)) $(if $(RUNS),--labels $(RUNS))
 	$(PY) -m growlib.replicate list --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS)
 
-verify-replicate: $(STAMP)  ## retrain the first shipped run of replication EXP=ant|room, its first STAGES stage(s), and compare bit for bit
+verify-replicate: $(STAMP)  ## retrain the shipped run of EXP=ant|room cheapest to retrain (this CPU kind's first), its first STAGES stage(s), and compare bit for bit
 	$(PY) -m growlib.replicate verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1)
 
 benchmark: $(STAMP)  ## throughput benchmarks: one PPO config vs machine limits, then the real HPO trial loop (BASELINE=rev, QUICK=1)

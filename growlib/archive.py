@@ -235,10 +235,14 @@ def _retrain_cost(row: pd.Series, profile: Any) -> int:
 
 def choose(scale: str, n: int | None, seed: int = 0, cheapest: bool = False) -> pd.DataFrame:
     """The shipped trials :func:`verify` retrains: `n` drawn with `seed` (None: all), or the `n` cheapest to
-    retrain (a multi-fidelity trial at budget b retrains its runs' first b stages)."""
+    retrain (a multi-fidelity trial at budget b retrains its runs' first b stages); drawn from the trials shipped
+    from this machine's CPU kind where there are any, since only those are checked bit for bit
+    (:func:`growlib.shipping.verify_line`)."""
     df = _shipped_trials(scale)
     if df.empty or n is None:
         return df
+    here = df["cpu"] == shipping.machine()["cpu"]
+    df = df[here].reset_index(drop=True) if here.any() else df
     profile = get_profile(scale)
     if cheapest:
         df = df.assign(cost_steps=[_retrain_cost(r, profile) for _, r in df.iterrows()])
@@ -250,8 +254,8 @@ def choose(scale: str, n: int | None, seed: int = 0, cheapest: bool = False) -> 
 def verify(scale: str, n: int | None = 3, seed: int = 0, cheapest: bool = False,
            scratch: str | Path | None = None) -> list[str]:
     """Retrain shipped trials (:func:`choose`) in a scratch folder and compare cost, per-seed costs and every
-    evaluation row with the shipped ones; one line per trial, ``OK`` or ``MISMATCH`` naming the first difference.
-    Bit for bit on the CPU kind of the MANIFEST; on another CPU within a relative 1e-6, and the line says so."""
+    evaluation row with the shipped ones, bit for bit; one line per trial (:func:`growlib.shipping.verify_line`):
+    ``OK``, or ``MISMATCH`` naming the first difference (``OTHER-CPU`` for a trial shipped from another CPU kind)."""
     import tempfile
 
     from growlib.runner import TrialFunction
@@ -259,28 +263,28 @@ def verify(scale: str, n: int | None = 3, seed: int = 0, cheapest: bool = False,
     profile, lines = get_profile(scale), []
     with tempfile.TemporaryDirectory(dir=scratch) as tmp:
         for _, row in choose(scale, n, seed, cheapest).iterrows():
+            what = f"{row['experiment']}/{row['approach']} trial {row['trial']} (budget {row['budget']})"
             a = experiment(row["experiment"]).approach(row["approach"])
             fn = TrialFunction(a, profile, tmp)
             result = fn(json.loads(row["config"]), int(row["budget"]), 0)
-            exact = row["cpu"] == shipping.machine()["cpu"]
-            lines.append(_compare(row, fn, result, exact))
+            lines.append(shipping.verify_line(what, _difference(row, fn, result), row["cpu"],
+                                              "cost, per-seed costs and evaluation returns bit-identical"))
     return lines
 
 
-def _same(a: float, b: float, exact: bool) -> bool:
-    return a == b or (np.isnan(a) and np.isnan(b)) or (not exact and bool(np.isclose(a, b, rtol=1e-6, atol=0)))
+def _same(a: float, b: float) -> bool:
+    return a == b or (np.isnan(a) and np.isnan(b))
 
 
-def _compare(row: pd.Series, fn: Any, result: Any, exact: bool) -> str:
+def _difference(row: pd.Series, fn: Any, result: Any) -> str | None:
+    """The first value in which retrained `result` (of trial function `fn`) differs from shipped trial `row`."""
     from growlib.train import load_result
 
-    what = f"{row['experiment']}/{row['approach']} trial {row['trial']} (budget {row['budget']})"
-    how = "bit-identical" if exact else f"within rtol 1e-6 (this CPU is not the MANIFEST's {row['cpu']!r})"
     shipped_costs = json.loads(row["seed_costs"])
     for name, mine, theirs in [("cost", result.cost, row["cost"])] + [
             (f"seed {i} cost", c, s) for i, (c, s) in enumerate(zip(result.seed_costs, shipped_costs, strict=True))]:
-        if row["status"] != "crashed" and not _same(float(mine), float(theirs), exact):
-            return f"MISMATCH {what}: {name} {mine!r} retrained, {theirs!r} shipped"
+        if row["status"] != "crashed" and not _same(float(mine), float(theirs)):
+            return f"{name} {mine!r} retrained, {theirs!r} shipped"
     con = sqlite3.connect(Path(row["path"]) / "store.sqlite")
     try:
         shipped_evals = pd.read_sql_query("SELECT * FROM evaluations", con)
@@ -294,11 +298,11 @@ def _compare(row: pd.Series, fn: Any, result: Any, exact: bool) -> str:
                                                                                                 e.episode))]
         ours = np.array([e.ret for e in eps], float)
         if len(ours) != len(theirs):
-            return f"MISMATCH {what}: run {spec.key} has {len(ours)} evaluation rows retrained, {len(theirs)} shipped"
+            return f"run {spec.key} has {len(ours)} evaluation rows retrained, {len(theirs)} shipped"
         for i, (x, y) in enumerate(zip(ours, theirs, strict=True)):
-            if not _same(x, y, exact):
-                return f"MISMATCH {what}: run {spec.key} evaluation row {i} return {x!r} retrained, {y!r} shipped"
-    return f"OK {what}: cost, per-seed costs and evaluation returns {how}"
+            if not _same(x, y):
+                return f"run {spec.key} evaluation row {i} return {x!r} retrained, {y!r} shipped"
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -332,7 +336,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         lines += verify(args.scale, None if args.n == "all" else int(args.n), args.seed, args.cheapest)
     print("\n".join(lines) if lines else f"[ship] nothing shipped at scale={args.scale}" if not shipped(args.scale)
           else f"[ship] every shipped HPO of scale={args.scale} is current")
-    return 0 if all(line.startswith("OK") for line in lines if not line.startswith("STALE")) else 1
+    return 0 if shipping.verified([line for line in lines if not line.startswith("STALE")]) else 1
 
 
 if __name__ == "__main__":

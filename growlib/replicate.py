@@ -394,14 +394,27 @@ def growth_steps(approach: str, scale: str = "full", exp: str = "ant") -> tuple[
 
 def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int | None = 1,
            scratch: str | Path | None = None, exp: str = "ant") -> list[str]:
-    """Retrain shipped runs of replication `exp` (`labels`, default the first shipped one) through `stages` stages
-    (None: all) in a scratch folder and compare their stage and evaluation rows with the shipped ones, value for
-    value. Returns one line per run (``OK ...`` or ``MISMATCH ...`` naming the first differing value)."""
+    """Retrain shipped runs of replication `exp` through `stages` stages (None: all) in a scratch folder and compare
+    their stage and evaluation rows with the shipped ones, value for value. `labels` default to the current run
+    cheapest to retrain, of those shipped from this machine's CPU kind where there are any (only they are checked
+    bit for bit). Returns one line per run (:func:`growlib.shipping.verify_line`: ``OK``, or ``MISMATCH`` naming
+    the first differing value, ``OTHER-CPU`` for a run shipped from another CPU kind; ``STALE`` not retrained)."""
     import tempfile
 
     by_label = {m["label"]: m for m in manifests(scale, exp=exp)}
-    chosen = list(labels) if labels else list(by_label)[:1]
     all_runs = {r.label: r for r in runs(scale, exp=exp)}
+
+    def upto(run: ReplicationRun) -> int:
+        return len(run.spec.stages) if stages is None else min(stages, len(run.spec.stages))
+
+    def retrain_steps(label: str) -> int:
+        run = all_runs[label]
+        return sum(s.steps for s in run.spec.stages[:upto(run)])
+
+    current = [label for label, m in by_label.items() if not m["stale"]]
+    here = [label for label in current if by_label[label]["machine"]["cpu"] == shipping.machine()["cpu"]]
+    # stable among equals; where every shipped run is stale, the first, which is reported so
+    chosen = list(labels) if labels else (sorted(here or current, key=retrain_steps) or list(by_label))[:1]
     lines = []
     with tempfile.TemporaryDirectory(dir=scratch) as tmp:
         for label in chosen:
@@ -409,7 +422,7 @@ def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int
             if m["stale"]:
                 lines.append(f"STALE {label}: shipped run key {m['run_key']} is not this code's {run.spec.key}")
                 continue
-            n = len(run.spec.stages) if stages is None else min(stages, len(run.spec.stages))
+            n = upto(run)
             import torch
 
             before = torch.get_num_threads()
@@ -418,11 +431,13 @@ def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int
                 result = train(run.spec, tmp, upto=n, progress=False, tensorboard=False)
             finally:
                 torch.set_num_threads(before)
-            lines.append(_compare(label, m, result, n))
+            ok = f"{sum(map(len, result.episodes))} evaluation rows of {n} stage(s) bit-identical (return as %.17g)"
+            lines.append(shipping.verify_line(label, _difference(m, result, n), m["machine"]["cpu"], ok))
     return lines
 
 
-def _compare(label: str, manifest: dict[str, Any], result: RunResult, n: int) -> str:
+def _difference(manifest: dict[str, Any], result: RunResult, n: int) -> str | None:
+    """The first evaluation value in which `result`, retrained through `n` stages, differs from its shipped run."""
     shipped = pd.read_csv(Path(manifest["path"]) / "evaluations.csv", float_precision="round_trip")
     shipped = shipped[shipped["stage"] < n].reset_index(drop=True)
     mine = pd.DataFrame([{**dataclasses.asdict(e), "stage": k, "return": e.ret}
@@ -430,14 +445,14 @@ def _compare(label: str, manifest: dict[str, Any], result: RunResult, n: int) ->
     mine = mine.sort_values(["stage", "kind", "timestep", "episode"]).reset_index(drop=True)
     cols = ["stage", "kind", "timestep", "episode", "return", "length", "status"]
     if len(mine) != len(shipped):
-        return f"MISMATCH {label}: {len(mine)} evaluation rows retrained vs {len(shipped)} shipped (stages < {n})"
+        return f"{len(mine)} evaluation rows retrained vs {len(shipped)} shipped (stages < {n})"
     for col in cols:
         a, b = mine[col].to_numpy(), shipped[col].to_numpy()
         diff = np.flatnonzero(a != b)
         if len(diff):
             i = int(diff[0])
-            return f"MISMATCH {label}: evaluation row {i} {col} = {a[i]!r} retrained, {b[i]!r} shipped"
-    return f"OK {label}: {len(mine)} evaluation rows of {n} stage(s) bit-identical (return as %.17g)"
+            return f"evaluation row {i} {col} = {a[i]!r} retrained, {b[i]!r} shipped"
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -475,7 +490,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         lines = verify(args.scale, None, args.stages or None, exp=exp)
         print("\n".join(lines) if lines else
               f"[replicate] nothing of {replication(exp).name} shipped at scale={args.scale}: nothing to verify")
-        return 0 if all(line.startswith("OK") for line in lines) else 1
+        return 0 if shipping.verified(lines) else 1
     return 0
 
 

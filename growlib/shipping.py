@@ -51,6 +51,31 @@ def machine() -> dict[str, Any]:
     return {"cores": os.cpu_count(), "cpu": model, "python": platform.python_version()}
 
 
+OTHER_CPU = "OTHER-CPU"
+"""How a verify line starts for a retrained result that differs from one shipped from another CPU kind."""
+
+
+def verify_line(what: str, difference: str | None, shipped_cpu: str, ok: str) -> str:
+    """The verify line of `what`, retrained here and compared with what a machine whose CPU is `shipped_cpu`
+    shipped: ``OK {ok}`` when it matches bit for bit (`difference` None); else ``MISMATCH`` naming the
+    `difference` on the same CPU kind, and :data:`OTHER_CPU` on another kind, which is not a failure. PPO's float
+    arithmetic differs between CPU kinds and the difference grows within one stage (measured: the pinned tiny Ant
+    run of ``tests/test_train.py`` ends at 1005.7917 on ``Intel(R) Xeon(R) Processor`` and 1003.6679 on
+    ``AMD EPYC``), so only the CPU kind that made a result can check it bit for bit."""
+    if difference is None:
+        return f"OK {what}: {ok}"
+    here = machine()["cpu"]
+    if shipped_cpu == here:
+        return f"MISMATCH {what}: {difference}"
+    return (f"{OTHER_CPU} {what}: {difference}; shipped from a {shipped_cpu!r} CPU, this one is {here!r}, whose "
+            "float arithmetic may differ: not a failure, only the CPU kind that made it checks it bit for bit")
+
+
+def verified(lines: list[str]) -> bool:
+    """Whether verify `lines` hold no failure: each is ``OK`` or an :data:`OTHER_CPU` difference."""
+    return all(line.startswith(("OK", OTHER_CPU)) for line in lines)
+
+
 def sha256(path: Path) -> str:
     """Hex sha256 of a file."""
     return hashlib.sha256(path.read_bytes()).hexdigest()

@@ -70,27 +70,49 @@ def test_a_fresh_clone_reads_the_shipped_hpo_as_if_it_had_run(hpo_root, tmp_path
     assert (paths.smac_dir("ci") / EXP / APPROACH).is_dir()  # DeepCAVE reads it
 
 
-def test_verify_retrains_and_names_the_first_difference(hpo_root, tmp_path, monkeypatch):
-    shutil.copytree(hpo_root / "results", tmp_path / "results")
-    monkeypatch.setattr(paths, "ROOT", tmp_path)
-    [line] = archive.verify("ci", 1, cheapest=True, scratch=tmp_path)
-    assert line.startswith(f"OK {EXP}/{APPROACH} trial") and "bit-identical" in line, line
-    # a shipped result that the code does not reproduce: one trial's cost moved, the manifest updated with it
+def _move_a_shipped_cost() -> int:
+    """Move the shipped trial cheapest to retrain's cost by 1e-9, its MANIFEST updated with it (a result the code
+    does not reproduce); returns the trial."""
     folder = archive.hpo_dir("ci", EXP, APPROACH)
     con = sqlite3.connect(folder / "store.sqlite")
-    trial, cost = con.execute("SELECT trial, cost FROM trials ORDER BY trial LIMIT 1").fetchone()
+    trial = int(archive.choose("ci", 1, cheapest=True)["trial"].iloc[0])
+    [cost] = con.execute("SELECT cost FROM trials WHERE trial = ?", (trial,)).fetchone()
     con.execute("UPDATE trials SET cost = ? WHERE trial = ?", (cost + 1e-9, trial))
     con.commit()
     con.close()
     manifest = json.loads((folder / shipping.MANIFEST).read_text())
     manifest["files"]["store.sqlite"] = shipping.sha256(folder / "store.sqlite")
     (folder / shipping.MANIFEST).write_text(json.dumps(manifest))
+    return trial
+
+
+def test_verify_retrains_and_names_the_first_difference(hpo_root, tmp_path, monkeypatch):
+    shutil.copytree(hpo_root / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    [line] = archive.verify("ci", 1, cheapest=True, scratch=tmp_path)
+    assert line.startswith(f"OK {EXP}/{APPROACH} trial") and "bit-identical" in line, line
+    trial = _move_a_shipped_cost()
     lines = archive.verify("ci", None, scratch=tmp_path)
     assert any(x.startswith(f"MISMATCH {EXP}/{APPROACH} trial {trial} (budget 1): cost") for x in lines), lines
     # a changed file without its manifest: refused before anything is read
-    (folder / "weights.npz").write_bytes(b"not weights")
+    (archive.hpo_dir("ci", EXP, APPROACH) / "weights.npz").write_bytes(b"not weights")
     with pytest.raises(ValueError, match="does not match its MANIFEST"):
         archive.shipped("ci")
+
+
+def test_a_difference_from_what_another_cpu_kind_shipped_is_named_not_failed(hpo_root, tmp_path, monkeypatch):
+    """Float arithmetic differs between CPU kinds: a retrained trial that differs from one shipped from another
+    kind is an OTHER-CPU line, not a failure (`make verify`'s exit status 0); on the same kind it fails (1)."""
+    shutil.copytree(hpo_root / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    trial = _move_a_shipped_cost()
+    args = ["verify", "--scale", "ci", "--n", "1", "--cheapest"]
+    assert archive.main(args) == 1
+    monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "Another CPU", "python": "3.11.7"})
+    [line] = archive.verify("ci", 1, cheapest=True, scratch=tmp_path)
+    assert line.startswith(f"{shipping.OTHER_CPU} {EXP}/{APPROACH} trial {trial} (budget 1): cost"), line
+    assert "this one is 'Another CPU'" in line and archive.main(args) == 0
+    assert not shipping.verified(["OK a", "MISMATCH b"]) and shipping.verified([line, "OK a"])
 
 
 def test_a_result_changing_commit_makes_shipped_hpos_stale_not_wrong(hpo_root, tmp_path, monkeypatch):

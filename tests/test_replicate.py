@@ -153,6 +153,28 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
     assert manifest["run_key"] == replicate.runs("ci", ["a"])[0].spec.key
 
 
+def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, monkeypatch):
+    """By default verify retrains the run cheapest to retrain (grown-d8's 256-step first stage, static-d8's
+    2,048) of those shipped from this machine's CPU kind; a difference from a run of another kind is an OTHER-CPU
+    line, not a failure (`make verify-replicate`'s exit status 0)."""
+    shutil.copytree(shipped_ci / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    folder = replicate.shipped_dir("ci") / "a" / "grown-d8" / "seed0"
+    manifest = json.loads((folder / "MANIFEST.json").read_text())
+    (folder / "MANIFEST.json").write_text(json.dumps({**manifest, "machine": {**manifest["machine"],
+                                                                               "cpu": "Another CPU"}}))
+    [line] = replicate.verify("ci", None, stages=1, scratch=tmp_path)
+    assert line.startswith("OK a/static-d8/seed0:"), line  # grown-d8 is cheaper, but from another CPU kind
+    df = pd.read_csv(folder / "evaluations.csv", float_precision="round_trip")
+    df.loc[0, "return"] = np.nextafter(df.loc[0, "return"], np.inf)
+    df.to_csv(folder / "evaluations.csv", index=False, float_format="%.17g")
+    [line] = replicate.verify("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
+    assert line.startswith("OTHER-CPU a/grown-d8/seed0: evaluation row 0 return"), line
+    assert "shipped from a 'Another CPU' CPU" in line and replicate.shipping.verified([line])
+    monkeypatch.setattr(replicate.shipping, "machine", lambda: {"cores": 2, "cpu": "A third CPU", "python": "3"})
+    assert replicate.main(["verify", "--scale", "ci"]) == 0  # retrains grown-d8: cheapest, none from this CPU
+
+
 def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
     assert [r.label for r in replicate.missing("ci", ["a"], "room")] == ["a/grown-d2/seed0", "a/static-d2/seed0"]

@@ -18,6 +18,7 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 
+from growlib import shipping
 from growlib.evaluation import Evaluator, worst_return
 from growlib.morph import grow_agent
 from growlib.nets import Arch
@@ -414,14 +415,26 @@ def test_many_threads_open_a_fresh_store_at_once(tmp_path):
         assert sqlite3.connect(path).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
 
 
-# The result of one tiny run at the current COMPUTATION_VERSION (machine: this project's 2-core x86_64 kind).
+# The result of one tiny run at the current COMPUTATION_VERSION, per CPU kind (`shipping.machine()["cpu"]`) of
+# this project's 2-core x86_64 machines: float arithmetic differs between CPU kinds (growlib.shipping.other_cpu).
 # A commit that changes it must bump growlib.specs.COMPUTATION_VERSION (so cached and shipped runs of the old
-# computation are no longer taken for current ones) and then update this pin.
-PINNED = {"version": 2, "final_return": 1005.7917, "param_sum": 1.7746}
+# computation are no longer taken for current ones) and then update these pins.
+# The two Intel names have passed the same pin (made on the first, 2026-12-16; CI passed on the second, 2026-12-17).
+_INTEL = {"version": 2, "final_return": 1005.7917, "param_sum": 1.7746}
+PINNED = {
+    "Intel(R) Xeon(R) Processor": _INTEL,
+    "Intel(R) Xeon(R) Processor @ 2.60GHz": _INTEL,
+    "AMD EPYC": {"version": 2, "final_return": 1003.6679, "param_sum": 1.837},
+}
 
 
 def test_a_known_tiny_run_is_unchanged_or_the_version_bumped(tmp_path):
     from growlib.specs import COMPUTATION_VERSION
+
+    cpu = shipping.machine()["cpu"]
+    if cpu not in PINNED:
+        pytest.skip(f"no pin for this CPU kind {cpu!r}: run this test at a commit whose pins pass and add its result")
+    pinned = PINNED[cpu]
 
     spec = RunSpec.grown("Ant", Arch.static(1, 8), "deeper", 2, 128, PPOParams.for_env(
         "Ant", n_steps=64, n_envs=1, batch_size=32, n_epochs=2), evaluation=EvalSpec(128, 1, 1))
@@ -429,8 +442,8 @@ def test_a_known_tiny_run_is_unchanged_or_the_version_bumped(tmp_path):
     model = PPO.load(tmp_path / result.stages[-1].checkpoint, device="cpu")
     got = {"version": COMPUTATION_VERSION, "final_return": round(result.final_return, 4),
            "param_sum": round(float(sum(p.double().sum() for p in model.policy.parameters())), 4)}
-    assert got == PINNED, (
-        f"a tiny run's result is {got}, pinned {PINNED}: if this commit changes what runs compute, bump "
+    assert got == pinned, (
+        f"a tiny run's result is {got}, pinned {pinned} for {cpu!r}: if this commit changes what runs compute, bump "
         "COMPUTATION_VERSION and update PINNED; if it should not, it is a regression")
 
 
