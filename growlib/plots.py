@@ -160,25 +160,27 @@ def correlation_matrix(matrix: pd.DataFrame, ax: Axes | None = None, label: str 
     return ax
 
 
-def _latex_tabular(df: pd.DataFrame, caption: str, float_format: str) -> str:
-    """A minimal LaTeX table, used only when pandas' Styler (jinja2) is unavailable."""
+def _latex_tabular(df: pd.DataFrame, caption: str, float_format: str, index: bool = True) -> str:
+    """A minimal LaTeX table (its first column the index, when `index`), used only when pandas' Styler (jinja2)
+    is unavailable."""
 
     def cell(v: object) -> str:
         text = format(v, float_format) if isinstance(v, float | np.floating) else str(v)
         return text.replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
 
-    header = " & ".join([cell(df.index.name or "")] + [cell(c) for c in df.columns]) + r" \\"
-    body = [
-        " & ".join([cell(i)] + [cell(v) for v in row]) + r" \\" for i, row in zip(df.index, df.to_numpy(), strict=True)
-    ]
+    first = [[cell(df.index.name or "")], *([cell(i)] for i in df.index)] if index else [[]] * (len(df) + 1)
+    header = " & ".join(first[0] + [cell(c) for c in df.columns]) + r" \\"
+    body = [" & ".join(f + [cell(v) for v in row]) + r" \\" for f, row in zip(first[1:], df.to_numpy(), strict=True)]
+    align = "l" * index + "r" * df.shape[1]
     return "\n".join(
-        [r"\begin{table}", r"\centering", rf"\caption{{{caption}}}", r"\begin{tabular}{l" + "r" * df.shape[1] + "}",
+        [r"\begin{table}", r"\centering", rf"\caption{{{caption}}}", r"\begin{tabular}{" + align + "}",
          r"\toprule", header, r"\midrule", *body, r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     )  # fmt: skip
 
 
 def table_to_files(df: pd.DataFrame, path: str | Path, caption: str, float_format: str = ".2f") -> list[Path]:
-    """Write `df` (index included) as ``path.csv`` and ``path.tex`` (booktabs table with `caption`).
+    """Write `df` as ``path.csv`` and ``path.tex`` (booktabs table with `caption`), its index included unless it
+    is the default 0..n-1 (a table of rows, whose numbers mean nothing).
 
     `path` has no suffix. Floats are written with `float_format` in LaTeX and at full precision in
     the CSV. Uses ``DataFrame.to_latex`` (needs jinja2); without jinja2 a small tabular writer.
@@ -187,13 +189,15 @@ def table_to_files(df: pd.DataFrame, path: str | Path, caption: str, float_forma
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     csv, tex = path.with_name(path.name + ".csv"), path.with_name(path.name + ".tex")
-    df.to_csv(csv)
+    index = df.index.name is not None or not df.index.equals(pd.RangeIndex(len(df)))
+    df.to_csv(csv, index=index)
     try:
         import jinja2  # noqa: F401  (pandas' to_latex renders through jinja2)
 
-        latex = df.to_latex(caption=caption, float_format=lambda v: format(v, float_format), na_rep="--")
+        latex = df.to_latex(caption=caption, float_format=lambda v: format(v, float_format), na_rep="--",
+                            index=index)
     except ImportError:
-        latex = _latex_tabular(df, caption, float_format)
+        latex = _latex_tabular(df, caption, float_format, index)
     tex.write_text(latex)
     return [csv, tex]
 

@@ -179,6 +179,13 @@ def test_table_to_files(tmp_path: Path) -> None:
     assert r"\begin{tabular}" in latex
     fallback = plots._latex_tabular(m, "cap", ".2f")
     assert r"\begin{tabular}{lrr}" in fallback and "1 Layer & 1.00 & 0.72" in fallback
+    # a table of rows: its 0..n-1 index is not written (the csv reads back with no "Unnamed: 0" column)
+    rows = pd.DataFrame({"pair": ["grown-d8 vs static-d8", "grown-d4 vs static-d4"], "improvement_pct": [-9.2, 67.9]})
+    csv, tex = plots.table_to_files(rows, tmp_path / "tab_rows", caption="Rows")
+    pd.testing.assert_frame_equal(pd.read_csv(csv), rows)
+    assert r"\begin{tabular}{lr}" in tex.read_text() and "0 & grown" not in tex.read_text()
+    fallback = plots._latex_tabular(rows, "cap", ".1f", index=False)
+    assert r"\begin{tabular}{rr}" in fallback and "grown-d4 vs static-d4 & 67.9" in fallback
 
 
 def test_return_vs_flops_and_dormancy_labels():
