@@ -241,7 +241,7 @@ def choose(scale: str, n: int | None, seed: int = 0, cheapest: bool = False) -> 
     df = _shipped_trials(scale)
     if df.empty or n is None:
         return df
-    here = df["cpu"] == shipping.machine()["cpu"]
+    here = df["cpu"].map(shipping.same_cpu)
     df = df[here].reset_index(drop=True) if here.any() else df
     profile = get_profile(scale)
     if cheapest:

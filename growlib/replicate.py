@@ -412,7 +412,7 @@ def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int
         return sum(s.steps for s in run.spec.stages[:upto(run)])
 
     current = [label for label, m in by_label.items() if not m["stale"]]
-    here = [label for label in current if by_label[label]["machine"]["cpu"] == shipping.machine()["cpu"]]
+    here = [label for label in current if shipping.same_cpu(by_label[label]["machine"]["cpu"])]
     # stable among equals; where every shipped run is stale, the first, which is reported so
     chosen = list(labels) if labels else (sorted(here or current, key=retrain_steps) or list(by_label))[:1]
     lines = []

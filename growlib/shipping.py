@@ -51,6 +51,12 @@ def machine() -> dict[str, Any]:
     return {"cores": os.cpu_count(), "cpu": model, "python": platform.python_version()}
 
 
+def same_cpu(cpu: str) -> bool:
+    """Whether `cpu` (a MANIFEST's ``machine.cpu``) is this machine's CPU kind, the only one that reproduces a
+    result bit for bit (:func:`verify_line`)."""
+    return cpu == machine()["cpu"]
+
+
 OTHER_CPU = "OTHER-CPU"
 """How a verify line starts for a retrained result that differs from one shipped from another CPU kind."""
 
@@ -64,11 +70,11 @@ def verify_line(what: str, difference: str | None, shipped_cpu: str, ok: str) ->
     ``AMD EPYC``), so only the CPU kind that made a result can check it bit for bit."""
     if difference is None:
         return f"OK {what}: {ok}"
-    here = machine()["cpu"]
-    if shipped_cpu == here:
+    if same_cpu(shipped_cpu):
         return f"MISMATCH {what}: {difference}"
-    return (f"{OTHER_CPU} {what}: {difference}; shipped from a {shipped_cpu!r} CPU, this one is {here!r}, whose "
-            "float arithmetic may differ: not a failure, only the CPU kind that made it checks it bit for bit")
+    return (f"{OTHER_CPU} {what}: {difference}; shipped from a {shipped_cpu!r} CPU, this one is "
+            f"{machine()['cpu']!r}, whose float arithmetic may differ: not a failure, only the CPU kind that made it "
+            "checks it bit for bit")
 
 
 def verified(lines: list[str]) -> bool:
