@@ -30,6 +30,10 @@ TAUS: tuple[float, ...] = (0.0, 0.1)
 DORMANT_OBS = 256
 """Observations of an evaluation on which dormancy is measured."""
 
+_ANT_PARTS: tuple[str, ...] = ("reward_forward", "reward_survive", "reward_ctrl")
+"""Ant-v5's per-step reward components, in the order of :data:`growlib.store.EPISODE_COMPONENTS` (forward, healthy,
+ctrl); the contact cost is off (the thesis's reward), so they sum to the step's reward."""
+
 Normalize = Callable[[np.ndarray], np.ndarray]
 """Maps a batch of raw observations to what the policy sees."""
 
@@ -45,6 +49,11 @@ def worst_return(env_name: str, horizon: int | None = None) -> float:
     Ant -4 per step (the control cost 0.5*||a||^2 with 8 actions in [-1, 1]) for 1000 steps (or `horizon`)."""
     per_step = 0.01 if is_minihack(env_name) else 4.0
     return -per_step * episode_limit(env_name, horizon)
+
+
+def _finite_or_none(x: float) -> float | None:
+    """`x` as a float, or None where the env did not report it (NaN)."""
+    return float(x) if np.isfinite(x) else None
 
 
 def params_finite(model: PPO) -> bool:
@@ -91,11 +100,16 @@ class Evaluator:
         """Play one episode in every env with `model`'s deterministic policy; records them as `kind` at
         `timestep`."""
         n = len(self.envs)
-        obs = [env.reset()[0] for env in self.envs]
+        resets = [env.reset() for env in self.envs]
+        obs = [o for o, _ in resets]
         self.observations = []
         returns, lengths, sq_norm = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n)
         status: list[str | None] = [None] * n
         continuous = not is_minihack(self.env_name)
+        # Ant's reward components (forward, healthy, control) summed over the episode, and its start x position
+        parts = np.zeros((n, len(_ANT_PARTS)))
+        x_start = np.array([float(info.get("x_position", np.nan)) for _, info in resets])
+        x_end = x_start.copy()
         space = self.envs[0].action_space
         policy = model.policy
         policy.set_training_mode(False)
@@ -117,12 +131,15 @@ class Evaluator:
                 lengths[i] += 1
                 if continuous:
                     sq_norm[i] += float(np.sum(np.square(a)))
+                    parts[i] += [float(info.get(k, np.nan)) for k in _ANT_PARTS]
+                    x_end[i] = float(info.get("x_position", np.nan))
                 truncated = truncated or (not terminated and lengths[i] >= self.limit)
                 if terminated or truncated:
                     status[i] = end_status(self.env_name, info, terminated, truncated, int(lengths[i]))
         return [
             EpisodeRecord(kind, timestep, i, float(returns[i]), int(lengths[i]), str(status[i]),
-                          float(sq_norm[i] / lengths[i]) if continuous else None)
+                          *((float(sq_norm[i] / lengths[i]), *map(_finite_or_none, parts[i]),
+                             _finite_or_none(x_end[i] - x_start[i])) if continuous else ()))
             for i in range(n)
         ]
 

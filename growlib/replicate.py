@@ -42,7 +42,7 @@ from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.experiments import experiment, get_profile, run_spec, timeline
 from growlib.perf import RUN_THREADS, configure_torch
 from growlib.specs import COMPUTATION_VERSION, RunResult, RunSpec
-from growlib.store import Store, open_store
+from growlib.store import EPISODE_COMPONENTS, Store, open_store
 from growlib.train import load_result, record, train
 
 TORCH_THREADS = RUN_THREADS
@@ -63,7 +63,31 @@ class Setting:
     pairs: tuple[tuple[str, str], ...]
     """(grown, static of the same size) approach names, in campaign order."""
     seeds: int
-    """PPO seeds per approach at full scale (other scales: at most the profile's)."""
+    """PPO seeds per arm at full scale (other scales: at most the profile's)."""
+    references: tuple[str, ...] = ()
+    """Static approaches run beside the pairs without a grown partner (Room's static-d1, Tab A.3's Baseline 1)."""
+    controls: tuple[tuple[str, str], ...] = ()
+    """(approach, donor) arms: `approach` trained with the donor approach's incumbent hyperparameters, which with
+    the two arms of a pair make a 2 x 2 of schedule x hyperparameters (see :func:`arm_name`)."""
+
+    @property
+    def arms(self) -> tuple[tuple[str, str], ...]:
+        """Every (approach, hyperparameters' approach) of the setting: the pairs' (grown before static), the
+        references', then the controls'."""
+        own = [(a, a) for pair in self.pairs for a in pair] + [(a, a) for a in self.references]
+        return (*own, *self.controls)
+
+
+def arm_name(approach: str, donor: str) -> str:
+    """An arm's name, its folder below the setting: the approach itself, or ``<approach>@<donor>`` for `approach`
+    trained with `donor`'s incumbent hyperparameters (``static-d4@grown-d4``)."""
+    return approach if approach == donor else f"{approach}@{donor}"
+
+
+def arm_parts(arm: str) -> tuple[str, str]:
+    """(approach, donor) of an arm name: the inverse of :func:`arm_name`."""
+    approach, _, donor = arm.partition("@")
+    return approach, donor or approach
 
 
 @dataclass(frozen=True)
@@ -108,8 +132,10 @@ _ANT = Replication(
     settings={
         "a": Setting("a", "the authors' code: vf_coef 0.001, no VecNormalize",
                      {"vf_coef": 0.001, "normalize_env": False},
-                     (("grown-d8", "static-d8"), ("grown-d4", "static-d4")), 5),
-        "b": Setting("b", "the thesis's text: SB3 defaults with VecNormalize", {}, (("grown-d8", "static-d8"),), 3),
+                     (("grown-d8", "static-d8"), ("grown-d4", "static-d4")), 5,
+                     # growth or hyperparameters? the depth-4 pair's 2 x 2 (schedule x Tab A.9 values)
+                     controls=(("static-d4", "grown-d4"), ("grown-d4", "static-d4"))),
+        "b": Setting("b", "the thesis's text: SB3 defaults with VecNormalize", {}, (("grown-d8", "static-d8"),), 5),
     },
     description="Ant headline replicated with Tab A.9's incumbents",
     thesis_costs="ant_cost",
@@ -130,7 +156,8 @@ _ROOM = Replication(
     settings={
         # PROTOCOL.md: the authors' code ran MiniHack with normalize_advantage False
         "a": Setting("a", "the authors' code: no advantage normalisation", {"normalize_advantage": False},
-                     (("grown-d4", "static-d4"), ("grown-d2", "static-d2")), 5),
+                     (("grown-d4", "static-d4"), ("grown-d2", "static-d2")), 5,
+                     references=("static-d1",), controls=(("static-d4", "grown-d4"),)),
         "b": Setting("b", "the thesis's text: SB3 defaults", {}, (("grown-d4", "static-d4"),), 3),
     },
     description="Room Random 10x10 headline replicated with Tab A.3's incumbents",
@@ -157,13 +184,21 @@ class ReplicationRun:
     """The key of its replication in :data:`REPLICATIONS`."""
     setting: str
     approach: str
+    """The approach of the matrix trained (its architecture and growth schedule)."""
     seed: int
     spec: RunSpec
+    donor: str = ""
+    """The approach whose incumbent hyperparameters it is trained with ("": its own)."""
+
+    @property
+    def arm(self) -> str:
+        """Its arm (:func:`arm_name`): the approach, or ``<approach>@<donor>`` for a control."""
+        return arm_name(self.approach, self.donor or self.approach)
 
     @property
     def label(self) -> str:
-        """``<setting>/<approach>/seed<k>``: its folder below the shipped scale folder."""
-        return f"{self.setting}/{self.approach}/seed{self.seed}"
+        """``<setting>/<arm>/seed<k>``: its folder below the shipped scale folder."""
+        return f"{self.setting}/{self.arm}/seed{self.seed}"
 
 
 def _pairs_checked(rep: Replication, setting: Setting) -> None:
@@ -187,12 +222,16 @@ def runs(scale: str = "full", settings: Iterable[str] | None = None, exp: str = 
         setting = rep.settings[name]
         _pairs_checked(rep, setting)
         seeds = setting.seeds if scale == "full" else min(setting.seeds, profile.seeds)
-        for pair in setting.pairs:
+        # the first pair seed by seed (grown before static), each reference and control arm seed by seed, then the
+        # other pairs (Room: the headline pair and its reference and control before the depth-2 pair)
+        pairs = [[(a, a) for a in pair] for pair in setting.pairs]
+        groups = pairs[:1] + [[arm] for arm in setting.arms[2 * len(setting.pairs):]] + pairs[1:]
+        for group in groups:
             for seed in range(seeds):
-                for approach in pair:
-                    spec = run_spec(matrix_exp.approach(approach), rep.incumbents[approach], seed, profile)
+                for approach, donor in group:
+                    spec = run_spec(matrix_exp.approach(approach), rep.incumbents[donor], seed, profile)
                     spec = dataclasses.replace(spec, params=dataclasses.replace(spec.params, **setting.overrides))
-                    out.append(ReplicationRun(exp, name, approach, seed, spec))
+                    out.append(ReplicationRun(exp, name, approach, seed, spec, "" if donor == approach else donor))
     return out
 
 
@@ -319,7 +358,7 @@ def ship(run: ReplicationRun, scale: str = "full", store: Store | None = None) -
         np.savez_compressed(tmp / "weights.npz", **_final_weights(store, key))
         return {
             "name": replication(run.exp).name, "scale": scale, "setting": run.setting, "approach": run.approach,
-            "seed": run.seed, "run_key": key, "computation_version": COMPUTATION_VERSION,
+            "arm": run.arm, "hyperparameters_of": run.donor or run.approach, "seed": run.seed, "run_key": key, "computation_version": COMPUTATION_VERSION,
             "spec": json.loads(run.spec.to_json()), "commit": prov["commit"], "machine": prov["machine"],
             "started": prov.get("started"), "shipped": shipping.now(), "torch_threads": TORCH_THREADS,
             "wall_s": float(stages["wall_s"].sum()), "env_steps": int(stages["step_end"].max()),
@@ -336,7 +375,7 @@ def manifests(scale: str = "full", check: bool = False, exp: str = "ant") -> lis
     out = []
     for path in sorted(shipped_dir(scale, exp).glob(f"*/*/seed*/{shipping.MANIFEST}")):
         m = shipping.read_manifest(path.parent, check)
-        label = f"{m['setting']}/{m['approach']}/seed{m['seed']}"
+        label = f"{m['setting']}/{m.get('arm', m['approach'])}/seed{m['seed']}"
         out.append({**m, "label": label, "stale": keys.get(label) != m["run_key"]})
     return out
 
@@ -378,15 +417,18 @@ def shipped_evaluations(scale: str = "full", exp: str = "ant") -> pd.DataFrame:
         if m["stale"]:
             continue
         df = pd.read_csv(Path(m["path"]) / "evaluations.csv", float_precision="round_trip")
-        frames.append(df.assign(setting=m["setting"], approach=m["approach"], seed=m["seed"]))
+        frames.append(df.assign(setting=m["setting"], approach=m.get("arm", m["approach"]), seed=m["seed"]))
     cols = ["setting", "approach", "seed", "stage", "kind", "timestep", "episode", "return", "length", "status",
-            "action_size"]
-    return pd.concat(frames, ignore_index=True)[cols] if frames else pd.DataFrame(columns=cols)
+            "action_size", *EPISODE_COMPONENTS]
+    # runs shipped before the reward components were recorded lack their columns: NaN there
+    return pd.concat(frames, ignore_index=True).reindex(columns=cols) if frames else pd.DataFrame(columns=cols)
 
 
 def growth_steps(approach: str, scale: str = "full", exp: str = "ant") -> tuple[int, ...]:
-    """The env steps at which `approach` of replication `exp` grows at `scale` (vertical lines in the curves)."""
-    return timeline(experiment(replication(exp).experiment).approach(approach), get_profile(scale))["growth"]
+    """The env steps at which `approach` (or an arm of it, :func:`arm_name`) of replication `exp` grows at `scale`
+    (vertical lines in the curves)."""
+    name = arm_parts(approach)[0]
+    return timeline(experiment(replication(exp).experiment).approach(name), get_profile(scale))["growth"]
 
 
 # --------------------------------------------------------------------------------------------- verifying

@@ -62,6 +62,10 @@ CREATE TABLE IF NOT EXISTS evaluations (
     length    INTEGER NOT NULL,
     status    TEXT NOT NULL,              -- success | death | timeout | healthy_end | unhealthy
     action_size REAL,                     -- Ant: mean squared action norm per step
+    forward   REAL,                       -- Ant: the episode's forward reward (sum of reward_forward)
+    healthy   REAL,                       -- Ant: its healthy reward (sum of reward_survive)
+    ctrl      REAL,                       -- Ant: its control cost term (sum of reward_ctrl, <= 0)
+    x_distance REAL,                      -- Ant: x position at the end minus at the start
     PRIMARY KEY (run_key, stage, kind, timestep, episode)
 );
 CREATE INDEX IF NOT EXISTS evaluations_run ON evaluations(run_key);
@@ -115,6 +119,15 @@ class EpisodeRecord:
     action_size: float | None = None
     """Mean squared action norm per step, the quantity Ant's control cost penalises
     (continuous actions only)."""
+    forward: float | None = None
+    """Ant: the episode's forward reward, the sum of Ant-v5's ``reward_forward`` (None: MiniHack, or an episode
+    recorded before the components were)."""
+    healthy: float | None = None
+    """Ant: the sum of ``reward_survive`` (1 per healthy step): what an Ant standing still earns."""
+    ctrl: float | None = None
+    """Ant: the sum of ``reward_ctrl`` (minus the control cost; return = forward + healthy + ctrl)."""
+    x_distance: float | None = None
+    """Ant: x position at the episode's end minus at its start (forward progress in metres)."""
 
 
 @dataclass(frozen=True)
@@ -205,6 +218,11 @@ class TrialRow:
     """JSON list of the trial's runs."""
 
 
+EPISODE_COMPONENTS: tuple[str, ...] = ("forward", "healthy", "ctrl", "x_distance")
+"""The evaluation columns of Ant's reward components and distance (NULL for MiniHack and for older rows)."""
+_EPISODE_COLUMNS = ("kind", "timestep", "episode", "return", "length", "status", "action_size",
+                    *EPISODE_COMPONENTS)
+
 _BUSY_TIMEOUT_S = 60.0
 """How long a connection waits for another's write lock."""
 
@@ -225,6 +243,10 @@ class Store:
                 con.execute("ALTER TABLE stages ADD COLUMN train_flops REAL")
             if "error" not in {r[1] for r in con.execute("PRAGMA table_info(runs)")}:
                 con.execute("ALTER TABLE runs ADD COLUMN error TEXT")
+            have = {r[1] for r in con.execute("PRAGMA table_info(evaluations)")}
+            for col in EPISODE_COMPONENTS:
+                if col not in have:
+                    con.execute(f"ALTER TABLE evaluations ADD COLUMN {col} REAL")
 
     def _use_wal(self) -> None:
         """Put the file in WAL mode (persistent: once per file, not per connection).
@@ -355,10 +377,11 @@ class Store:
             tuple(row.values()),
         )
         con.executemany(
-            "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            f"INSERT INTO evaluations (run_key, stage, {', '.join(_EPISODE_COLUMNS)}) "
+            f"VALUES ({', '.join('?' * (2 + len(_EPISODE_COLUMNS)))})",
             [
                 (record.run_key, record.stage, e.kind, e.timestep, e.episode, e.ret, e.length, e.status,
-                 e.action_size)
+                 e.action_size, *(getattr(e, c) for c in EPISODE_COMPONENTS))
                 for e in episodes
             ],
         )
@@ -392,7 +415,7 @@ class Store:
 
     def episodes(self, run_key: str, stage: int | None = None) -> list[EpisodeRecord]:
         """Evaluation episodes of a run (optionally of one stage), in order."""
-        query = "SELECT kind, timestep, episode, return, length, status, action_size FROM evaluations WHERE run_key = ?"
+        query = f"SELECT {', '.join(_EPISODE_COLUMNS)} FROM evaluations WHERE run_key = ?"  # noqa: S608 - ours
         args: tuple[Any, ...] = (run_key,)
         if stage is not None:
             query, args = query + " AND stage = ?", (run_key, stage)

@@ -30,7 +30,8 @@ def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
     assert incumbents["grown-d8"] == {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001, "n_epochs": 12}
     assert incumbents["static-d8"] == {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006, "n_epochs": 5}
     full = replicate.runs("full")
-    assert len(full) == 4 * 5 + 2 * 3  # setting a: two pairs x 5 seeds; b: the depth-8 pair x 3 seeds
+    # setting a: two pairs and the depth-4 pair's two controls x 5 seeds; b: the depth-8 pair x 5 seeds
+    assert len(full) == 4 * 5 + 2 * 5 + 2 * 5
     first = full[0]
     assert (first.label, first.spec.params.vf_coef, first.spec.params.normalize_env) == ("a/grown-d8/seed0", 0.001,
                                                                                           False)
@@ -59,8 +60,10 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
     assert room.incumbents == {a: dict(zip(keys, v, strict=True)) for a, v in tab_a3.items()}
     assert set(room.incumbents) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
     full = replicate.runs("full", exp="room")
-    assert len(full) == 4 * 5 + 2 * 3  # setting a: two pairs x 5 seeds; b: the depth-4 pair x 3 seeds
-    assert {r.approach for r in full} == {"grown-d2", "static-d2", "grown-d4", "static-d4"}
+    # setting a: two pairs, static-d1 and static-d4 with grown-d4's values x 5 seeds; b: the depth-4 pair x 3
+    assert len(full) == 4 * 5 + 5 + 5 + 2 * 3
+    assert {r.arm for r in full} == {"grown-d2", "static-d2", "grown-d4", "static-d4", "static-d1",
+                                     "static-d4@grown-d4"}
     first = full[0]
     assert first.label == "a/grown-d4/seed0" and first.spec.params == first.spec.params.for_env(
         "Room-Random-10x10", **{**room.incumbents["grown-d4"], "normalize_advantage": False})
@@ -71,6 +74,20 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
     ant = {r.spec.key for r in replicate.runs("full")}
     assert len({r.spec.key for r in full}) == len(full) and not ant & {r.spec.key for r in full}
     assert replicate.shipped_dir("full", "room") == paths.ROOT / "results" / "replicate-room" / "full"
+
+
+def test_a_control_arm_is_its_approach_trained_with_the_donor_s_values():
+    """static-d4@grown-d4: static-d4's architecture and schedule, grown-d4's four tuned values, setting a's fixed
+    ones; its key is neither arm's."""
+    full = {r.label: r for r in replicate.runs("full")}
+    ctrl, static, grown = full["a/static-d4@grown-d4/seed0"], full["a/static-d4/seed0"], full["a/grown-d4/seed0"]
+    assert (ctrl.approach, ctrl.donor, replicate.arm_parts(ctrl.arm)) == ("static-d4", "grown-d4",
+                                                                         ("static-d4", "grown-d4"))
+    assert ctrl.spec.stages == static.spec.stages and ctrl.spec.params == grown.spec.params
+    other = full["a/grown-d4@static-d4/seed0"]
+    assert other.spec.stages == grown.spec.stages and other.spec.params == static.spec.params
+    assert len({ctrl.spec.key, static.spec.key, grown.spec.key, other.spec.key}) == 4
+    assert replicate.growth_steps("grown-d4@static-d4") == replicate.growth_steps("grown-d4")
 
 
 def test_ant_full_scale_keys_are_unchanged():
@@ -120,7 +137,9 @@ def shipped_room_ci(tmp_path_factory) -> Path:
 
 def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", shipped_ci)
-    assert [r.label for r in replicate.missing("ci", ["a"])] == ["a/grown-d4/seed0", "a/static-d4/seed0"]
+    assert [r.label for r in replicate.missing("ci", ["a"])] == ["a/static-d4@grown-d4/seed0",
+                                                                 "a/grown-d4@static-d4/seed0",
+                                                                 "a/grown-d4/seed0", "a/static-d4/seed0"]
     ms = {m["label"]: m for m in replicate.manifests("ci", check=True)}
     assert set(ms) == {"a/grown-d8/seed0", "a/static-d8/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d8/seed0"]
@@ -177,7 +196,8 @@ def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, mo
 
 def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
-    assert [r.label for r in replicate.missing("ci", ["a"], "room")] == ["a/grown-d2/seed0", "a/static-d2/seed0"]
+    assert [r.label for r in replicate.missing("ci", ["a"], "room")] == [
+        "a/static-d1/seed0", "a/static-d4@grown-d4/seed0", "a/grown-d2/seed0", "a/static-d2/seed0"]
     ms = {m["label"]: m for m in replicate.manifests("ci", check=True, exp="room")}
     assert set(ms) == {"a/grown-d4/seed0", "a/static-d4/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d4/seed0"]
@@ -191,9 +211,10 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     listed = [line.split() for line in capsys.readouterr().out.splitlines()]
     keys = {r.label: r.spec.key for r in replicate.runs("ci", exp="room")}
     assert [(lbl, key) for lbl, key, _ in listed] == list(keys.items())
-    assert [state for *_, state in listed] == ["shipped"] * 2 + ["missing"] * 4
+    assert [state for *_, state in listed] == ["shipped"] * 2 + ["missing"] * 6
     # a run interrupted after its first stage is listed with what a rerun resumes from
-    partial = replicate.runs("ci", ["a"], "room")[2]
+    a_runs = {r.label: r for r in replicate.runs("ci", ["a"], "room")}
+    partial, fresh = a_runs["a/grown-d2/seed0"], a_runs["a/static-d2/seed0"]
     train(partial.spec, paths.runs_dir("ci"), upto=1, progress=False, tensorboard=False)
     row = replicate.status("ci", ["a"], "room").set_index("label").loc[partial.label]
     assert (row["state"], row["banked"], row["stages"]) == ("missing", 1, len(partial.spec.stages)), row
@@ -201,12 +222,12 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(partial.label))
     assert line.endswith(f"missing (1 of {len(partial.spec.stages)} stages banked here; a rerun resumes)"), line
     # who trained a run: kept once a stage is banked, rewritten over an attempt that banked nothing
-    for run in (partial, replicate.runs("ci", ["a"], "room")[3]):
+    for run in (partial, fresh):
         (paths.runs_dir("ci") / run.spec.key).mkdir(parents=True, exist_ok=True)
         (paths.runs_dir("ci") / run.spec.key / "provenance.json").write_text('{"commit": "earlier attempt"}')
         replicate._provenance(paths.runs_dir("ci"), run.spec)
     prov = [json.loads((paths.runs_dir("ci") / r.spec.key / "provenance.json").read_text())
-            for r in replicate.runs("ci", ["a"], "room")[2:4]]
+            for r in (partial, fresh)]
     assert prov[0] == {"commit": "earlier attempt"} and prov[1]["commit"] != "earlier attempt", prov
     assert set(prov[1]) == {"commit", "machine", "started"}
 
@@ -223,7 +244,7 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     ok = replicate.verify("ci", ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
     assert len(ok) == 1 and ok[0].startswith("OK a/grown-d4/seed0:") and "of 4 stage(s) bit-identical" in ok[0], ok
     assert replicate.nothing_shipped("ci", "ant").startswith("replicate-ant: nothing shipped at scale=ci; `make "
-                                                             "replicate EXP=ant REPLICATE_SCALE=ci` trains its 6 runs")
+                                                             "replicate EXP=ant REPLICATE_SCALE=ci` trains its 8 runs")
 
 
 @pytest.mark.notebook

@@ -475,3 +475,26 @@ def test_a_run_key_omits_a_horizon_of_none_and_hashes_a_set_one():
     assert '"evaluation":{"episodes":2,"every":128,"final_episodes":3}' in spec.to_json()
     capped = RunSpec(spec.arch, spec.stages, spec.params, evaluation=EvalSpec(128, 2, 3, horizon=100))
     assert capped.key != spec.key and '"horizon":100' in capped.to_json()
+
+
+
+def test_ant_episodes_record_their_reward_components_and_distance(tmp_path):
+    """Ant's evaluation episodes carry forward, healthy and control reward (summing to the return) and the x
+    distance travelled, through the sidecars and the store; MiniHack's leave them empty (issue 29)."""
+    spec = tiny_ant_spec(n_stages=1)
+    result = train(spec, tmp_path / "runs", progress=False, tensorboard=False)
+    store = Store(tmp_path / "r.sqlite")
+    record(store, spec, load_result(spec, tmp_path / "runs"))  # read back from the sidecars
+    episodes = store.episodes(spec.key)
+    assert len(episodes) == sum(map(len, result.episodes)) > 0
+    for e in episodes:
+        assert None not in (e.forward, e.healthy, e.ctrl, e.x_distance), e
+        assert e.ret == pytest.approx(e.forward + e.healthy + e.ctrl, abs=1e-9)
+        assert e.healthy == pytest.approx(e.length) and e.ctrl < 0
+    frame = store.frame("evaluations")
+    assert frame["forward"].notna().all() and frame["x_distance"].notna().all()
+    room = tiny_spec(n_stages=1, op=None)
+    train(room, tmp_path / "runs", progress=False, tensorboard=False)
+    record(store, room, load_result(room, tmp_path / "runs"))
+    assert all((e.forward, e.healthy, e.ctrl, e.x_distance, e.action_size) == (None,) * 5
+               for e in store.episodes(room.key))
