@@ -3,7 +3,9 @@
 Runs in the MAIN venv. For every (experiment, approach) of the scale's results store, growlib's numbers
 are ``growlib.stats.budget_correlation`` on ``growlib.results.trials(scale)`` (what the notebooks use,
 default ``min_common=3``); DeepCAVE's are its Budget Correlation plugin on the SMAC run folder
-``data/<scale>/smac/<experiment>/<approach>/<seed>/``.
+``data/<scale>/smac/<experiment>/<approach>/<seed>/``, where <experiment> is the one that ran the HPO: an approach
+that shares another experiment's HPO (``Approach.hpo_of``, the wider room experiments' depth-1 baseline) is compared
+with that experiment's folder.
 
 Crashed trials are left out on both sides (DeepCAVE keeps only SUCCESS trials; the store keeps a crashed trial
 with the crash cost SMAC was told and status ``crashed``). A budget pair passes when
@@ -33,6 +35,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from growlib.experiments import experiment
+from growlib.experiments import tuned_in as tuned_in_experiment
 from growlib.results import trials as load_trials
 from growlib.stats import budget_correlation
 
@@ -67,6 +71,18 @@ def _fixed(df: pd.DataFrame) -> bool:
     return "origin" in df and len(df) > 0 and df["origin"].astype(str).str.startswith("fixed").all()
 
 
+def tuned_in(exp: str, approach: str) -> tuple[str, str]:
+    """Where the SMAC run of `exp`/`approach` is: its own folder, or, for an approach that shares another
+    experiment's HPO (``Approach.hpo_of``: the wider experiments' depth-1 baseline is the deeper one's), that
+    experiment's (``growlib.experiments.tuned_in``). ``growlib.results.trials`` lists such trials under both
+    experiments' names; SMAC ran them once, under the one that tuned them. Unknown names are their own."""
+    try:
+        source, shared = tuned_in_experiment(experiment(exp), experiment(exp).approach(approach))
+    except (KeyError, ValueError):
+        return exp, approach
+    return source.name, shared.name
+
+
 def compare(trials: pd.DataFrame, deepcave: dict) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
     """(per-pair rows, per-approach summary, problems that are not about a pair)."""
     problems = [f"DeepCAVE failed to load {f['path']}: {f['error']}" for f in deepcave["failed"]]
@@ -75,13 +91,16 @@ def compare(trials: pd.DataFrame, deepcave: dict) -> tuple[pd.DataFrame, pd.Data
     for r in deepcave["runs"]:
         dc_runs.setdefault((r["experiment"], r["approach"]), []).append(r)
 
-    pairs, summary = [], []
+    pairs, summary, used = [], [], set()
     for (exp, approach), df in trials.groupby(["experiment", "approach"], sort=True):
         budgets = sorted(df["budget"].unique())
-        recs = dc_runs.pop((exp, approach), [])
+        where = tuned_in(exp, approach)  # a shared baseline: the SMAC folder of the experiment that ran it
+        recs = dc_runs.get(where, [])
+        used.add(where)
         if len(budgets) < 2 and not any(r["multi_fidelity"] for r in recs):
             if not recs:
-                problems.append(f"{exp}/{approach}: no SMAC run folder loaded by DeepCAVE")
+                shared = f" (it shares the HPO of {where[0]}/{where[1]})" if where != (exp, approach) else ""
+                problems.append(f"{exp}/{approach}: no SMAC run folder loaded by DeepCAVE{shared}")
             continue  # single-fidelity: nothing to correlate
         row = {"experiment": exp, "approach": approach, "budgets": len(budgets), "trials": len(df)}
         if not recs and _fixed(df):
@@ -133,7 +152,7 @@ def compare(trials: pd.DataFrame, deepcave: dict) -> tuple[pd.DataFrame, pd.Data
                         "max_abs_diff": max(diffs) if diffs else math.nan,
                         "result": "FAIL" if n_fail else "PASS"})
     for (exp, approach), recs in dc_runs.items():
-        if any(r["multi_fidelity"] for r in recs):
+        if (exp, approach) not in used and any(r["multi_fidelity"] for r in recs):
             problems.append(f"{exp}/{approach}: DeepCAVE has a multi-fidelity run the store has no trials of")
     return pd.DataFrame(pairs), pd.DataFrame(summary), problems
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import shutil
 import sqlite3
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -91,7 +92,7 @@ def complete(scale: str, experiment_name: str, approach: str, store: Store | Non
         return set(trials["budget"]) == set(range(1, a.n_stages + 1))
     settings = hpo_settings(a, get_profile(scale))
     spent, last = int(trials["env_steps"].sum()), int(trials["env_steps"].iloc[-1])
-    return 2 * (settings.env_budget_total - spent) < last or len(trials) >= settings.max_trials
+    return bool(settings.stop_reason(spent, last, len(trials)))
 
 
 _TRIAL_IDENTITY = ["trial", "config_id", "budget", "cost", "seed_costs", "run_keys"]
@@ -155,18 +156,40 @@ def _incumbent_weights(store: Store, run_keys: Sequence[str]) -> dict[str, np.nd
     return out
 
 
+_HPO_FIELDS = ("scale", "experiment", "approach", "commit", "computation_version", "machine")
+"""What every shipped HPO's MANIFEST holds beside its files (:func:`export`), and what its readers use."""
+
+
+def _hpo_manifest(folder: Path, check: bool) -> dict[str, Any]:
+    """One shipped HPO's MANIFEST (:func:`growlib.shipping.read_manifest`); one lacking a field of
+    :data:`_HPO_FIELDS` raises :class:`growlib.shipping.ManifestError`, naming it."""
+    m = shipping.read_manifest(folder, check)
+    missing = [f for f in _HPO_FIELDS if f not in m]
+    if missing:
+        path = folder / shipping.MANIFEST
+        raise shipping.ManifestError(f"{path} has no {', '.join(missing)}: restore it (git checkout -- {path}) or "
+                                     "ship the folder again")
+    return m
+
+
 def shipped(scale: str, check: bool = True) -> list[dict[str, Any]]:
     """The MANIFEST of every shipped HPO of `scale` (`check`: every file verified against it)."""
     root = paths.ROOT / "results" / paths.check_scale(scale)
-    return [shipping.read_manifest(p.parent, check) for p in sorted(root.glob(f"*/*/{shipping.MANIFEST}"))]
+    return [_hpo_manifest(p.parent, check) for p in sorted(root.glob(f"*/*/{shipping.MANIFEST}"))]
 
 
 def import_all(scale: str) -> list[str]:
     """Merge every shipped HPO of `scale` into its working store (rows it has are kept) and copy the SMAC folders
-    it lacks; returns ``experiment/approach`` of each."""
+    it lacks; returns ``experiment/approach`` of each. The runs of a finished shipped HPO that successive halving
+    did not promote (shipped as ``running`` before issue 33) are marked ``stopped`` in the working store."""
+    from growlib.runner import stop_unpromoted
+
+    manifests = shipped(scale)  # every MANIFEST read and checked before the store is opened or written
     store, out = open_store(scale), []
-    for m in shipped(scale):
+    for m in manifests:
         merge_store(store, Path(m["path"]) / "store.sqlite")
+        if complete(scale, m["experiment"], m["approach"], store):
+            stop_unpromoted(store, m["experiment"], m["approach"])
         smac, target = Path(m["path"]) / "smac", paths.smac_dir(scale) / m["experiment"] / m["approach"]
         if smac.is_dir() and not target.exists():
             shutil.copytree(smac, target)
@@ -316,6 +339,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="verify: which trials are drawn")
     ap.add_argument("--cheapest", action="store_true", help="verify: the cheapest trials to retrain, not random")
     args = ap.parse_args(argv)
+    try:
+        return _main(args)
+    except shipping.ManifestError as e:  # a damaged shipped folder: one line, before anything is imported
+        print(f"[ship] error: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(args: Any) -> int:
+    """The action of :func:`main`'s parsed `args`."""
     if args.action == "ship":
         store = open_store(args.scale)
         trials = store.frame("trials")

@@ -39,6 +39,7 @@ see ../shared/reference/MACHINE-FACTS.md and ``benchmarks/throughput.py``).
 from __future__ import annotations
 
 import calendar
+import numbers
 import os
 import struct
 import tempfile
@@ -111,11 +112,19 @@ def env_spec(name: str) -> EnvSpec:
         raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENVS)}") from None
 
 
+def check_seed(owner: str, seed: Any) -> None:
+    """One clear error, naming `owner`'s ``seed``, unless `seed` is an int >= 0 (numpy's ``SeedSequence``, behind
+    every env seed stream and ``set_random_seed``, takes no negative seed; a bool is not a seed)."""
+    if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"{owner}: seed must be an integer >= 0 (numpy seeds take no negative values), got {seed!r}")
+
+
 def seed_sequence(stream: Stream, seed: int, index: int = 0, stage: int = 0) -> np.random.SeedSequence:
     """The seed sequence of one env: training / evaluation streams depend on the PPO `seed` and
     the training `stage` (a stage recomputed after a crash sees the same levels; later stages
     see new ones); the held-out stream does not (the same fixed levels for every seed,
     stage and configuration)."""
+    check_seed("seed_sequence", seed)
     if stream not in _STREAM_CODES:
         raise ValueError(f"unknown seed stream {stream!r}; valid: {', '.join(_STREAM_CODES)}")
     code = _STREAM_CODES[stream]
@@ -326,6 +335,7 @@ register()
 def make_env(name: str, stream: Stream = "train", seed: int = 0, index: int = 0, stage: int = 0) -> gym.Env:
     """One seeded env of the study by name (see the module docstring for the seed streams)."""
     spec = env_spec(name)
+    check_seed("make_env", seed)
     return SeedStream(gym.make(spec.gym_id), seed_sequence(stream, seed, index, stage))
 
 
@@ -334,6 +344,7 @@ def make_vec_env(name: str, n_envs: int, stream: Stream = "train", seed: int = 0
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     env_spec(name)
+    check_seed("make_vec_env", seed)
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
     return DummyVecEnv([lambda i=i: make_env(name, stream, seed, i, stage) for i in range(n_envs)])

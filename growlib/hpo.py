@@ -23,7 +23,12 @@ trial; a static trial is 4-8 growth steps long, so at scale=small, budget 128,00
 31,744, the static baselines got 5 trials, 124% of the budget, against 102% for the grown ones.) Finished
 trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning the same HPO replays the journal
 into a fresh, identically seeded SMAC (which asks the same trials again) and continues: nothing is lost,
-nothing runs twice, and SMAC never sees an old folder (so it cannot ``input()``).
+nothing runs twice, and SMAC never sees an old folder (so it cannot ``input()``). A journal written on another
+CPU kind, where SMAC's model-based proposals differ in floating point, is replayed as recorded: SMAC is told the
+recorded trials in place of its own proposals, and the HPO goes on from them (one line says so). A trial the
+journal does not hold is computed only once everything replayed before it has been told, so a rerun of a
+finished HPO computes nothing. One process at a time runs an HPO (a lock file beside its run folder, see
+:func:`hpo_lock`); another waits for it, and a killed holder's lock is free at once.
 
 The search space is the caller's (:func:`growlib.params.search_space` for the study), as SMAC's ``Scenario``
 takes its configuration space; settings, records and the incumbent rule are :mod:`growlib.tuning`'s, the SMAC
@@ -32,18 +37,22 @@ extensions :mod:`growlib.smac_ext`'s, the Dask executors :mod:`growlib.cluster`'
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
 import re
+import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import smac
-from ConfigSpace import ConfigurationSpace
+from ConfigSpace import Configuration, ConfigurationSpace
 from smac.main.config_selector import ConfigSelector
 from smac.runhistory import StatusType, TrialInfo, TrialValue
 
@@ -67,6 +76,93 @@ def timed_call(trial_fn: TrialFn, config: dict[str, Any], budget: int, seed: int
     if not isinstance(result, TrialResult):
         raise TypeError(f"the trial function must return a TrialResult, got {type(result).__name__}")
     return result, start, end
+
+
+def lock_path(out_dir: str | Path, approach: str, seed: int) -> Path:
+    """The lock file of the HPO whose run folder is ``<out_dir>/<approach>/<seed>/``: beside it, not inside (SMAC's
+    folder is shipped and read by DeepCAVE)."""
+    return Path(out_dir) / f".{approach}.{seed}.lock"
+
+
+_HELD: dict[Path, int] = {}
+"""Lock files this process holds, with how many nested :func:`hpo_lock` calls hold each."""
+_HELD_GUARD = threading.Lock()
+
+
+def _holder(fd: int) -> dict[str, Any]:
+    """Who wrote the lock file open at `fd` (``{}``: nobody yet, or released cleanly)."""
+    os.lseek(fd, 0, os.SEEK_SET)
+    raw = os.read(fd, 4096)
+    try:
+        return dict(json.loads(raw)) if raw.strip() else {}
+    except ValueError:
+        return {}
+
+
+def _who(h: dict[str, Any]) -> str:
+    since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(h["since"])) if "since" in h else "?"
+    return f"pid {h.get('pid', '?')} on host {h.get('host', '?')} (since {since})"
+
+
+@contextmanager
+def hpo_lock(path: str | Path, what: str, timeout_s: float | None = None, poll_s: float = 0.5) -> Iterator[None]:
+    """Hold the lock file `path` of the HPO `what` for the block: one process at a time runs an HPO.
+
+    Another process's holding it is said in one line naming the holder (pid, host), then waited for; after
+    `timeout_s` seconds (None: wait as long as it takes; 0: do not wait) a ``RuntimeError`` naming the holder is
+    raised instead. The lock is an ``flock`` that the kernel releases when its holder ends, however it ends
+    (SIGKILL included), so a killed holder never blocks anyone: the next one takes the lock at once and says whose
+    it was. Nested calls of one process for the same file hold it once."""
+    path = Path(path).resolve()
+    with _HELD_GUARD:
+        if path in _HELD:
+            _HELD[path] += 1
+            nested = True
+        else:
+            nested = False
+    if nested:
+        try:
+            yield
+        finally:
+            with _HELD_GUARD:
+                _HELD[path] -= 1
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        start, said = time.monotonic(), False
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                h = _holder(fd)
+                if timeout_s is not None and time.monotonic() - start >= timeout_s:
+                    raise RuntimeError(f"{what} is being run by {_who(h)} (lock {path}); wait for it to finish, "
+                                       "or stop that process") from None
+                if not said and h:
+                    print(f"[hpo] {what} is being run by {_who(h)}: waiting for it (lock {path})", flush=True)
+                    said = True
+                time.sleep(poll_s)
+        old = _holder(fd)
+        if old:  # its holder ended without releasing it: killed
+            print(f"[hpo] {what}: the lock's last holder, {_who(old)}, ended without releasing it; going on from "
+                  "its journal", flush=True)
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.time(),
+                                 "what": what}).encode())
+        os.fsync(fd)
+        with _HELD_GUARD:
+            _HELD[path] = 1
+        try:
+            yield
+        finally:
+            with _HELD_GUARD:
+                del _HELD[path]
+            os.ftruncate(fd, 0)  # released cleanly: nobody's
+    finally:
+        os.close(fd)  # closing releases the flock
 
 
 class _Journal:
@@ -152,6 +248,7 @@ def run_hpo(
     dask_client: Any | str | None = None,
     progress: bool = True,
     logging_level: int | bool = False,
+    lock_timeout_s: float | None = None,
 ) -> HPOResult:
     """Tune one approach over the configuration space `space`; resumes from ``<out_dir>/<approach>/<seed>/`` if
     a run with equal settings (and space) is there.
@@ -160,7 +257,9 @@ def run_hpo(
     replayed ones included (``record.replayed``): make it idempotent, e.g. an upsert keyed by config_id+budget.
     ``n_workers`` > 1 or a ``dask_client`` (a ``distributed.Client`` or a scheduler address) runs up to
     ``n_workers`` trials at once on Dask (a LocalCluster of 1-thread processes if no client is given); the trials
-    and their results do not depend on it. ``logging_level`` goes to SMAC (False: leave logging alone).
+    and their results do not depend on it. ``logging_level`` goes to SMAC (False: leave logging alone). While
+    another process runs the same HPO this one waits for it, at most `lock_timeout_s` seconds (None: as long as it
+    takes; see :func:`hpo_lock`).
     """
     if not callable(trial_fn):
         raise ValueError("trial_fn must be callable: (config dict, budget, seed) -> TrialResult")
@@ -170,15 +269,40 @@ def run_hpo(
         raise ValueError(f"n_workers must be >= 1, got {n_workers}")
     out_dir = Path(out_dir)
     run_dir = out_dir / approach / str(settings.seed)
-    journal_path = run_dir / JOURNAL_NAME
-    if not journal_path.exists() and run_dir.exists() and any(run_dir.iterdir()):
-        raise ValueError(f"{run_dir} holds files but no {JOURNAL_NAME}: not a growlib.hpo run; use another folder")
-    journal = _Journal(journal_path, {**settings.fingerprint(space), "smac": smac.version})
-    facade = make_smac(space, settings, out_dir, approach, logging_level)
-    parallel = n_workers > 1 or dask_client is not None
-    with dask_client_or_none(parallel, int(n_workers), dask_client) as client:
-        executor = DaskExecutor(client) if parallel else SerialExecutor()
-        return _Run(trial_fn, settings, facade, journal, executor, int(n_workers), on_trial, run_dir).run(progress)
+    with hpo_lock(lock_path(out_dir, approach, settings.seed), f"HPO {out_dir.name}/{approach}", lock_timeout_s):
+        journal_path = run_dir / JOURNAL_NAME
+        if not journal_path.exists() and run_dir.exists() and any(run_dir.iterdir()):
+            raise ValueError(f"{run_dir} holds files but no {JOURNAL_NAME}: not a growlib.hpo run; use another folder")
+        journal = _Journal(journal_path, {**settings.fingerprint(space), "smac": smac.version})
+        facade = make_smac(space, settings, out_dir, approach, logging_level)
+        selector = facade.intensifier.config_selector
+        selector.recorded = _recorded_configs(journal, settings, facade.scenario.configspace)
+        parallel = n_workers > 1 or dask_client is not None
+        with dask_client_or_none(parallel, int(n_workers), dask_client) as client:
+            executor = DaskExecutor(client) if parallel else SerialExecutor()
+            run = _Run(trial_fn, settings, facade, journal, executor, int(n_workers), on_trial, run_dir)
+            return run.run(progress)
+
+
+def _new_config_position(index: int, settings: HPOSettings) -> int | None:
+    """Which new configuration (0, 1, ... in the order SMAC's intensifier draws them from the config selector) trial
+    `index` evaluates; None for a promotion. A bracket draws its first rung's configurations, a static baseline one
+    per trial."""
+    if not settings.multi_fidelity:
+        return index
+    bracket, pos = divmod(index, sum(settings.rungs))
+    return bracket * settings.rungs[0] + pos if pos < settings.rungs[0] else None
+
+
+def _recorded_configs(journal: _Journal, settings: HPOSettings, space: ConfigurationSpace) -> dict[int, Configuration]:
+    """The journal's new configurations by position (:func:`_new_config_position`), for the config selector to
+    replay as recorded."""
+    out = {}
+    for index, entry in journal.entries.items():
+        pos = _new_config_position(index, settings)
+        if pos is not None:
+            out[pos] = Configuration(space, values=entry["config"], origin=entry.get("origin"))
+    return out
 
 
 def _segments(settings: HPOSettings) -> Iterator[tuple[int, int, int]]:
@@ -217,6 +341,8 @@ class _Run:
     inflight: list[_Pending] = field(default_factory=list)
     """Submitted, not finished."""
     bar: Any = None
+    said_replaced: bool = False
+    """The line saying that SMAC proposed other configurations than the journal recorded was printed."""
 
     @property
     def lookahead(self) -> int:
@@ -266,20 +392,36 @@ class _Run:
 
     def _ask(self, segment: list[_Pending], bracket: int, budget: int, size: int, told: int, ahead: int) -> None:
         """Ask while the segment has room and a worker is free (replayed trials need no worker), at most `ahead`
-        computed trials beyond the tell pointer."""
+        computed trials beyond the tell pointer. A trial the journal does not hold is not asked while a finished one
+        waits to be told (it may be the one that spends the budget: a rerun of a finished HPO computes nothing)."""
         while not (self.stop_reason or self.exhausted) and len(segment) < size and len(self.inflight) < self.n_workers:
             if sum(not (p.outcome and p.outcome.replayed) for p in segment[told:]) >= ahead:
                 return
+            if (self.settings.multi_fidelity and self.index not in self.journal.entries and told < len(segment)
+                    and segment[told].outcome is not None):
+                return  # (a static batch is asked whole before any of it is told, as when it was first run)
             try:
                 info = self.facade.ask()
             except StopIteration:
                 self.exhausted = True
                 return
-            p = _ask_to_pending(info, self.index, bracket, budget, self.settings,
-                                self.facade.intensifier.config_selector, self.first_seen)
+            selector = self.facade.intensifier.config_selector
+            p = _ask_to_pending(info, self.index, bracket, budget, self.settings, selector, self.first_seen)
             self.index += 1
             segment.append(p)
+            self._say_replaced(selector)
             self._start(p)
+
+    def _say_replaced(self, selector: Any) -> None:
+        """One line, once, when SMAC proposed other configurations than the journal recorded."""
+        if self.said_replaced or not getattr(selector, "replaced", None):
+            return
+        self.said_replaced = True
+        n = len(self.journal.entries)
+        print(f"[hpo] {self.run_dir.parent.parent.name}/{self.run_dir.parent.name}: SMAC here proposes other "
+              f"configurations than its journal recorded (its model-based proposals differ in floating point "
+              f"between CPU kinds): SMAC is told the journal's {n} trials as recorded, and the HPO goes on from them",
+              flush=True)
 
     def _start(self, p: _Pending) -> None:
         """Replay `p` from the journal, or submit it."""
@@ -313,10 +455,7 @@ class _Run:
             self.bar.update(rec.result.env_steps / self.settings.n_seeds)
             if self.on_trial is not None:
                 self.on_trial(rec)
-            if 2 * (self.settings.env_budget_total - self.spent) < rec.result.env_steps:
-                self.stop_reason = "env budget spent"
-            elif len(self.records) >= self.settings.max_trials:
-                self.stop_reason = "max_trials reached"
+            self.stop_reason = self.settings.stop_reason(self.spent, rec.result.env_steps, len(self.records))
         return told
 
     def _result(self) -> HPOResult:
@@ -366,11 +505,14 @@ def _ask_to_pending(
 
 
 def _check_replay(entry: dict[str, Any], p: _Pending) -> None:
-    """A resumed SMAC must ask exactly what the journal says it asked; anything else is a changed setup."""
+    """A resumed SMAC must ask what the journal says it asked (its new configurations are the journal's, see
+    :class:`growlib.smac_ext._JournalReplay`; promotions follow from the recorded costs); anything else is a changed
+    setup."""
     if (entry["config_id"], int(entry["budget"]), int(entry["seed"])) != (p.cid, p.budget, int(p.info.seed)):
         raise RuntimeError(
             f"journal trial {p.index} was config {entry['config_id']} budget {entry['budget']} seed {entry['seed']}, "
-            f"but SMAC now asks {p.cid} budget {p.budget} seed {p.info.seed}: SMAC is not deterministic here"
+            f"but SMAC now asks {p.cid} budget {p.budget} seed {p.info.seed}: the schedule or SMAC changed since "
+            "the journal was written; use another folder"
         )
 
 
@@ -381,6 +523,7 @@ def _journal_entry(p: _Pending, res: TrialResult, start: float, end: float) -> d
         "config": p.config,
         "budget": p.budget,
         "seed": int(p.info.seed),
+        "origin": p.origin,
         "result": asdict(res),
         "start_time": start,
         "end_time": end,

@@ -14,6 +14,7 @@ from collections.abc import Collection, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from tqdm.auto import tqdm
@@ -32,7 +33,7 @@ from growlib.experiments import (
     static_trials,
     tuned_in,
 )
-from growlib.hpo import run_hpo
+from growlib.hpo import hpo_lock, lock_path, run_hpo
 from growlib.ids import config_id
 from growlib.params import search_space
 from growlib.perf import RUN_THREADS, check_device, configure_torch
@@ -40,7 +41,7 @@ from growlib.progress import MEASURED_STEPS_PER_S, MatrixProgress, store_rate
 from growlib.specs import RunResult, RunSpec
 from growlib.store import Store, TrialRow, open_store
 from growlib.train import RunFailed, load_result, record, record_failure, train_or_fail
-from growlib.tuning import HPOResult, HPOSettings, TrialRecord, TrialResult
+from growlib.tuning import HPOResult, HPOSettings, TrialRecord, TrialResult, incumbent_index
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,49 @@ def hpo_settings(approach: Approach, profile: ScaleProfile) -> HPOSettings:
     )
 
 
+def _stored_records(store: Store, exp_name: str, approach: str) -> list[TrialRecord]:
+    """The trials of one HPO as the store holds them (trained here, or imported from the shipped results), in trial
+    order, as replayed records (start 0, end its wall time: the store keeps durations only)."""
+    df = store.frame("trials")
+    df = df[(df["experiment"] == exp_name) & (df["approach"] == approach)].sort_values("trial")
+    return [TrialRecord(
+        int(r.trial), json.loads(r.config), r.config_id, int(r.budget), int(r.smac_seed),
+        TrialResult(r.cost, tuple(json.loads(r.seed_costs)), int(r.env_steps), r.status), 0.0, float(r.wall_s),
+        int(r.bracket), r.origin, None if r.surrogate_budget is None or math.isnan(r.surrogate_budget)
+        else int(r.surrogate_budget), replayed=True,
+    ) for r in df.itertuples(index=False)]
+
+
+def finished_hpo(store: Store, exp_name: str, settings: HPOSettings, approach: str,
+                 run_dir: Path | None = None) -> HPOResult | None:
+    """The result of an HPO that finished in this store (its trials 0..n-1 there, the last of them stopping it by
+    :meth:`HPOSettings.stop_reason`), read from the store alone; None if it has not finished. A finished HPO needs
+    nothing of SMAC: its journal is not replayed, nothing is trained."""
+    recs = _stored_records(store, exp_name, approach)
+    if not recs or [r.index for r in recs] != list(range(len(recs))):
+        return None
+    spent = sum(r.result.env_steps for r in recs)
+    reason = settings.stop_reason(spent, recs[-1].result.env_steps, len(recs))
+    if not reason:
+        return None
+    best = incumbent_index([r.budget for r in recs], [r.result.status for r in recs], [r.result.cost for r in recs],
+                           max(settings.budgets))
+    return HPOResult(tuple(recs), None if best is None else dict(recs[best].config),
+                     None if best is None else recs[best].result.cost, spent / settings.n_seeds,
+                     reason == "env budget spent", run_dir)
+
+
+def stop_unpromoted(store: Store, exp_name: str, approach: str, before_bracket: int | None = None) -> int:
+    """Mark ``stopped`` the runs of an HPO's trials that are still ``running`` (successive halving did not promote
+    them): of the brackets before `before_bracket` (a later bracket never continues them), or of all (the HPO
+    ended)."""
+    df = store.frame("trials")
+    df = df[(df["experiment"] == exp_name) & (df["approach"] == approach)]
+    if before_bracket is not None:
+        df = df[df["bracket"] < before_bracket]
+    return store.stop_runs(k for ks in df["run_keys"] for k in json.loads(ks))
+
+
 @contextmanager
 def _failures_recorded(store: Store) -> Iterator[None]:
     """A run that fails inside is recorded as ``failed`` with its error (by this, the driver), then re-raised:
@@ -168,29 +212,50 @@ def _failures_recorded(store: Store) -> Iterator[None]:
 def run_approach(
     exp: Experiment, approach: Approach, scale: str, n_workers: int = 1, dask_client: Any | str | None = None,
     progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None,
+    lock_timeout_s: float | None = None,
 ) -> HPOResult:
-    """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped).
+    """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped; an HPO that finished in
+    the store, trained here or imported from the shipped results, is read back from it: nothing is asked of SMAC,
+    nothing trains).
 
     Trials run in this process, or on Dask when `n_workers` > 1 or a client / scheduler address
     is given (every run on :data:`growlib.perf.RUN_THREADS` torch threads either way, so results do not depend
     on it). Only this process writes the store. `device` (``auto`` | ``cpu`` | ``cuda``) is where each trial's
-    networks live, resolved where the trial runs.
+    networks live, resolved where the trial runs. One process at a time runs an HPO of a store: another one waits
+    for it (at most `lock_timeout_s` seconds, None: as long as it takes), then finds it finished. When the HPO
+    ends, the runs that successive halving did not promote are marked ``stopped`` (as each bracket ends, those of
+    the brackets before it).
     """
     profile = get_profile(scale)
     store = open_store(scale)
     fn = TrialFunction(approach, profile, str(paths.runs_dir(scale)), device=device)
     job = f"{exp.name}/{approach.name}"
+    settings = hpo_settings(approach, profile)
+    out_dir = paths.smac_dir(scale) / exp.name
+    bracket = [0]  # the bracket of the last trial recorded
 
     def on_trial(rec: TrialRecord) -> None:
         _record_trial(store, exp, fn, rec)
+        if settings.multi_fidelity and rec.bracket > bracket[0]:
+            bracket[0] = rec.bracket
+            stop_unpromoted(store, exp.name, approach.name, before_bracket=rec.bracket)
         if report is not None:
             report.trial(job, rec.result.env_steps, rec.replayed)
 
-    with _failures_recorded(store):
-        result = run_hpo(
-            fn, search_space(), hpo_settings(approach, profile), paths.smac_dir(scale) / exp.name, approach.name,
-            on_trial=on_trial, n_workers=n_workers, dask_client=dask_client, progress=progress,
-        )
+    with hpo_lock(lock_path(out_dir, approach.name, settings.seed), f"HPO {job} (scale={scale})", lock_timeout_s):
+        result = finished_hpo(store, exp.name, settings, approach.name, out_dir / approach.name / str(settings.seed))
+        if result is not None:
+            for rec in result.records:
+                if report is not None:
+                    report.trial(job, rec.result.env_steps, True)
+        else:
+            with _failures_recorded(store):
+                result = run_hpo(
+                    fn, search_space(), settings, out_dir, approach.name,
+                    on_trial=on_trial, n_workers=n_workers, dask_client=dask_client, progress=progress,
+                    lock_timeout_s=lock_timeout_s,
+                )
+        stop_unpromoted(store, exp.name, approach.name)
     if report is not None:
         report.finished(job, len(result.records), result.incumbent_cost, result.env_steps_per_seed)
     return result
@@ -276,11 +341,16 @@ def run_matrix(
                                                       if a.fixed_from is None)}.values())
     fixed = [(e, a) for e in exps for a in chosen[e.name] if a.fixed_from is not None]
     report = _announce(exps, jobs, fixed, scale, n_workers) if progress else None
-    if n_workers <= 1 and not scheduler:
-        out = {(e.name, a.name): run_approach(e, a, scale, progress=progress, device=device, report=report)
-               for e, a in jobs}
-    else:
-        out = _run_parallel(jobs, scale, n_workers, scheduler, progress, device, report)
+    # an HPO that finished in the store is read back from it in this process: no Dask cluster starts for it
+    profile, store = get_profile(scale), open_store(scale)
+    done = [(e, a) for e, a in jobs if finished_hpo(store, e.name, hpo_settings(a, profile), a.name) is not None]
+    serial = jobs if n_workers <= 1 and not scheduler else done
+    out = {(e.name, a.name): run_approach(e, a, scale, progress=progress, device=device, report=report)
+           for e, a in serial}
+    rest = [j for j in jobs if j not in serial]
+    if rest:
+        out |= _run_parallel(rest, scale, n_workers, scheduler, progress, device, report)
+    out = {(e.name, a.name): out[(e.name, a.name)] for e, a in jobs}  # in the matrix's order
     for e in exps:
         for a in chosen[e.name]:
             if a.hpo_of is not None:

@@ -104,9 +104,25 @@ def write_folder(out: Path, fill: Callable[[Path], dict[str, Any]]) -> Path:
     return out
 
 
+class ManifestError(ValueError):
+    """A shipped folder's MANIFEST that cannot be read: its one-line message names the file and what to do."""
+
+
 def read_manifest(folder: Path, check: bool = True) -> dict[str, Any]:
-    """A shipped folder's manifest (``path`` added); with `check`, raise if a file is missing or altered."""
-    meta = json.loads((folder / MANIFEST).read_text())
+    """A shipped folder's manifest (``path`` added); with `check`, raise if a file is missing or altered. A manifest
+    that is not a JSON object with a ``files`` table raises :class:`ManifestError`, naming it."""
+    path = folder / MANIFEST
+    fix = f"restore it (git checkout -- {path}) or ship the folder again"
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ManifestError(f"{path} is not valid JSON ({e.msg} at line {e.lineno} column {e.colno}; truncated?): "
+                            f"{fix}") from None
+    except UnicodeDecodeError as e:
+        raise ManifestError(f"{path} is not UTF-8 text ({e.reason}): {fix}") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("files"), dict):
+        what = "has no \"files\" table" if isinstance(meta, dict) else f"is a JSON {type(meta).__name__}, not an object"
+        raise ManifestError(f"{path} {what} (the sha256 of each shipped file): {fix}")
     if check:
         for name, digest in meta["files"].items():
             if not (folder / name).is_file() or sha256(folder / name) != digest:

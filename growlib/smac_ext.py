@@ -70,7 +70,58 @@ class DeterministicLocalSearch(LocalSearch):
         return sorted(super()._get_initial_points(*args, **kwargs), key=repr)
 
 
-class ThesisConfigSelector(ConfigSelector):
+class _JournalReplay:
+    """What a config selector yields when a resumed HPO replays its journal: at each position (the n-th new
+    configuration the intensifier draws) where the journal recorded a configuration, that one.
+
+    On the machine that wrote the journal SMAC proposes exactly what it recorded, and nothing is replaced. On
+    another CPU kind SMAC's model-based proposals (the random forest, the acquisition search) differ in floating
+    point; the recorded configuration is then yielded in place of the proposal, so that the HPO tells SMAC the
+    trials it ran and goes on from them. A configuration yielded in place of a proposal is never yielded again
+    (SMAC itself only knows the proposal it made)."""
+
+    recorded: dict[int, Configuration]
+    """Position among the new configurations -> the configuration the journal recorded there."""
+    replaced: list[int]
+    """Positions where SMAC proposed another configuration than the recorded one."""
+
+    def _start_replay(self) -> None:
+        self.recorded, self.replaced = {}, []
+        self._n_yielded = 0
+        self._put_in: set[str] = set()
+
+    def _replayed(self, config: Configuration) -> Configuration | None:
+        """The configuration to yield for SMAC's proposal `config` (None: skip it, it was yielded already)."""
+        cid = config_id(config)
+        if cid in self._put_in:
+            return None
+        want = self.recorded.get(self._n_yielded)
+        self._n_yielded += 1
+        if want is None or config_id(want) == cid:
+            return config
+        self.replaced.append(self._n_yielded - 1)
+        self._put_in.add(config_id(want))
+        if want.origin is None:
+            want.origin = config.origin
+        return want
+
+
+class JournalConfigSelector(_JournalReplay, ConfigSelector):
+    """Stock SMAC's ConfigSelector (a static baseline's), replaying a resumed HPO's journal (:class:`_JournalReplay`);
+    with nothing recorded it is stock SMAC's."""
+
+    def __init__(self, scenario: Scenario, *, retrain_after: int, retries: int = 16) -> None:
+        super().__init__(scenario, retrain_after=retrain_after, max_new_config_tries=retries)
+        self._start_replay()
+
+    def __iter__(self) -> Iterator[Configuration]:
+        for config in super().__iter__():
+            out = self._replayed(config)
+            if out is not None:
+                yield out
+
+
+class ThesisConfigSelector(_JournalReplay, ConfigSelector):
     """SMAC's ConfigSelector with Algorithm 2's start rule, refits on every change of the fit budget, and a
     record of the budget each proposed configuration's surrogate was really fit on.
 
@@ -82,20 +133,25 @@ class ThesisConfigSelector(ConfigSelector):
       while ``_considered_budgets`` named the new one. Here a change of budget always refits.
     - :attr:`fit_budget` maps each proposed configuration (by :func:`config_id`) to the budget of the fit that
       proposed it (None: initial design or random before BO). A configuration is proposed once.
+    - A resumed HPO's journal is replayed as recorded (:class:`_JournalReplay`).
     """
 
     def __init__(self, scenario: Scenario, *, retrain_after: int, min_trials: int) -> None:
         super().__init__(scenario, retrain_after=retrain_after, min_trials=min_trials)
         self.fit_budget: dict[str, int | None] = {}
         self._current: int | None = None  # budget of the data the surrogate is fit on now (None: no fit yet)
+        self._start_replay()
 
     def __iter__(self) -> Iterator[Configuration]:
-        for config in super().__iter__():
-            cid = config_id(config)
-            if cid in self.fit_budget:
+        for proposed in super().__iter__():
+            if config_id(proposed) in self.fit_budget:
                 # SMAC's no-data random sample does not check for repeats, and its sampler restarts the sequence
                 # of the random initial design: a repeat would be a config already evaluated in an earlier bracket
                 continue
+            config = self._replayed(proposed)
+            if config is None:
+                continue
+            cid = config_id(config)
             if config.origin is None:
                 config.origin = "Random: before BO (Algorithm 2)"
             self.fit_budget[cid] = self._current
@@ -157,12 +213,13 @@ def make_smac(space: ConfigurationSpace, settings: HPOSettings, out_dir: Path, a
             **common,
         )
     facade = BlackBoxFacade if settings.facade == "blackbox" else HyperparameterOptimizationFacade
-    retrain = {} if settings.retrain_after is None else {"retrain_after": settings.retrain_after}
+    # the facade's own default retrain_after (BlackBoxFacade 1, HPO facade 8) unless the settings give one
+    default = 1 if facade is BlackBoxFacade else 8
     return facade(
         scenario,
         None,
         intensifier=facade.get_intensifier(scenario, max_config_calls=1),  # one evaluation per config
         acquisition_maximizer=_deterministic_maximizer(facade, scenario),
-        config_selector=facade.get_config_selector(scenario, **retrain),
+        config_selector=JournalConfigSelector(scenario, retrain_after=settings.retrain_after or default),
         **common,
     )

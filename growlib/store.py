@@ -31,7 +31,7 @@ CREATE TABLE IF NOT EXISTS runs (
     spec_json  TEXT NOT NULL,
     seed       INTEGER NOT NULL,
     n_stages   INTEGER NOT NULL,
-    status     TEXT NOT NULL,             -- running | finished | diverged | failed
+    status     TEXT NOT NULL,             -- running | finished | stopped | diverged | failed
     created    REAL NOT NULL
 );
 CREATE TABLE IF NOT EXISTS stages (
@@ -227,12 +227,28 @@ _BUSY_TIMEOUT_S = 60.0
 """How long a connection waits for another's write lock."""
 
 
+def _required_columns() -> dict[str, set[str]]:
+    """The columns of each table of :data:`SCHEMA` that a store must have: those that ``ALTER TABLE ADD COLUMN``
+    cannot add when a store is opened (primary-key columns and NOT NULL ones without a default); the others are
+    added to older stores on opening."""
+    con = sqlite3.connect(":memory:")
+    try:
+        con.executescript(SCHEMA)
+        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        # PRAGMA table_info rows: (cid, name, type, notnull, dflt_value, pk)
+        return {t: {r[1] for r in con.execute(f"PRAGMA table_info({t})") if r[5] or (r[3] and r[4] is None)}
+                for t in tables}
+    finally:
+        con.close()
+
+
 class Store:
     """Results of runs in one SQLite file (created with its schema on first use)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._check_schema()
         self._use_wal()
         with self._connect() as con:
             con.executescript(SCHEMA)
@@ -247,6 +263,26 @@ class Store:
             for col in EPISODE_COMPONENTS:
                 if col not in have:
                     con.execute(f"ALTER TABLE evaluations ADD COLUMN {col} REAL")
+
+    def _check_schema(self) -> None:
+        """Refuse, in one line naming the file and before anything is written to it, a file that is not an SQLite
+        database or whose tables of :data:`SCHEMA` lack a column that opening cannot add (a foreign schema)."""
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            return  # a new store
+        con = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S)
+        try:
+            have = {t: {r[1] for r in con.execute(f"PRAGMA table_info({t})")} for t in _required_columns()}
+        except sqlite3.DatabaseError as e:
+            raise ValueError(f"{self.path} is not a results store ({e}): move it away or delete it, and a new store "
+                             "is made there") from None
+        finally:
+            con.close()
+        for table, need in _required_columns().items():
+            missing = sorted(need - have[table]) if have[table] else []  # an absent table is created
+            if missing:
+                raise ValueError(f"{self.path} is not a growlib results store: its table {table} has no column "
+                                 f"{', '.join(missing)} (a foreign or damaged schema): move it away or use another "
+                                 "path")
 
     def _use_wal(self) -> None:
         """Put the file in WAL mode (persistent: once per file, not per connection).
@@ -322,9 +358,18 @@ class Store:
             )
 
     def set_run_status(self, run_key: str, status: str, error: str | None = None) -> None:
-        """Mark a run running / finished / diverged / failed (`error`: why it failed)."""
+        """Mark a run running / finished / stopped / diverged / failed (`error`: why it failed)."""
         with self.transaction() as con:
             con.execute("UPDATE runs SET status = ?, error = ? WHERE run_key = ?", (status, error, run_key))
+
+    def stop_runs(self, run_keys: Iterable[str]) -> int:
+        """Mark those of `run_keys` still ``running`` as ``stopped``: trained through fewer stages than their spec and
+        never to be continued (successive halving did not promote them; their stages say how far they got). A rerun
+        that trains one on records it anew. Returns how many were marked."""
+        with self.transaction() as con:
+            cur = con.execute("UPDATE runs SET status = 'stopped' WHERE status = 'running' AND run_key IN "
+                              "(SELECT value FROM json_each(?))", (json.dumps(sorted(set(run_keys))),))
+            return int(cur.rowcount)
 
     def run_error(self, run_key: str) -> str | None:
         """Why a failed run failed (None if it did not)."""

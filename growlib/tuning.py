@@ -164,6 +164,14 @@ class HPOSettings:
         """Env interactions of all seeds together: env_budget_per_seed * n_seeds."""
         return self.env_budget_per_seed * self.n_seeds
 
+    def stop_reason(self, spent: int, last: int, n_trials: int) -> str:
+        """THE stop rule, checked after each told trial: why an HPO that has told `n_trials` trials, spending
+        `spent` env interactions in all (seeds summed), the last of them `last`, stops there ('' : it goes on).
+        The env budget is spent when less than half of the last trial's size is left."""
+        if 2 * (self.env_budget_total - int(spent)) < int(last):
+            return "env budget spent"
+        return "max_trials reached" if int(n_trials) >= self.max_trials else ""
+
     def fingerprint(self, space: Any) -> dict[str, Any]:
         """What must not change when a run is resumed; the env budget (and n_workers) may: a run can be extended."""
         keep = ("facade", "min_trials", "n_seeds", "seed", "crash_cost", "retrain_after")

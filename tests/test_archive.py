@@ -125,8 +125,9 @@ def test_a_result_changing_commit_makes_shipped_hpos_stale_not_wrong(hpo_root, t
 
 
 def test_reproduce_on_shipped_results_trains_nothing(hpo_root, tmp_path, monkeypatch):
-    """With the shipped HPO imported, rerunning it replays SMAC's journal and the store's rows: no run folder is
-    created, no trial changes (what `make reproduce` does where results/<scale>/ is current)."""
+    """With the shipped HPO imported, rerunning it reads it back from the store's rows (a finished HPO asks nothing
+    of SMAC): no run folder is created, no trial changes (what `make reproduce` does where results/<scale>/ is
+    current)."""
     shutil.copytree(hpo_root / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     archive.import_all("ci")

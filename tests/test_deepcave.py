@@ -1,5 +1,6 @@
 """DeepCAVE (its own venv .venv-deepcave, `make deepcave-setup`) reads growlib's SMAC folders and agrees with
-growlib.stats.budget_correlation. Skipped where that venv has not been built."""
+growlib.stats.budget_correlation. The tests that run DeepCAVE are skipped where that venv has not been built;
+the comparison's lookup of each approach's SMAC run folder is tested without it."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ REPO = Path(__file__).resolve().parent.parent
 DC_PY = REPO / ".venv-deepcave" / "bin" / "python"
 CHECK = REPO / "deepcave" / "check.py"
 
-pytestmark = pytest.mark.skipif(
+needs_deepcave = pytest.mark.skipif(
     not DC_PY.exists(), reason="DeepCAVE's venv .venv-deepcave is not built (run `make deepcave-setup`, ~3 min)"
 )
 
@@ -42,6 +43,7 @@ def _noise(cid: str, budget: int) -> float:
     return int(hashlib.sha256(f"{cid}/{budget}".encode()).hexdigest()[:8], 16) / 2**32 - 0.5
 
 
+@needs_deepcave
 def test_deepcave_reads_growlib_hpo_folders_and_agrees(tmp_path):
     """A real growlib.hpo run (SMAC 2.4.1, journal beside SMAC's files, crashed and diverged trials) on a noisy
     synthetic target: DeepCAVE loads it and its Budget Correlation plugin equals growlib's on every pair."""
@@ -102,6 +104,7 @@ def _make_check(data: Path, root: Path) -> str:
 
 
 @pytest.mark.slow
+@needs_deepcave
 def test_deepcave_check_on_ci_hpo():
     """`make deepcave-setup deepcave-check SCALE=ci` on the repository's ci HPO (the matrix or a family of it):
     every SMAC folder loads, correlations agree, fixed-configuration ablations are skipped."""
@@ -111,6 +114,7 @@ def test_deepcave_check_on_ci_hpo():
 
 
 @pytest.mark.slow
+@needs_deepcave
 def test_deepcave_check_on_a_tiny_ci_store(tmp_path):
     """The same make targets on a store this test builds: the ci HPO of deeper-ant/grown-d4 (4 budgets,
     ~1-2 min on 2 workers) in a scratch GROWLIB_ROOT."""
@@ -121,3 +125,39 @@ def test_deepcave_check_on_a_tiny_ci_store(tmp_path):
     subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, check=True, timeout=900)
     out = _make_check(tmp_path / "data" / "ci", tmp_path)
     assert "1/1 run folders loaded" in out and "PASS: 1 multi-fidelity approaches, 6 budget pairs" in out, out
+
+
+def _shared_baseline_store(tmp_path: Path):
+    """A store with the deeper-room-monster depth-1 baseline's trials (which wider-room-monster shares, hpo_of)."""
+    from growlib.store import Store, TrialRow
+
+    store = Store(tmp_path / "results.sqlite")
+    for i in range(2):
+        store.write_trial(TrialRow("deeper-room-monster", "static-d1", i, f"c{i}", "{}", 1, 0, 0, "initial", None,
+                                   -0.5 * i, json.dumps([-0.5 * i]), 100, 1.0, "ok", "[]"))
+    return store
+
+
+def _dc_run(exp: str, approach: str) -> dict:
+    return {"path": f"smac/{exp}/{approach}/0", "experiment": exp, "approach": approach, "seed": "0", "n_trials": 2,
+            "statuses": {"SUCCESS": 2}, "n_configs": 2, "budgets": [1.0], "multi_fidelity": False, "correlations": []}
+
+
+def test_a_shared_baseline_is_looked_for_where_its_hpo_ran(tmp_path):
+    """``growlib.results.trials`` lists the depth-1 baseline under both room experiments (the wider one shares the
+    deeper one's HPO); its SMAC folder is the deeper one's alone, and the comparison finds it there (``make
+    deepcave-check SCALE=ci`` failed on the whole matrix: 'wider-room-monster/static-d1: no SMAC run folder')."""
+    from growlib.results import trials
+
+    compare = _compare_module()
+    df = trials("ci", store=_shared_baseline_store(tmp_path))
+    assert {"deeper-room-monster", "wider-room-monster"} <= set(df["experiment"])  # the shared copy is there
+    dc = {"runs": [_dc_run("deeper-room-monster", "static-d1")], "failed": []}
+    assert compare.compare(df, dc)[2] == []
+    assert compare.tuned_in("wider-room-monster", "static-d1") == ("deeper-room-monster", "static-d1")
+    assert compare.tuned_in("synthetic", "grown") == ("synthetic", "grown")  # not of the study: its own
+    # without the deeper experiment's folder both fail, the shared one saying where it was looked for
+    problems = compare.compare(df, {"runs": [], "failed": []})[2]
+    assert problems == ["deeper-room-monster/static-d1: no SMAC run folder loaded by DeepCAVE",
+                        "wider-room-monster/static-d1: no SMAC run folder loaded by DeepCAVE (it shares the HPO of "
+                        "deeper-room-monster/static-d1)"]

@@ -3,8 +3,13 @@ training are handled like corrupt checkpoints: reported once, recomputed, never 
 
 from __future__ import annotations
 
+import contextlib
+import io
+import json
 import logging
 import math
+import os
+import sqlite3
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -12,10 +17,11 @@ from pathlib import Path
 import pytest
 
 from growlib import experiments as ex
-from growlib import runner
-from growlib.nets import Arch
+from growlib import nets, paths, runner
+from growlib.envs import make_env, make_vec_env
+from growlib.nets import Arch, build_ppo
 from growlib.params import PPOParams
-from growlib.specs import EvalSpec, RunSpec, StageSpec
+from growlib.specs import EvalSpec, RunSpec, StageSpec, _n_params
 from growlib.store import Store
 from growlib.train import record, train
 
@@ -85,6 +91,21 @@ CASES: list[tuple[str, Callable, str]] = [
     ("stage of float steps", lambda: StageSpec(ROOM, 128.0), "StageSpec.steps"),
     ("unknown growth op", lambda: StageSpec(ROOM, 128, "taller"), "StageSpec.grow"),
     ("unknown env", lambda: StageSpec("Room-9x9", 128), "unknown environment 'Room-9x9'"),
+    # below RunSpec: numpy's SeedSequence rejected these 9-15 frames deep
+    ("negative seed of an env", lambda: make_env(ANT, "train", -1), "make_env: seed"),
+    ("negative seed of a vector env", lambda: make_vec_env(ANT, 2, "train", -3), "make_vec_env: seed"),
+    ("negative seed of an agent", lambda: build_ppo(ANT, Arch((16,)), seed=-1), "build_ppo: seed"),
+    ("negative seed of an agent on its env",
+     lambda: build_ppo(ANT, Arch((16,)), seed=-1, env=make_vec_env(ANT, 1)), "build_ppo: seed"),
+    # Arch coerced these silently: (16.7,) -> (16,), ("16",) -> (16,), (True, 4) -> (1, 4)
+    ("float width", lambda: Arch((16.7,)), "Arch.sizes"),
+    ("string width", lambda: Arch(("16",)), "Arch.sizes"),
+    ("bool width", lambda: Arch((True, 4)), "Arch.sizes"),
+    # sizes that passed validation, then failed in torch's allocator or got the process killed for memory
+    ("width that cannot fit", lambda: Arch((2**31,)), "Arch.sizes (2147483648,) cannot fit"),
+    ("run width that cannot fit", lambda: _run(width=10**7), "RunSpec.width=10000000"),
+    ("extractor that cannot fit once grown", lambda: RunSpec.grown(ROOM, Arch((2**13, 2**13)), "wider", 5, 128, OK),
+     "Arch.sizes (131072, 8192) cannot fit"),
 ]
 
 
@@ -98,8 +119,13 @@ def _snapshot(root: Path) -> tuple[list[str], list[tuple]]:
     return files, rows
 
 
+STATED_MEMORY = 12 * 2**30
+"""The machine memory the table's cases are refused against (this VM has ~23 GiB, the GPU hosts 128 GiB)."""
+
+
 @pytest.mark.parametrize("case, action, field", CASES, ids=[c[0] for c in CASES])
-def test_bad_input_is_one_clear_error_and_writes_nothing(tmp_path, case, action, field):
+def test_bad_input_is_one_clear_error_and_writes_nothing(tmp_path, monkeypatch, case, action, field):
+    monkeypatch.setattr(nets, "memory_bytes", lambda: STATED_MEMORY, raising=False)
     store = Store(tmp_path / "results.sqlite")
     before = _snapshot(tmp_path)
 
@@ -113,6 +139,17 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(tmp_path, case, action,
     message = str(err.value)
     assert field in message and "\n" not in message, message
     assert _snapshot(tmp_path) == before  # no run folder, no store row
+
+
+def test_what_cannot_fit_is_measured_against_this_machines_memory():
+    assert nets.memory_bytes() == os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") > 2**30
+    with pytest.raises(ValueError, match=r"needs at least 2,048.00 GiB .* this machine has"):
+        Arch((2**36,))  # on any machine
+    _run(width=2048)  # the study's largest is 512: well within
+    # the count behind a run's check is a lower bound of the real network's, close to it
+    for env, params in ((ROOM, OK), (ANT, PPOParams.for_env(ANT, n_steps=64, n_envs=2, batch_size=64))):
+        real = sum(p.numel() for p in build_ppo(env, Arch((16, 8)), params, width=32).policy.parameters())
+        assert 0.99 * real < _n_params(env, Arch((16, 8)), 32) <= real
 
 
 def test_widen_factor_2_is_the_only_key_of_factor_two():
@@ -172,3 +209,106 @@ def test_a_failure_inside_training_is_recorded_by_the_driver_and_retried(tmp_pat
     monkeypatch.setattr(train_mod, "_train_stage", real)
     runner.run_approach(exp, approach, "ci", progress=False)
     assert store.run_status(key) == "finished" and store.run_error(key) is None
+
+
+# --------------------------------------------------------------------------------------------- bad files
+
+
+def _not_a_database(root: Path) -> Path:
+    db = root / "data" / "ci" / "results.sqlite"
+    db.parent.mkdir(parents=True)
+    db.write_bytes(b"these are not the bytes of an SQLite database\n" * 40)
+    return db
+
+
+def _foreign_store(root: Path) -> Path:
+    db = root / "data" / "ci" / "results.sqlite"
+    db.parent.mkdir(parents=True)
+    con = sqlite3.connect(db)
+    # growlib's runs table but for its key: run_approach trained a whole trial, then failed to record it
+    con.execute("CREATE TABLE runs (id INTEGER PRIMARY KEY, spec_json TEXT, seed INTEGER, n_stages INTEGER, "
+                "status TEXT, created REAL)")
+    con.execute("INSERT INTO runs VALUES (1, '{}', 0, 1, 'finished', 0.0)")
+    con.commit()
+    con.close()
+    return db
+
+
+def _manifest(text: str) -> Callable[[Path], Path]:
+    """A shipped ci HPO whose MANIFEST.json is `text` (a real store beside it)."""
+
+    def setup(root: Path) -> Path:
+        folder = root / "results" / "ci" / "deeper-ant" / "grown-d4"
+        folder.mkdir(parents=True)
+        Store(folder / "store.sqlite")
+        (folder / "MANIFEST.json").write_text(text)
+        return folder / "MANIFEST.json"
+
+    return setup
+
+
+_GOOD = json.dumps({"scale": "ci", "experiment": "deeper-ant", "approach": "grown-d4", "commit": "abc",
+                    "computation_version": 2, "machine": {"cpu": "x"}, "files": {}}, indent=1)
+
+
+def _cli(*argv: str) -> None:
+    """``python -m growlib.archive ARGV``: it must exit 2 with one line on stderr, raised here as the error."""
+    from growlib import archive
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = archive.main(list(argv))
+    assert rc == 2, (rc, err.getvalue())
+    raise ValueError(err.getvalue().removesuffix("\n"))
+
+
+def _run_approach() -> None:
+    exp = ex.experiment("deeper-ant")
+    runner.run_approach(exp, exp.approach("static-d2"), "ci", progress=False)
+
+
+def _archive(name: str) -> Callable[[], object]:
+    from growlib import archive
+
+    return lambda: getattr(archive, name)("ci")
+
+
+# (case id, setup: (root) -> the bad file, action under GROWLIB root `root`, text the message must hold besides the
+# file's path)
+FILE_CASES: list[tuple[str, Callable[[Path], Path], Callable[[], object], str]] = [
+    ("store that is not a database", _not_a_database, lambda: Store(paths.db_path("ci")), "not a results store"),
+    ("HPO on a store that is not a database", _not_a_database, _run_approach, "not a results store"),
+    ("store of a foreign schema", _foreign_store, lambda: Store(paths.db_path("ci")),
+     "its table runs has no column run_key"),
+    ("HPO on a store of a foreign schema", _foreign_store, _run_approach, "its table runs has no column run_key"),
+    ("truncated MANIFEST: shipped", _manifest(_GOOD[: len(_GOOD) // 2]), _archive("shipped"), "not valid JSON"),
+    ("truncated MANIFEST: import_all", _manifest(_GOOD[: len(_GOOD) // 2]), _archive("import_all"), "not valid JSON"),
+    ("truncated MANIFEST: stale", _manifest(_GOOD[: len(_GOOD) // 2]), _archive("stale"), "not valid JSON"),
+    ("truncated MANIFEST: CLI stale", _manifest(_GOOD[:-3]), lambda: _cli("stale", "--scale", "ci"),
+     "not valid JSON"),
+    ("truncated MANIFEST: CLI import", _manifest(_GOOD[:-3]), lambda: _cli("import", "--scale", "ci"),
+     "not valid JSON"),
+    ("empty MANIFEST", _manifest(""), _archive("import_all"), "not valid JSON"),
+    ("MANIFEST without files", _manifest(json.dumps({k: v for k, v in json.loads(_GOOD).items() if k != "files"})),
+     _archive("import_all"), 'has no "files" table'),
+    ("MANIFEST without files: CLI stale",
+     _manifest(json.dumps({k: v for k, v in json.loads(_GOOD).items() if k != "files"})),
+     lambda: _cli("stale", "--scale", "ci"), 'has no "files" table'),
+    ("MANIFEST not an object", _manifest("[1, 2]"), _archive("shipped"), "is a JSON list"),
+    ("MANIFEST without its experiment",
+     _manifest(json.dumps({k: v for k, v in json.loads(_GOOD).items() if k != "experiment"})),
+     _archive("stale"), "has no experiment"),
+]
+
+
+@pytest.mark.parametrize("case, setup, action, text", FILE_CASES, ids=[c[0] for c in FILE_CASES])
+def test_a_bad_file_is_one_line_naming_it_and_writes_nothing(tmp_path, monkeypatch, case, setup, action, text):
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    bad = setup(tmp_path)
+    before = sorted((str(p.relative_to(tmp_path)), p.is_file() and p.read_bytes()) for p in tmp_path.rglob("*"))
+    with pytest.raises(ValueError) as err:
+        action()
+    message = str(err.value)
+    assert str(bad) in message and text in message and "\n" not in message, message
+    after = sorted((str(p.relative_to(tmp_path)), p.is_file() and p.read_bytes()) for p in tmp_path.rglob("*"))
+    assert after == before  # no store made or migrated, no run folder, nothing imported
