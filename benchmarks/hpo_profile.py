@@ -43,8 +43,13 @@ the end; its workers import growlib from there), after the current tree -- never
 prints both breakdowns side by side and, as the last line, ``speedup X.XXx`` = current env steps/s over
 the baseline's.
 
-Usage: ``python benchmarks/hpo_profile.py [--quick] [--baseline 9548595] [--trials N] [--workers W]
-[--seeds S] [--scale small] [--families deeper-ant,curriculum] [--seed 0]``; full mode takes roughly 8-10
+``--chars-input dense,sparse`` runs the current tree once per MiniHack input layer (``growlib.nets.CHARS_INPUTS``;
+default ``dense``, the HPO matrix's: each trial's run specs get ``chars_input`` set, Ant's stay as they are), labelled
+``current <layer>``; the last line's speedup is then the last layer's env steps/s over the baseline's (without a
+baseline: over the first layer's).
+
+Usage: ``python benchmarks/hpo_profile.py [--quick] [--baseline 9548595] [--chars-input dense,sparse] [--trials N]
+[--workers W] [--seeds S] [--scale small] [--families deeper-ant,curriculum] [--seed 0]``; full mode takes roughly 8-10
 minutes per revision here (estimated from the quick run's trial rates).
 Timings on a shared 2-core machine are noisy: the load average is printed with each revision.
 """
@@ -304,12 +309,30 @@ def preflight(root: str, names: list[str], configs: list[dict[str, Any]]) -> lis
     return problems
 
 
+def _set_chars_input(chars_input: str) -> None:
+    """Make this process's trial function train its MiniHack runs with the input layer `chars_input`."""
+    from growlib import runner
+    from growlib.envs import is_minihack
+
+    make = runner.run_spec
+
+    def run_spec(*args: Any, **kwargs: Any) -> Any:
+        spec = make(*args, **kwargs)
+        return dataclasses.replace(spec, chars_input=chars_input) if is_minihack(spec.stages[0].env) else spec
+
+    runner.run_spec = run_spec
+
+
 def worker(wid: int, root: str, scratch: str, scale: str, seeds: int | None, names: list[str], tasks: Any,
-           results: Any) -> None:
-    """One HPO worker: takes (index, approach, config, budget) from `tasks` until None."""
+           results: Any, chars_input: str | None = None) -> None:
+    """One HPO worker: takes (index, approach, config, budget) from `tasks` until None; `chars_input` (None: the
+    revision's own) is the MiniHack input layer of its runs."""
     try:
         _import_growlib(root, scratch)
         from growlib import experiments, paths
+
+        if chars_input is not None:
+            _set_chars_input(chars_input)
 
         timer = SelfTimer()
         wrapped = install_timers(timer)
@@ -355,14 +378,15 @@ def _check_revisions(ctx: Any, revisions: list[tuple[str, Path]], slice_: list[T
 
 
 def run_slice(ctx: Any, label: str, root: Path, slice_: list[Trial], workers: int, scale: str,
-              seeds: int | None) -> Measured:
-    """Run the slice at the revision in `root` on `workers` spawned processes, in a scratch GROWLIB_ROOT."""
+              seeds: int | None, chars_input: str | None = None) -> Measured:
+    """Run the slice at the revision in `root` on `workers` spawned processes, in a scratch GROWLIB_ROOT (MiniHack
+    runs with the input layer `chars_input`; None: the revision's own)."""
     out = Measured(label, workers)
     scratch = tempfile.mkdtemp(prefix=f"hpo_profile-{label.split()[0]}-")
     tasks, results = ctx.Queue(), ctx.Queue()
     names = sorted({t.name for t in slice_})
-    procs = [ctx.Process(target=worker, args=(w, str(root), scratch, scale, seeds, names, tasks, results), daemon=True)
-             for w in range(workers)]
+    procs = [ctx.Process(target=worker, args=(w, str(root), scratch, scale, seeds, names, tasks, results, chars_input),
+                         daemon=True) for w in range(workers)]
     out.load = (os.getloadavg()[0], float("nan"))
 
     def receive() -> tuple[Any, ...]:
@@ -474,7 +498,13 @@ def main() -> None:
     ap.add_argument("--scale", default="small", help="scale profile of the trials (default small; ci for tests)")
     ap.add_argument("--families", default=",".join(g[0] for g in GROWN), help="comma-separated families")
     ap.add_argument("--seed", type=int, default=0, help="seed of the search space's sampler (default 0)")
+    ap.add_argument("--chars-input", default="dense",
+                    help="comma-separated MiniHack input layers of the current tree, run one after the other "
+                         "(default dense)")
     args = ap.parse_args()
+    layers = [c for c in args.chars_input.split(",") if c]
+    if not layers or any(c not in ("dense", "sparse") for c in layers):
+        ap.error(f"--chars-input takes dense and / or sparse, got {args.chars_input!r}")
     families = [f for f in args.families.split(",") if f]
     unknown = sorted(set(families) - {g[0] for g in GROWN})
     if unknown or not families:
@@ -492,12 +522,13 @@ def main() -> None:
         ap.error(str(e))
     slice_ = plan(families, trials, args.quick, args.seed)
     ctx = mp.get_context("spawn")
-    revisions: list[tuple[str, Path]] = [("current", REPO)]
+    revisions: list[tuple[str, Path, str | None]] = (
+        [("current", REPO, None)] if layers == ["dense"] else [(f"current {c}", REPO, c) for c in layers])
     base_path = None
     try:
         if args.baseline:
             sha, base_path = _worktree(args.baseline)
-            revisions.append((f"baseline {args.baseline}", base_path))
+            revisions.append((f"baseline {args.baseline}", base_path, None))
         print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, python "
               f"{platform.python_version()}; mode {'quick' if args.quick else 'full'}, scale {args.scale}, "
               f"{args.workers} workers x 1 thread, {seeds or scale_seeds} PPO seeds per trial, sampler seed {args.seed}"
@@ -506,15 +537,17 @@ def main() -> None:
         for t in slice_:
             after = f" (after trial {t.after})" if t.after is not None else ""
             print(f"#   {t.index}: {t.name} budget {t.budget}{after} {t.config}")
-        _check_revisions(ctx, revisions, slice_)
+        _check_revisions(ctx, [(label, root) for label, root, _ in revisions], slice_)
         runs = []
-        for label, root in revisions:  # one after the other: the machine's cores are the resource measured
-            runs.append(run_slice(ctx, label, root, slice_, args.workers, args.scale, seeds))
+        for label, root, layer in revisions:  # one after the other: the machine's cores are the resource measured
+            runs.append(run_slice(ctx, label, root, slice_, args.workers, args.scale, seeds, layer))
     finally:
         if base_path is not None:
             _remove_worktree(base_path)
+    reference = runs[-1] if args.baseline else runs[0]  # the baseline's, or the first layer's
+    current = runs[-2] if args.baseline else runs[-1]  # the last layer's
     if len(runs) > 1:
-        steps = [{t.index: s for t, s, _, _ in m.trials} for m in runs]
+        steps = [{t.index: s for t, s, _, _ in m.trials} for m in (current, reference)]
         differ = [i for i in steps[0] if steps[0][i] != steps[1].get(i)]
         if differ:
             print(f"# note: trials {differ} train different env steps at the two revisions "
@@ -522,7 +555,10 @@ def main() -> None:
     report(runs)
     print(f"\n# total wall of this invocation: {time.perf_counter() - t_start:.0f} s")
     if len(runs) > 1:
-        print(f"speedup {runs[0].rate / runs[1].rate:.2f}x")
+        for m in runs:
+            if m is not reference:
+                print(f"# {m.label} over {reference.label}: {m.rate / reference.rate:.2f}x")
+        print(f"speedup {current.rate / reference.rate:.2f}x")
 
 
 if __name__ == "__main__":

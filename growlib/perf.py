@@ -23,7 +23,12 @@ What is here and why (numbers from ``benchmarks/throughput.py`` and its profiles
   It is how a run is executed, not what it computes, so it is no part of a run's key.
 
 The embedding-backward speed-up (a weighted ``bincount`` instead of
-``embedding_dense_backward``, exact) lives next to the encoder in :mod:`growlib.nets`.
+``embedding_dense_backward``, exact) lives next to the encoder in :mod:`growlib.nets`, and so does the sparse chars
+input layer (``chars_input="sparse"``, issue 28: the input layer computed on the screen positions that vary only, its
+blank columns' sum cached for inference between optimizer steps); it is part of a run's identity
+(:attr:`growlib.specs.RunSpec.chars_input`), since it rounds differently. With it, a full-width Room update is bound by
+the element-wise passes over the input layer's 1.7M weights (its gradient, global-norm clipping, Adam), not by
+matmuls (``benchmarks/room_speed.py`` prints the clipping and Adam seconds).
 """
 
 from __future__ import annotations

@@ -106,6 +106,8 @@ class Replication:
     """What it replicates, in a line (its table's caption)."""
     thesis_costs: Literal["ant_cost", "room_random_cost"]
     """The key of :data:`growlib.comparison.THESIS_REFERENCE` holding the thesis's final cost per approach."""
+    chars_input: str = "dense"
+    """MiniHack's input layer of every run (:attr:`growlib.specs.RunSpec.chars_input`; Ant has none: ``dense``)."""
 
     @property
     def stem(self) -> str:
@@ -162,6 +164,7 @@ _ROOM = Replication(
     },
     description="Room Random 10x10 headline replicated with Tab A.3's incumbents",
     thesis_costs="room_random_cost",
+    chars_input="sparse",  # the same network as dense, ~3x faster at full width (issue 28)
 )
 """MiniHack Room Random 10x10: grown beats static of the same size by 48% (Fig 5.1, A.1); the depth-4 pair of
 ``a`` is the headline (Fig A.1's)."""
@@ -230,7 +233,8 @@ def runs(scale: str = "full", settings: Iterable[str] | None = None, exp: str = 
             for seed in range(seeds):
                 for approach, donor in group:
                     spec = run_spec(matrix_exp.approach(approach), rep.incumbents[donor], seed, profile)
-                    spec = dataclasses.replace(spec, params=dataclasses.replace(spec.params, **setting.overrides))
+                    spec = dataclasses.replace(spec, params=dataclasses.replace(spec.params, **setting.overrides),
+                                               chars_input=rep.chars_input)
                     out.append(ReplicationRun(exp, name, approach, seed, spec, "" if donor == approach else donor))
     return out
 
@@ -358,7 +362,8 @@ def ship(run: ReplicationRun, scale: str = "full", store: Store | None = None) -
         np.savez_compressed(tmp / "weights.npz", **_final_weights(store, key))
         return {
             "name": replication(run.exp).name, "scale": scale, "setting": run.setting, "approach": run.approach,
-            "arm": run.arm, "hyperparameters_of": run.donor or run.approach, "seed": run.seed, "run_key": key, "computation_version": COMPUTATION_VERSION,
+            "arm": run.arm, "hyperparameters_of": run.donor or run.approach, "seed": run.seed, "run_key": key,
+            "computation_version": COMPUTATION_VERSION,
             "spec": json.loads(run.spec.to_json()), "commit": prov["commit"], "machine": prov["machine"],
             "started": prov.get("started"), "shipped": shipping.now(), "torch_threads": TORCH_THREADS,
             "wall_s": float(stages["wall_s"].sum()), "env_steps": int(stages["step_end"].max()),

@@ -10,7 +10,7 @@ from growlib import checks
 from growlib.envs import HELDOUT_EPISODES, env_spec
 from growlib.ids import canonical_json, digest
 from growlib.morph import DEFAULT_NOISE, GROWTH_OPS
-from growlib.nets import Arch
+from growlib.nets import CHAR_CHANNELS, Arch, check_chars_input, check_fits, default_width
 from growlib.params import PPOParams
 from growlib.store import DormantRecord, EpisodeRecord, StageRecord
 
@@ -69,6 +69,21 @@ class EvalSpec:
         return fields
 
 
+_IN_FEATURES = {"minihack": CHAR_CHANNELS * 21 * 79, "mujoco": 27}
+"""Input width of the preprocessing's Linear: MiniHack's 21x79 chars, 2 channels each; Ant's 27-dim observation."""
+_N_ACTIONS = 8  # MiniHack's 8 compass directions; Ant's 8 joint torques
+
+
+def _n_params(env: str, arch: Arch, width: int) -> int:
+    """Parameters of the policy network of `env` around `arch`, `width` wide (:class:`growlib.nets.NetSpec`): the
+    preprocessing's Linear, the extractor, the policy and value heads; MiniHack's 256 x 2 char table and Ant's
+    log-std add a few more (a lower bound, for :func:`growlib.nets.check_fits`)."""
+    widths = (_IN_FEATURES[env_spec(env).kind], width, *arch.sizes)
+    body = sum(a * b + b for a, b in zip(widths[:-1], widths[1:], strict=True))
+    head = arch.out * width + width  # one hidden layer, as many for the policy as for the value
+    return body + 2 * head + (width * _N_ACTIONS + _N_ACTIONS) + (width + 1)
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """Everything that determines a run; its identity is the hash of its canonical JSON."""
@@ -89,6 +104,9 @@ class RunSpec:
     """Net2WiderNet symmetry-breaking noise."""
     width: int | None = None
     """Preprocessing / head width (None: the protocol's, see :func:`growlib.nets.default_width`)."""
+    chars_input: str = "dense"
+    """MiniHack's input layer (:data:`growlib.nets.CHARS_INPUTS`): ``dense`` (every screen position) or ``sparse``
+    (only where the screen varies: the same network, rounded differently). Ant has none and takes only ``dense``."""
 
     def __post_init__(self) -> None:
         own = "RunSpec"
@@ -109,7 +127,20 @@ class RunSpec:
             raise ValueError(f"all stages of a run must use one environment family, got {sorted(kinds)}")
         if self.stages[0].grow is not None:
             raise ValueError("the first stage cannot grow (there is nothing trained to grow yet)")
+        if check_chars_input(self.chars_input) != "dense" and kinds != {"minihack"}:
+            raise ValueError(f"RunSpec.chars_input {self.chars_input!r} is for MiniHack runs; "
+                             f"{self.stages[0].env} has no chars input")
         _ = self.archs  # validates that every growth is possible
+        self._check_fits()
+
+    def _check_fits(self) -> None:
+        """One clear error when the run's largest network cannot be trained in this machine's memory."""
+        env = self.stages[0].env
+        width = self.width if self.width is not None else default_width(env)
+        arch = max(self.archs, key=lambda a: _n_params(env, a, width))
+        what = (f"RunSpec.width={width} (extractor {arch.sizes} at its largest, {env})" if self.width is not None
+                else f"RunSpec.arch {arch.sizes} at its largest (width {width}, {env})")
+        check_fits(what, _n_params(env, arch, width))
 
     @property
     def archs(self) -> tuple[Arch, ...]:
@@ -126,8 +157,12 @@ class RunSpec:
         return sum(s.steps for s in self.stages)
 
     def to_json(self) -> str:
-        """Canonical JSON (sorted keys, no whitespace) of the fields that identify the run."""
-        return canonical_json({**asdict(self), "evaluation": self.evaluation.key_fields()})
+        """Canonical JSON (sorted keys, no whitespace) of the fields that identify the run, less a ``chars_input``
+        of ``dense`` (the field came after runs were keyed and shipped; omitting its default keeps those keys)."""
+        fields = {**asdict(self), "evaluation": self.evaluation.key_fields()}
+        if self.chars_input == "dense":
+            del fields["chars_input"]
+        return canonical_json(fields)
 
     @property
     def key(self) -> str:

@@ -109,7 +109,7 @@ def _stage_agent(
     stage = spec.stages[k]
     if k == 0:
         return build_ppo(stage.env, spec.arch, spec.params, seed=stage_seed(spec.seed, 0), env=venv,
-                         tensorboard_log=tb, width=spec.width, device=device)
+                         tensorboard_log=tb, width=spec.width, device=device, chars_input=spec.chars_input)
     assert prev is not None and prev.checkpoint
     checkpoints.load_normalization(runs_root / prev.checkpoint, venv)  # carried through growth unchanged
     # SB3 checkpoints are device-independent: tensors (Adam state included) are mapped to `device` on load

@@ -69,7 +69,8 @@ def test_arch_shapes():
     assert Arch.static(2, 512).wider().sizes == (1024, 512)
     assert Arch.static(4, 512).wider(3).sizes == (1536, 1536, 1536, 512)
     assert Arch.static(3, 64, out=32).sizes == (64, 64, 32)
-    assert Arch((10.0, 5)).sizes == (10, 5)  # coerced to int
+    with pytest.raises(ValueError, match="Arch.sizes"):
+        Arch((10.0, 5))  # a float width is refused, not rounded (issue 33)
 
 
 def test_arch_errors():

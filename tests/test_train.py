@@ -39,6 +39,11 @@ def tiny_spec(n_stages: int = 2, op: str | None = "deeper", envs: str | list[str
 TINY_ANT = PPOParams.for_env("Ant", n_steps=64, n_envs=2, batch_size=64, n_epochs=2)
 
 
+def tiny_sparse_spec(n_stages: int = 2) -> RunSpec:
+    """The tiny Room run with MiniHack's sparse input layer (growlib.nets.CharsEncoder)."""
+    return tiny_spec(n_stages, chars_input="sparse")
+
+
 def tiny_ant_spec(n_stages: int = 2) -> RunSpec:
     """Ant with the thesis's VecNormalize (observations and rewards); short evaluations."""
     return RunSpec.grown("Ant", Arch.static(1, 16), "deeper", n_stages, 256, TINY_ANT, evaluation=EvalSpec(256, 1, 1))
@@ -180,6 +185,7 @@ RUNNER = textwrap.dedent(
     sys.path.insert(0, {root!r})
     from tests.test_train import tiny_spec
     from tests.test_train import tiny_ant_spec
+    from tests.test_train import tiny_sparse_spec
     from growlib.store import Store
     from growlib.train import record, train
     store = Store(sys.argv[1])
@@ -209,10 +215,11 @@ def _dump(db: Path) -> tuple[list, list]:
     return stages, evals
 
 
-@pytest.mark.parametrize("spec", ["tiny_spec", "tiny_ant_spec"])  # Ant: VecNormalize statistics resume too
+# Ant: VecNormalize statistics resume too; sparse: MiniHack's sparse input layer (its inference cache) resumes exactly
+@pytest.mark.parametrize("spec", ["tiny_spec", "tiny_ant_spec", "tiny_sparse_spec"])
 def test_resume_after_sigkill_equals_uninterrupted(tmp_path, spec):
     ref_db, killed_db = tmp_path / "ref" / "r.sqlite", tmp_path / "killed" / "r.sqlite"
-    make_spec = {"tiny_spec": tiny_spec, "tiny_ant_spec": tiny_ant_spec}[spec]
+    make_spec = {"tiny_spec": tiny_spec, "tiny_ant_spec": tiny_ant_spec, "tiny_sparse_spec": tiny_sparse_spec}[spec]
     ref = _run_script(tmp_path, ref_db, spec)
     assert ref.wait(timeout=300) == 0, ref.stderr.read().decode()[-2000:]
     proc = _run_script(tmp_path, killed_db, spec)
@@ -238,6 +245,8 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path, spec):
     final = [PPO.load(z, device="cpu") for z in zips]
     for p, q in zip(final[0].policy.parameters(), final[1].policy.parameters(), strict=True):
         assert torch.equal(p, q)
+    if spec == "tiny_sparse_spec":
+        assert final[0].policy.features_extractor.pre.sparse  # the layer is kept by the checkpoint
     if spec == "tiny_ant_spec":
         stats = [_normalization(z) for z in zips]
         assert stats[0] == stats[1] and stats[0]["obs"]["count"] > 0
