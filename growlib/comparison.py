@@ -33,20 +33,41 @@ class ThesisReference(TypedDict):
 THESIS_REFERENCE: ThesisReference = {
     # PROTOCOL.md, "Headline results to compare against (thesis; cost = -return, lower is better)":
     # "Ant, 100M interactions: grown depth 8 about -1875, grown depth 4 about -1450; static 2/4/8
-    #  about -1150/-1105/-1090."  (read off thesis Fig 5.14)
+    #  about -1150/-1105/-1090."  DERIVED: read off the optimisation-process plot, thesis Fig 5.14 (the final HPO
+    #  incumbents' costs, approximate); the thesis prints no such numbers and reports no significance test, so any
+    #  percentage computed from them (+72% at depth 8, +31.2% at depth 4) is a derived, approximate figure
     "ant_cost": {"grown-d8": -1875.0, "grown-d4": -1450.0, "static-d2": -1150.0, "static-d4": -1105.0,
                  "static-d8": -1090.0},
     # "Room Random 10x10: static depth 1 solves it (-1.0); grown 4 about -0.66, grown 2 about -0.52;
     #  static 2 about +0.22, static 4 about +0.33."  (read off thesis Fig 5.1)
     "room_random_cost": {"static-d1": -1.0, "grown-d4": -0.66, "grown-d2": -0.52, "static-d2": 0.22,
                          "static-d4": 0.33},
-    # "Paper: grown beats static of the same size by up to 72% on Ant, 48% on MiniHack Room."
+    # Not the thesis's: the companion paper (Fehring, Lindauer, Eimer, "Growing with Experience", arXiv 2506.11706,
+    # 2025) says grown beats static of the same size by up to 72% on Ant and 48% on MiniHack Room.
     "max_gain": {"deeper-ant": 0.72, "deeper-room": 0.48},
     # "Budget correlations (Net2Deeper) 0.58-0.94; Net2Wider much lower on Room Random (0.10-0.49)."
     #  (thesis Tab A.1, A.2 and A.4a)
     "correlation_range": {"deeper-room": (0.58, 0.94), "wider-room-random": (0.10, 0.49)},
 }
-"""The thesis's headline numbers (REFERENCE values, quoted from PROTOCOL.md; never results)."""
+"""The thesis's headline numbers (REFERENCE values, quoted from PROTOCOL.md; never results): costs read off its
+figures (derived, approximate) and the companion paper's largest gains (``max_gain``, arXiv 2506.11706)."""
+
+MAX_GAIN_SOURCE = "companion paper, arXiv 2506.11706"
+"""Where :data:`THESIS_REFERENCE`'s ``max_gain`` is printed (not in the thesis)."""
+
+EQUIVALENCE_MARGINS: dict[str, float] = {
+    # Ant's return over a 1,000-step episode: an Ant that stands still earns ~1,000 (healthy reward 1 per step);
+    # a tenth of that is the smallest difference read as an effect on locomotion. In forward reward (x velocity
+    # summed over the episode's 0.05 s steps, 20 x the metres travelled) 100 is 5 m in 50 s.
+    "deeper-ant": 100.0,
+    # MiniHack Room's return lies in [-1, 1] (reaching the goal: +1); a tenth of the goal's reward.
+    "deeper-room": 0.1,
+    "wider-room": 0.1,
+    "curriculum": 0.1,
+}
+"""Family -> the equivalence margin (return units) of every "no drop" / "no difference" / "equivalent"
+judgement and the floor below which no ratio is taken (:func:`growlib.stats.relative_change`), fixed with its
+reason before any number was seen (issue 29)."""
 
 GROWN_DOES_NOT_WIN: dict[tuple[str, str], str] = {
     ("deeper-room-monster", "grown-d4"): "Fig 5.2: growth to 4 does not win",
@@ -195,47 +216,54 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
     return rows
 
 
-def _growth_rows(scale: str, store: Store | None, rng: np.random.Generator) -> list[_Row]:
+def _growth_rows(scale: str, store: Store | None) -> list[_Row]:
     """The return across growth of every grown approach's incumbent (:func:`growlib.stats.growth_change`
-    per seed), with a bootstrap CI over seeds, against the thesis's claim for its family."""
-    rows, n = [], get_profile(scale).bootstrap
+    per seed), with Student's t 95% CI over seeds, against the thesis's claim for its family with the family's
+    equivalence margin (:func:`growth_judgement`)."""
+    rows = []
     for family, (headline, keeps) in GROWTH_CLAIMS.items():
         for e in experiments(family):
             for a in e.of_role("grown"):
                 quantity = f"{e.name}/{a.name}: return after growth - before"
                 claim = "no drop" if keeps else "a drop"
                 evals = results.incumbent_evaluations(scale, e.name, [a.name], kind="periodic", store=store)
-                c, seeds = growth_estimate(evals, n, rng)
+                c, seeds = growth_estimate(evals)
                 if c is None:
                     rows.append(_not_judged(headline, quantity, claim, "no evaluations across a growth"))
                     continue
-                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi, *growth_judgement(c, keeps, seeds)))
+                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi,
+                                 *growth_judgement(c, keeps, seeds, EQUIVALENCE_MARGINS[family])))
     return rows
 
 
-def growth_estimate(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
-                    ) -> tuple[stats.Estimate | None, int]:
-    """The mean over runs of :func:`growlib.stats.growth_change` of periodic evaluations `evals`, with a 95%
-    bootstrap CI over runs (seeds), and the number of those runs; None when no run has evaluations on both
-    sides of a growth."""
+def growth_estimate(evals: pd.DataFrame) -> tuple[stats.Estimate | None, int]:
+    """The mean over runs of :func:`growlib.stats.growth_change` of periodic evaluations `evals`, with Student's t
+    95% interval over runs (seeds; :func:`growlib.stats.mean_t_ci`, valid at 3-5 seeds where a percentile
+    bootstrap under-covers), and the number of those runs; None when no run has evaluations on both sides of a
+    growth."""
     change = stats.growth_change(evals).to_numpy(float)
-    return (stats.bootstrap_ci(change, np.mean, n_resamples, rng=rng) if len(change) else None), len(change)
+    return (stats.mean_t_ci(change) if len(change) else None), len(change)
 
 
-def growth_judgement(change: stats.Estimate, keeps: bool, seeds: int) -> tuple[str, str]:
+def growth_judgement(change: stats.Estimate, keeps: bool, seeds: int, margin: float) -> tuple[str, str]:
     """(agrees, criterion) of the return across growth (mean over `seeds` seeds of
-    :func:`growlib.stats.growth_change` with its CI) against a :data:`GROWTH_CLAIMS` claim: "no drop" (`keeps`)
-    agrees when the CI reaches 0 or above, "a drop" when it lies below 0 (``sign only`` when only the mean
-    drops). One seed's CI is the seed itself: it is not judged, as in :func:`growlib.stats.verdict`."""
+    :func:`growlib.stats.growth_change` with its t 95% CI) against a :data:`GROWTH_CLAIMS` claim, with the
+    equivalence `margin` of its family (:data:`EQUIVALENCE_MARGINS`, fixed before the numbers). Three outcomes
+    (:func:`growlib.stats.margin_judgement`): no drop beyond the margin (the CI's lower end above ``-margin``), a
+    drop beyond it (the CI's upper end below ``-margin``), or inconclusive (the CI straddles ``-margin``). "No
+    drop" (`keeps`) agrees (``yes``) on the first, disagrees (``no``) on the second; "a drop" the other way round;
+    inconclusive is neither. One seed's CI is the seed itself: it is not judged, as in
+    :func:`growlib.stats.verdict`."""
     if seeds < 2:
         return stats.ONE_SEED, ""
-    if keeps:
-        agrees = ("yes" if change.hi >= 0 else "no") + (" (CI contains 0)" if change.lo < 0 <= change.hi else "")
-        return agrees, "no drop: the 95% CI over seeds of the first evaluation after growth minus the last before " \
-                       "reaches 0"
-    agrees = "yes" if change.hi < 0 else "sign only" if change.point < 0 else "no"
-    return agrees, ("a drop: the 95% CI over seeds of the first evaluation after growth minus the last before "
-                    "lies below 0; sign only: the mean drops, its CI holds 0")
+    outcome = stats.margin_judgement(change, margin)
+    criterion = (f"margin {margin:g} (fixed before the numbers): the t 95% CI over seeds of the first evaluation after "
+                 f"growth minus the last before lies above -{margin:g} (no drop), below it (a drop), or straddles it "
+                 "(inconclusive)")
+    if outcome == "inconclusive":
+        return outcome, criterion
+    agrees = "yes" if (outcome == "no drop beyond the margin") == keeps else "no"
+    return f"{agrees} ({outcome})", criterion
 
 
 def _best_row(est: _Estimates, exp: str, best: str, approaches: Iterable[str], headline: str, seeds: int) -> _Row:
@@ -251,21 +279,34 @@ def _best_row(est: _Estimates, exp: str, best: str, approaches: Iterable[str], h
 
 
 def _gain_rows(est: _Estimates) -> list[_Row]:
-    """The largest relative gain of grown over static of the same size per family, beside the thesis's."""
+    """The largest relative gain of grown over static of the same size per family, beside the companion paper's
+    (:data:`MAX_GAIN_SOURCE`; the thesis prints none). A pair's gain ``(cost_s - cost_g) / |cost_s|`` is taken only
+    where it means something (:func:`growlib.stats.relative_change` with the family's
+    :data:`EQUIVALENCE_MARGINS` as the floor): a static cost within the margin of 0 (Monster static-d4's ~1e-16)
+    or of the other sign from grown's makes any ratio meaningless, so such a pair is left out of the maximum and
+    its absolute difference ``cost_s - cost_g`` is given in the criterion, with why."""
     rows = []
     for family, value in THESIS_REFERENCE["max_gain"].items():
-        gains = []
+        gains, absolute = [], []
         for exp, grown, static in _same_size_pairs([family]):
             g, s = est(exp, grown), est(exp, static)
-            if g is not None and s is not None and s.point != 0:
-                gains.append((s.point - g.point) / abs(s.point))
+            if g is None or s is None:
+                continue
+            change = stats.relative_change(g.point, s.point, EQUIVALENCE_MARGINS[family])  # (g - s) / |s| in %
+            if np.isnan(change):
+                why = stats.no_ratio_reason(g.point, s.point, EQUIVALENCE_MARGINS[family])
+                absolute.append(f"{exp} {grown} vs {static}: cost_s - cost_g = {s.point - g.point:+.4g} ({why})")
+            else:
+                gains.append(-change / 100.0)  # a lower cost is a gain
         best = max(gains) if gains else np.nan
         verdict = ("n/a" if not gains else "no" if best <= 0 else
                    "yes" if abs(best - value) <= 0.5 * value else "sign only")
+        left_out = f"; left out of the ratio: {'; '.join(absolute)}" if absolute else ""
         rows.append(_Row("Largest gain of grown over static of the same size",
-                         f"{family}: max (cost_s - cost_g) / |cost_s|", f"{value:.0%}", best, np.nan, np.nan, verdict,
-                         "yes: grown wins by a gain within +-50% of the thesis's; sign only: grown wins by a "
-                         "different margin"))
+                         f"{family}: max (cost_s - cost_g) / |cost_s|", f"{value:.0%} ({MAX_GAIN_SOURCE})", best,
+                         np.nan, np.nan, verdict,
+                         "yes: grown wins by a gain within +-50% of the paper's; sign only: grown wins by a "
+                         f"different margin{left_out}"))
     return rows
 
 
@@ -330,15 +371,17 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
     return). A cost agrees when its CI contains the thesis value (with one seed the CI has zero
     width); grown against static agrees when the difference of mean costs has the thesis's sign
     (qualified ``CI contains 0``); "static depth 1 is best" when its mean cost is the lowest
-    (qualified ``CIs overlap``); the largest relative gain when it is within +-50% of the thesis's
-    (``sign only`` when grown wins by another margin); correlations when this study's range of
-    off-diagonal entries overlaps the thesis's; the return across growth when the CI of (first
-    evaluation after growth - last before) reaches 0 for Net2Deeper ("no drop") and lies below 0 for
-    Net2Wider ("a drop").
+    (qualified ``CIs overlap``); the largest relative gain when it is within +-50% of the companion
+    paper's (``sign only`` when grown wins by another margin; no ratio where the static cost is within
+    the family's margin of 0 or of the other sign); correlations when this study's range of
+    off-diagonal entries overlaps the thesis's; the return across growth against the family's
+    equivalence margin m (:data:`EQUIVALENCE_MARGINS`): the t 95% CI of (first evaluation after growth
+    - last before) above -m is no drop, below -m a drop, straddling -m inconclusive.
     """
     seeds, ref = get_profile(scale).seeds, THESIS_REFERENCE
     rng = rng if rng is not None else np.random.default_rng(0)
-    pairs_rng, growth_rng = rng.spawn(2)  # children: the estimates' own draws stay as they were
+    pairs_rng, _ = rng.spawn(2)  # children: the estimates' own draws stay as they were (the second drew the growth
+    # rows' bootstrap CIs, which are t intervals since issue 29: spawned still, so pairs_rng stays what it was)
     est = _Estimates(scale, store, rng)
     rows = [  # in this order: the estimates share one rng
         *_cost_rows(est, ANT, ref["ant_cost"], "Ant: incumbent cost after the full budget"),
@@ -350,7 +393,7 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
                   "Curriculum 10x10 -> 15x15: static depth 1 switching at 1M is the best approach", seeds),
         *_gain_rows(est),
         *_correlation_rows(scale, store),
-        *_growth_rows(scale, store, growth_rng),
+        *_growth_rows(scale, store),
     ]
     return pd.DataFrame([dict(zip(_COLUMNS, (*r[:6], seeds, *r[6:], scale), strict=True)) for r in rows])
 
@@ -358,6 +401,8 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
 def summary_line(table: pd.DataFrame) -> str:
     """One sentence counting the verdicts of a :func:`comparison` table."""
     counts = table["agrees"].str.split(" (", regex=False).str[0].value_counts()
+    undecided = counts.get("inconclusive", 0)
     return (f"scale={table['scale'].iloc[0]}: {counts.get('yes', 0)} of {len(table)} comparisons agree with the "
             f"thesis, {counts.get('sign only', 0)} in sign only, {counts.get('no', 0)} disagree, "
-            f"{counts.get('n/a', 0) + counts.get(stats.ONE_SEED, 0)} cannot be judged.")
+            + (f"{undecided} inconclusive (within neither side of a margin), " if undecided else "")
+            + f"{counts.get('n/a', 0) + counts.get(stats.ONE_SEED, 0)} cannot be judged.")

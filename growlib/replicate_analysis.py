@@ -1,6 +1,16 @@
-"""A replication's numbers (:mod:`growlib.replicate`): training and action-size curves, and the headline table
-with its verdict per pair beside the thesis's numbers (:data:`growlib.comparison.THESIS_REFERENCE`), from the
-shipped evaluation rows (:func:`growlib.replicate.shipped_evaluations`)."""
+"""A replication's numbers (:mod:`growlib.replicate`): training and action-size curves, the headline table with its
+verdict per pair beside the thesis's numbers (:data:`growlib.comparison.THESIS_REFERENCE`), the 2 x 2 of schedule x
+hyperparameters of its control arms, the return across growth and the falling Ant, from the shipped evaluation rows
+(:func:`growlib.replicate.shipped_evaluations`).
+
+Statistics at 3-5 seeds per arm (issue 29): the mean over seeds is the primary estimate, with Student's t 95%
+interval; the IQM beside it, named for what it is at that n (of 3 values the plain mean, of 5 the mean of the
+middle 3). A difference between two arms: the difference of the means with a studentized-bootstrap 95% interval,
+and the Hodges-Lehmann shift with its exact Mann-Whitney interval; the exact rank test's p; P(improvement) as the
+share of seed pairs, a point value (its bootstrap interval is degenerate at this n). Verdicts: a difference when
+the exact rank test gives p < 0.05, equivalence when the exact interval lies inside the family's margin
+(:data:`growlib.comparison.EQUIVALENCE_MARGINS`, fixed before the numbers), inconclusive otherwise. No ratio whose
+denominator is within the margin of 0 or of the other sign."""
 
 from __future__ import annotations
 
@@ -10,9 +20,36 @@ import numpy as np
 import pandas as pd
 
 from growlib import stats
-from growlib.comparison import GROWTH_CLAIMS, THESIS_REFERENCE, growth_estimate, growth_judgement
+from growlib.comparison import EQUIVALENCE_MARGINS, GROWTH_CLAIMS, THESIS_REFERENCE, growth_estimate, growth_judgement
 from growlib.experiments import experiment
-from growlib.replicate import Setting, replication
+from growlib.replicate import Setting, arm_name, replication
+
+NOT_RUN = "not run yet"
+"""What a row says whose arms have no finished shipped run on one side."""
+
+NOT_RECORDED = "not recorded (the shipped runs predate Ant's reward components, issue 29)"
+"""What a forward-progress row says whose arms have runs but no reward components (shipped before issue 29)."""
+
+METRICS: dict[str, tuple[str, ...]] = {"ant": ("return", "forward"), "room": ("return",)}
+"""Per replication: the per-episode quantities its verdicts are given on. Ant: the return and the forward reward
+(x velocity summed over the episode; the return less the healthy reward, ~1,000 for an Ant that stands still, and
+the control cost), so a verdict on locomotion is not one on standing; MiniHack: the return alone."""
+
+FALL_WINDOW: dict[str, tuple[int, int]] = {"ant": (250_000, 500_000)}
+"""Per replication with a falling agent: the env steps of the early dip of the curves (issue 29), whose episodes
+:func:`falling_table` describes."""
+
+UNHEALTHY = "unhealthy"
+"""The end status of an Ant evaluation episode that ended because the Ant fell (its torso left the healthy z
+range), as growlib.evaluation records it; ``healthy_end``: it lasted the whole episode."""
+
+METHODS = ("mean: over seeds, Student's t 95% CI; IQM: scipy trim_mean(0.25) (named per arm in *_iqm_is); "
+           "mean_diff: difference of the means, studentized-bootstrap 95% CI; hl_shift: Hodges-Lehmann shift, "
+           "exact Mann-Whitney CI (hl_exact_coverage: its exact coverage, >= 95%; unbounded where none is finite, "
+           "e.g. 3 vs 3); rank_test_p_exact: exact two-sided Mann-Whitney; p_improvement_share_of_pairs: the share "
+           "of seed pairs won, no interval; verdict: difference if p < 0.05, equivalent if the exact CI lies within "
+           "+-margin, else inconclusive")
+"""The methods of every contrast table's columns, in a line (their captions)."""
 
 
 def curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator) -> dict[tuple[str, str], pd.DataFrame]:
@@ -34,83 +71,213 @@ def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Gen
     return out
 
 
-def final_scores(evals: pd.DataFrame) -> pd.DataFrame:
-    """One row per (setting, approach, seed) whose run finished: ``score``, the mean held-out return of its last
-    stage (the thesis's cost is its negative)."""
+def final_scores(evals: pd.DataFrame, metric: str = "return") -> pd.DataFrame:
+    """One row per (setting, approach, seed) whose run finished: ``score``, the mean of `metric` (``return``, the
+    thesis's cost is its negative, or an Ant reward component such as ``forward``) over the held-out episodes of
+    its last stage (kind ``final``). A run without `metric` (NaN: shipped before it was recorded; no such column:
+    none has it) has no row."""
     final = evals[evals["kind"] == "final"]
+    if metric not in final.columns:
+        final = final.assign(**{metric: np.nan})
     last = final.groupby(["setting", "approach", "seed"])["stage"].transform("max")
     final = final[final["stage"] == last]
-    return final.groupby(["setting", "approach", "seed"])["return"].mean().rename("score").reset_index()
+    scores = final.groupby(["setting", "approach", "seed"])[metric].mean().rename("score").reset_index()
+    return scores[scores["score"].notna()].reset_index(drop=True)
+
+
+def _arm(scores: pd.DataFrame, setting: str, arm: str) -> np.ndarray:
+    """The per-seed scores of `arm` in `setting`."""
+    return scores[(scores["setting"] == setting) & (scores["approach"] == arm)]["score"].to_numpy(float)
+
+
+def _has_runs(evals: pd.DataFrame, setting: str, arm: str) -> bool:
+    """Whether `arm` of `setting` has a finished run (held-out episodes) among `evals`."""
+    final = evals[evals["kind"] == "final"]
+    return bool(((final["setting"] == setting) & (final["approach"] == arm)).any())
+
+
+def contrast(x: np.ndarray, y: np.ndarray, margin: float, n_resamples: int, rng: np.random.Generator,
+             better: str, worse: str) -> dict[str, Any]:
+    """Arm x against arm y from their per-seed scores (higher is better), in the columns of every contrast table
+    (:data:`METHODS`): each arm's mean with Student's t 95% CI and its IQM (named), the difference of the means with
+    a studentized-bootstrap 95% CI (drawn from `rng`; needs 2 seeds a side), the Hodges-Lehmann shift with its
+    exact Mann-Whitney interval, the exact rank test's p, the share of seed pairs x wins, and the verdict by
+    :func:`growlib.stats.difference_verdict` with `margin`: `better`, `worse`, ``equivalent within +-margin`` or
+    ``inconclusive: ...`` (one seed: :data:`growlib.stats.ONE_SEED`)."""
+    row: dict[str, Any] = {}
+    for side, v in (("x", x), ("y", y)):
+        m = stats.mean_t_ci(v)
+        row |= {f"{side}_mean": m.point, f"{side}_mean_t_lo": m.lo, f"{side}_mean_t_hi": m.hi,
+                f"{side}_iqm": stats.iqm(v), f"{side}_iqm_is": stats.iqm_description(len(v))}
+    d = (stats.studentized_difference_ci(x, y, n_resamples, rng=rng) if min(len(x), len(y)) >= 2 else
+         stats.Estimate(float(x.mean() - y.mean()), np.nan, np.nan))
+    hl, p = stats.hodges_lehmann(x, y), stats.exact_rank_test_p(x, y)
+    return row | {"mean_diff": d.point, "mean_diff_bootstrap_t_lo": d.lo, "mean_diff_bootstrap_t_hi": d.hi,
+                  "hl_shift": hl.point, "hl_exact_lo": hl.lo, "hl_exact_hi": hl.hi, "hl_exact_coverage": hl.coverage,
+                  "rank_test_p_exact": p, "p_improvement_share_of_pairs": stats.share_of_pairs(x, y),
+                  "verdict": stats.difference_verdict(p, hl, min(len(x), len(y)), margin, better, worse)}
+
+
+def _missing(evals: pd.DataFrame, setting: str, arms: tuple[str, ...], metric: str) -> str:
+    """Why a contrast of `arms` in `setting` on `metric` has no numbers: "" where every arm has scores."""
+    scores = final_scores(evals, metric)
+    if all(len(_arm(scores, setting, a)) for a in arms):
+        return ""
+    return NOT_RECORDED if all(_has_runs(evals, setting, a) for a in arms) else NOT_RUN
+
+
+def equivalence_margin(exp: str) -> float:
+    """The equivalence margin of replication `exp`'s family (:data:`growlib.comparison.EQUIVALENCE_MARGINS`)."""
+    return EQUIVALENCE_MARGINS[experiment(replication(exp).experiment).family]
 
 
 def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
-                   thesis: dict[str, float] | None = None, exp: str = "ant") -> pd.DataFrame:
-    """Per setting and pair of replication `exp`: the IQM over seeds of each approach's final score with its CI,
-    the improvement of grown over static in % with its CI, P(improvement), the rank test, the thesis's improvement
-    (from `thesis`: its final cost per approach; None: the replication's in
-    :data:`~growlib.comparison.THESIS_REFERENCE`), the paper's largest gain of grown over static of the same size
-    in the experiment's family (``paper_max_gain_pct``, NaN where it states none), whether the thesis's
-    improvement lies inside the improvement's 95% CI (``thesis_within_ci``: False rules an effect that large out
-    at these seeds, whatever the verdict; NaN without a thesis number) and the verdict
-    (:func:`growlib.stats.verdict`): ``replicated``, ``not replicated`` or ``inconclusive`` (with why). Pairs
-    without a finished run on both sides are listed as such. Each pair draws from its own child of `rng`, spawned
-    in the table's fixed order, so runs added to one pair leave every other pair's CIs as they were."""
+                   thesis: dict[str, float] | None = None, exp: str = "ant", metric: str = "return") -> pd.DataFrame:
+    """Per setting and pair of replication `exp`: grown against static on `metric` (:data:`METRICS`) in the
+    columns of :func:`contrast` (``x``: grown, ``y``: static), the equivalence margin, the relative change of the
+    means in % (NaN, with why in ``no_ratio``, where the static mean is within the margin of 0 or of the other
+    sign), and on the return the thesis's numbers, DERIVED from its final costs as read off its figures (`thesis`;
+    None: the replication's in :data:`~growlib.comparison.THESIS_REFERENCE`; approximate): its difference of returns
+    (``thesis_difference``, cost_s - cost_g), its improvement in % (``thesis_improvement_pct``; NaN with why in
+    ``thesis_no_ratio`` where static's cost is within the margin of 0 or of the other sign from grown's: Room's
+    +0.33 against -0.66) and whether the exact Hodges-Lehmann interval holds that difference
+    (``thesis_within_hl_exact_ci``: False rules an effect that large out at these seeds; an unbounded interval, 3
+    vs 3, holds every shift), and the companion paper's largest gain of grown over
+    static of the same size in the experiment's family (``paper_max_gain_pct``, arXiv 2506.11706; NaN where it
+    states none). ``verdict``: ``replicated`` (grown better by the exact rank test), ``not replicated`` (static
+    better, or equivalent within the margin) or ``inconclusive`` (with why); pairs without a finished run on both
+    sides say ``not run yet``, and without `metric` recorded ``not recorded``. Each pair draws from its own child of
+    `rng`, spawned in the table's fixed order, so runs added to one pair leave every other pair's CIs as they
+    were."""
     rep = replication(exp)
     thesis = THESIS_REFERENCE[rep.thesis_costs] if thesis is None else thesis
     paper_pct = 100.0 * THESIS_REFERENCE["max_gain"].get(experiment(rep.experiment).family, np.nan)
-    scores = final_scores(evals)
-    rows = []
+    scores, margin, rows = final_scores(evals, metric), equivalence_margin(exp), []
     for setting in rep.settings.values():
         for grown, static in setting.pairs:
-            g = scores[(scores.setting == setting.name) & (scores.approach == grown)]["score"].to_numpy()
-            s = scores[(scores.setting == setting.name) & (scores.approach == static)]["score"].to_numpy()
-            rows.append(_pair_row(setting, grown, static, g, s, n_resamples, rng.spawn(1)[0], thesis, paper_pct))
+            child = rng.spawn(1)[0]
+            row: dict[str, Any] = {"setting": setting.name, "pair": f"{grown} vs {static}", "metric": metric}
+            if metric == "return":  # the thesis's costs are -returns: its return difference is cost_s - cost_g
+                known = grown in thesis and static in thesis
+                row |= {"thesis_difference": thesis[static] - thesis[grown] if known else np.nan,
+                        "thesis_improvement_pct": stats.relative_change(-thesis[grown], -thesis[static], margin)
+                        if known else np.nan,
+                        "thesis_no_ratio": stats.no_ratio_reason(-thesis[grown], -thesis[static], margin)
+                        if known else "", "paper_max_gain_pct": paper_pct}
+            rows.append(_pair_row(row, setting, grown, static, scores, evals, margin, n_resamples, child))
     return pd.DataFrame(rows)
 
 
-def _pair_row(setting: Setting, grown: str, static: str, g: np.ndarray, s: np.ndarray, n_resamples: int,
-              rng: np.random.Generator, thesis: dict[str, float], paper_pct: float) -> dict[str, Any]:
-    """One row of :func:`headline_table`."""
-    thesis_pct = 100.0 * (thesis[static] - thesis[grown]) / abs(thesis[static]) if grown in thesis else np.nan
-    row: dict[str, Any] = {"setting": setting.name, "pair": f"{grown} vs {static}", "seeds": f"{len(g)} vs {len(s)}",
-                           "of_seeds": setting.seeds, "thesis_improvement_pct": thesis_pct,
-                           "paper_max_gain_pct": paper_pct}
+def _pair_row(row: dict[str, Any], setting: Setting, grown: str, static: str, scores: pd.DataFrame,
+              evals: pd.DataFrame, margin: float, n_resamples: int, rng: np.random.Generator) -> dict[str, Any]:
+    """One row of :func:`headline_table`, its identifying columns `row` filled in."""
+    g, s = _arm(scores, setting.name, grown), _arm(scores, setting.name, static)
+    row |= {"seeds": f"{len(g)} vs {len(s)}", "of_seeds": setting.seeds, "margin": margin}
     if len(g) == 0 or len(s) == 0:
-        return {**row, "verdict": "not run yet"}
-    gi, si = stats.bootstrap_ci(g, stats.iqm, n_resamples, rng=rng), stats.bootstrap_ci(s, stats.iqm, n_resamples,
-                                                                                        rng=rng)
-    imp = stats.improvement_ci(g, s, stats.iqm, n_resamples, rng=rng)
-    poi = stats.probability_of_improvement(g, s, n_resamples, rng=rng)
-    p = stats.rank_test_p(g, s)
-    said = stats.verdict(poi.lo, poi.hi, p, min(len(g), len(s)), "grown", "static")
-    verdict = {"grown": "replicated", "static": "not replicated"}.get(said, f"inconclusive: {said}")
-    return {**row, "grown_iqm": gi.point, "grown_lo": gi.lo, "grown_hi": gi.hi, "static_iqm": si.point,
-            "static_lo": si.lo, "static_hi": si.hi, "improvement_pct": imp.point, "improvement_lo": imp.lo,
-            "improvement_hi": imp.hi, "p_improvement": poi.point, "p_improvement_lo": poi.lo,
-            "p_improvement_hi": poi.hi, "rank_test_p": p,
-            "thesis_within_ci": np.nan if np.isnan(thesis_pct) else bool(imp.lo <= thesis_pct <= imp.hi),
-            "verdict": verdict}
+        return row | {"verdict": _missing(evals, setting.name, (grown, static), row["metric"])}
+    c = contrast(g, s, margin, n_resamples, rng, "grown", "static")
+    said = c.pop("verdict")
+    c = {k.replace("x_", "grown_", 1) if k.startswith("x_") else k.replace("y_", "static_", 1)
+         if k.startswith("y_") else k: v for k, v in c.items()}
+    verdict = ("replicated" if said == "grown" else "not replicated: static better" if said == "static" else
+               f"not replicated: {said}" if said.startswith("equivalent") else
+               said if said.startswith("inconclusive") else f"inconclusive: {said}")
+    row |= c | {"improvement_pct_of_means": stats.relative_change(g.mean(), s.mean(), margin),
+                "no_ratio": stats.no_ratio_reason(g.mean(), s.mean(), margin)}
+    if "thesis_difference" in row:
+        shift = row["thesis_difference"]
+        row["thesis_within_hl_exact_ci"] = np.nan if np.isnan(shift) else bool(c["hl_exact_lo"] <= shift
+                                                                                <= c["hl_exact_hi"])
+    return row | {"verdict": verdict}
 
 
-def growth_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str = "ant") -> pd.DataFrame:
+def factorial_contrasts(setting: Setting) -> list[tuple[str, str, str, str]]:
+    """(effect, held fixed, x arm, y arm) of the 2 x 2 of schedule x hyperparameters that `setting`'s control arms
+    (:attr:`~growlib.replicate.Setting.controls`) make with each pair (G, S): growth at fixed hyperparameters (G
+    against S trained with G's values, ``S@G``; ``G@S`` against S) and the hyperparameters at a fixed schedule
+    (``S@G`` against S; G against ``G@S``), those whose control arm the setting has, in that order."""
+    out = []
+    for grown, static in setting.pairs:
+        s_g = arm_name(static, grown) if (static, grown) in setting.controls else None
+        g_s = arm_name(grown, static) if (grown, static) in setting.controls else None
+        candidates = [("growth", f"{grown}'s hyperparameters", grown, s_g),
+                      ("growth", f"{static}'s hyperparameters", g_s, static),
+                      ("hyperparameters", f"{static}'s schedule", s_g, static),
+                      ("hyperparameters", f"{grown}'s schedule", grown, g_s)]
+        out += [(e, f, x, y) for e, f, x, y in candidates if x is not None and y is not None]
+    return out
+
+
+def factorial_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str = "ant",
+                    ) -> pd.DataFrame:
+    """The 2 x 2 of schedule x hyperparameters per setting of replication `exp` with control arms: one row per
+    contrast of :func:`factorial_contrasts` and metric of :data:`METRICS` (x against y in the columns of
+    :func:`contrast`; for the hyperparameters' rows x is trained with the grown approach's values), the equivalence
+    margin, and the verdict: ``x better``, ``y better``, ``equivalent within +-margin`` or ``inconclusive``; rows
+    whose arms are not shipped say ``not run yet``, those without the metric ``not recorded``. Each row draws from
+    its own child of `rng`, spawned in the table's fixed order."""
+    rep, margin, rows = replication(exp), equivalence_margin(exp), []
+    for setting in rep.settings.values():
+        for effect, fixed, x, y in factorial_contrasts(setting):
+            for metric in METRICS.get(exp, ("return",)):
+                child = rng.spawn(1)[0]
+                scores = final_scores(evals, metric)
+                xs, ys = _arm(scores, setting.name, x), _arm(scores, setting.name, y)
+                row: dict[str, Any] = {"setting": setting.name, "effect": effect, "held_fixed": fixed,
+                                       "contrast": f"{x} vs {y}", "metric": metric, "seeds": f"{len(xs)} vs {len(ys)}",
+                                       "of_seeds": setting.seeds, "margin": margin}
+                if len(xs) == 0 or len(ys) == 0:
+                    rows.append(row | {"verdict": _missing(evals, setting.name, (x, y), metric)})
+                    continue
+                rows.append(row | contrast(xs, ys, margin, n_resamples, child, f"{x} better", f"{y} better"))
+    return pd.DataFrame(rows)
+
+
+def growth_table(evals: pd.DataFrame, exp: str = "ant") -> pd.DataFrame:
     """Per setting and grown approach of replication `exp`: the return across growth (the first periodic
     evaluation after each growth minus the last before it, :func:`growlib.stats.growth_change`, mean over its
-    growths per seed), the mean over seeds with a 95% bootstrap CI, and whether it agrees with the thesis's claim
-    for the family (:data:`growlib.comparison.GROWTH_CLAIMS`: Net2Deeper "almost no drop"). Each approach draws
-    from its own child of `rng`, as in :func:`headline_table`."""
+    growths per seed), the mean over seeds with Student's t 95% CI (``change_t_lo``, ``change_t_hi``), the family's
+    equivalence margin and whether it agrees with the thesis's claim for the family
+    (:data:`growlib.comparison.GROWTH_CLAIMS`: Net2Deeper "almost no drop") by
+    :func:`growlib.comparison.growth_judgement`: no drop beyond the margin, a drop beyond it, or inconclusive."""
     rep = replication(exp)
-    headline, keeps = GROWTH_CLAIMS[experiment(rep.experiment).family]
+    family = experiment(rep.experiment).family
+    (headline, keeps), margin = GROWTH_CLAIMS[family], EQUIVALENCE_MARGINS[family]
     periodic = evals[evals["kind"] == "periodic"].assign(run_key=lambda d: d["seed"].astype(str))
     rows = []
     for setting in rep.settings.values():
         for grown, _ in setting.pairs:
             runs = periodic[(periodic["setting"] == setting.name) & (periodic["approach"] == grown)]
-            c, seeds = growth_estimate(runs, n_resamples, rng.spawn(1)[0])
-            row: dict[str, Any] = {"setting": setting.name, "approach": grown, "claim": headline, "seeds": seeds}
+            c, seeds = growth_estimate(runs)
+            row: dict[str, Any] = {"setting": setting.name, "approach": grown, "claim": headline, "seeds": seeds,
+                                   "margin": margin}
             if c is None:
-                rows.append({**row, "agrees": "not run yet"})
+                rows.append({**row, "agrees": NOT_RUN})
                 continue
-            agrees, criterion = growth_judgement(c, keeps, seeds)
-            rows.append({**row, "change": c.point, "change_lo": c.lo, "change_hi": c.hi, "agrees": agrees,
+            agrees, criterion = growth_judgement(c, keeps, seeds, margin)
+            rows.append({**row, "change": c.point, "change_t_lo": c.lo, "change_t_hi": c.hi, "agrees": agrees,
                          "criterion": criterion})
     return pd.DataFrame(rows)
+
+
+def falling_table(evals: pd.DataFrame, window: tuple[int, int]) -> pd.DataFrame:
+    """What the evaluation episodes of each (setting, approach) are in the env steps `window` (both ends included;
+    :data:`FALL_WINDOW`): ``evaluations`` (periodic evaluation points), ``episodes``, ``mean_length`` (over every
+    episode of every seed), ``length_lo`` / ``length_hi`` (the least and largest mean length of one evaluation
+    point, over the seeds' episodes), ``unhealthy_share`` (of episodes ending :data:`UNHEALTHY`: the Ant fell),
+    ``unhealthy_lo`` / ``unhealthy_hi`` (per evaluation point, least and largest) and ``mean_return``. Sorted by
+    setting and approach; no resampling (a description, not an estimate)."""
+    lo, hi = window
+    columns = ["setting", "approach", "from_step", "to_step", "evaluations", "episodes", "mean_length", "length_lo",
+               "length_hi", "unhealthy_share", "unhealthy_lo", "unhealthy_hi", "mean_return"]
+    periodic = evals[(evals["kind"] == "periodic") & evals["timestep"].between(lo, hi)]
+    periodic = periodic.assign(fell=(periodic["status"] == UNHEALTHY).astype(float))
+    rows = []
+    for (setting, approach), df in periodic.groupby(["setting", "approach"], sort=True):
+        per_point = df.groupby("timestep").agg(length=("length", "mean"), fell=("fell", "mean"))
+        rows.append({"setting": setting, "approach": approach, "from_step": lo, "to_step": hi,
+                     "evaluations": len(per_point), "episodes": len(df), "mean_length": df["length"].mean(),
+                     "length_lo": per_point["length"].min(), "length_hi": per_point["length"].max(),
+                     "unhealthy_share": df["fell"].mean(), "unhealthy_lo": per_point["fell"].min(),
+                     "unhealthy_hi": per_point["fell"].max(), "mean_return": df["return"].mean()})
+    return pd.DataFrame(rows, columns=columns)

@@ -14,7 +14,13 @@ Conventions:
   little more than half is kept (n=10 keeps 6, n=5 keeps 3, n<4 keeps all). Ties do not matter:
   the values are sorted, and which of several equal values is dropped does not change the mean.
 - Confidence intervals are percentile bootstrap intervals ``[q(a/2), q(1 - a/2)]`` of the
-  statistic over resamples, ``a = 1 - confidence`` (rliable's default method).
+  statistic over resamples, ``a = 1 - confidence`` (rliable's default method), except where few
+  seeds make them invalid (issue 29: at 3-5 seeds a percentile bootstrap under-covers): there the
+  mean with Student's t interval (:func:`mean_t_ci`), the Hodges-Lehmann shift with its exact
+  Mann-Whitney interval (:func:`hodges_lehmann`), the exact rank test (:func:`exact_rank_test_p`), a
+  studentized bootstrap of a difference of means (:func:`studentized_difference_ci`), P(improvement)
+  as a point value (:func:`share_of_pairs`) and verdicts against an equivalence margin
+  (:func:`difference_verdict`, :func:`margin_judgement`).
 - ``rliable.library`` (its ``StratifiedBootstrap``) cannot be imported with the pinned pandas 3
   (``arch`` 7.2 fails on ``pandas.util._decorators.deprecate_kwarg``), and it draws from a global
   ``RandomState``; the stratified bootstrap is therefore implemented here, with rliable's
@@ -212,6 +218,212 @@ def rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
     if len(xa) < 2 or len(ya) < 2:
         return 1.0
     return float(scipy.stats.mannwhitneyu(xa, ya, alternative="two-sided", method="auto").pvalue)
+
+
+# --------------------------------------------------------------------------------- few seeds (n = 3-5 per arm)
+# At 3-5 seeds a percentile bootstrap has few distinct resamples (an IQM over 5 seeds: 35 atoms) and
+# under-covers, and a bootstrap CI of P(improvement) collapses to [1, 1] on a clean sweep. What follows is
+# valid at that n: the mean with Student's t interval, the Hodges-Lehmann shift with its exact Mann-Whitney
+# interval, the exact rank test, a studentized bootstrap of the mean difference, and verdicts against an
+# equivalence margin fixed before the numbers are seen.
+
+ALPHA = 0.05
+"""The study's significance level: a difference is claimed when the exact two-sided rank test gives p < ALPHA."""
+
+
+def iqm_description(n: int) -> str:
+    """What :func:`iqm` is of `n` values, in words: ``mean of all 3`` (n < 4), ``mean of the middle 3 of 5``."""
+    if n < 1:
+        raise ValueError(f"iqm_description needs n >= 1, got {n}")
+    kept = n - 2 * (n // 4)
+    return f"mean of all {n}" if kept == n else f"mean of the middle {kept} of {n}"
+
+
+def mean_t_ci(x: npt.ArrayLike, confidence: float = 0.95) -> Estimate:
+    """The mean of `x` with Student's t interval, ``mean +- t(1 - a/2, n - 1) * sd / sqrt(n)``.
+
+    Exact for normal data at any n >= 2 (the percentile bootstrap is not: at n = 5 it under-covers). One value:
+    the mean with a NaN interval (no spread to estimate); a constant sample: a zero-width interval.
+    """
+    xa = np.asarray(x, float).ravel()
+    if xa.size == 0:
+        raise ValueError("mean_t_ci of an empty sample")
+    mean = float(xa.mean())
+    if xa.size < 2:
+        return Estimate(mean, np.nan, np.nan)
+    half = float(scipy.stats.t.ppf(0.5 + _check_confidence(confidence) / 2, xa.size - 1) * xa.std(ddof=1)
+                 / np.sqrt(xa.size))
+    return Estimate(mean, mean - half, mean + half)
+
+
+def u_null_counts(nx: int, ny: int) -> np.ndarray:
+    """How many of the ``C(nx + ny, nx)`` equally likely rank orders give the Mann-Whitney statistic U = u (the
+    pairs (x_i, y_j) with x_i > y_j), for u = 0 .. nx * ny: its exact null distribution without ties.
+
+    Recurrence on the largest value: it is an x (which then beats all ``ny`` ys) or a y, so
+    ``f(m, n, u) = f(m - 1, n, u - n) + f(m, n - 1, u)``, with ``f(0, n, u) = f(m, 0, u) = [u == 0]``.
+    """
+    if nx < 0 or ny < 0:
+        raise ValueError(f"u_null_counts needs sizes >= 0, got {nx}, {ny}")
+    table: dict[tuple[int, int], np.ndarray] = {}
+    for m in range(nx + 1):
+        for n in range(ny + 1):
+            if m == 0 or n == 0:
+                table[m, n] = np.ones(1, dtype=np.int64)
+                continue
+            f = np.zeros(m * n + 1, dtype=np.int64)
+            f[n:n + (m - 1) * n + 1] += table[m - 1, n]
+            f[:(n - 1) * m + 1] += table[m, n - 1]
+            table[m, n] = f
+    return table[nx, ny]
+
+
+class ShiftEstimate(NamedTuple):
+    """The Hodges-Lehmann shift of x over y with its exact Mann-Whitney interval (unpacks as ``point, lo, hi,
+    coverage``)."""
+
+    point: float
+    """The median of the ``nx * ny`` pairwise differences x_i - y_j."""
+    lo: float
+    """Lower end: the k-th smallest difference (-inf where no finite interval reaches the confidence asked)."""
+    hi: float
+    """Upper end: the k-th largest difference (+inf likewise)."""
+    coverage: float
+    """The interval's exact coverage, ``1 - 2 P(U <= k - 1)`` (>= the confidence asked; U takes few values, so
+    it is rarely equal: 5 vs 5 at 95% gives 96.8%)."""
+
+
+def hodges_lehmann(x: npt.ArrayLike, y: npt.ArrayLike, confidence: float = 0.95) -> ShiftEstimate:
+    """The Hodges-Lehmann estimate of the shift of `x` over `y` with its exact distribution-free interval.
+
+    The point is the median of all pairwise differences ``x_i - y_j``; the interval ``[D_(k), D_(N + 1 - k)]``
+    of the sorted differences (N = nx * ny), with k the largest integer such that ``P(U <= k - 1) <= a / 2`` under
+    the exact null distribution of the Mann-Whitney U (:func:`u_null_counts`; Lehmann, *Nonparametrics*, 1975,
+    Sec 2.6): the set of shifts that the exact two-sided rank test at level a does not reject. It assumes that
+    the two samples differ by a shift (not that they are normal) and no ties. Where even ``[min, max]`` of the
+    differences has coverage below `confidence` (3 vs 3 reaches 90% at most: ``1 - 2 / 20``), no finite interval
+    exists at that confidence and ``(-inf, inf)`` is returned with coverage 1.
+    """
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if xa.size == 0 or ya.size == 0:
+        raise ValueError("hodges_lehmann needs two non-empty samples")
+    alpha = 1.0 - _check_confidence(confidence)
+    diffs = np.sort((xa[:, None] - ya[None, :]).ravel())  # (nx * ny,)
+    counts = u_null_counts(xa.size, ya.size)
+    cdf = np.cumsum(counts) / counts.sum()  # P(U <= u), u = 0 .. N
+    k = int(np.sum(cdf <= alpha / 2 + 1e-12))  # cdf[0 .. k-1] <= a/2 (the tolerance absorbs float rounding)
+    point = float(np.median(diffs))
+    if k == 0:
+        return ShiftEstimate(point, -np.inf, np.inf, 1.0)
+    return ShiftEstimate(point, float(diffs[k - 1]), float(diffs[diffs.size - k]), float(1.0 - 2.0 * cdf[k - 1]))
+
+
+def exact_rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
+    """Two-sided Mann-Whitney p-value from the exact distribution of U (``scipy.stats.mannwhitneyu``,
+    ``method="exact"``); with ties, the exact permutation distribution over all ``C(nx + ny, nx)`` splits
+    (``scipy.stats.PermutationMethod(n_resamples=inf)``, which accounts for them). One run on either side: 1.0.
+
+    The smallest p it can give is ``2 / C(nx + ny, nx)``: 0.10 at 3 vs 3, 0.036 at 3 vs 5, 0.0079 at 5 vs 5.
+    """
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if len(xa) < 2 or len(ya) < 2:
+        return 1.0
+    tied = np.unique(np.concatenate([xa, ya])).size < xa.size + ya.size
+    method: Any = scipy.stats.PermutationMethod(n_resamples=np.inf) if tied else "exact"
+    return float(scipy.stats.mannwhitneyu(xa, ya, alternative="two-sided", method=method).pvalue)
+
+
+def share_of_pairs(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
+    """P(improvement) as a point value: the share of the ``nx * ny`` (x_i, y_j) seed pairs with x_i > y_j, ties
+    counted half (Mann-Whitney U / (nx * ny); :func:`probability_of_improvement`'s point). No interval: at 3-5
+    seeds a bootstrap interval of it is degenerate ([1, 1] after a clean sweep); the exact rank test is its
+    companion."""
+    return float(_poi(_as_runs_by_tasks(x, "x"), _as_runs_by_tasks(y, "y")).mean())
+
+
+def studentized_difference_ci(x: npt.ArrayLike, y: npt.ArrayLike, n_resamples: int = 2000,
+                              confidence: float = 0.95, *, rng: np.random.Generator) -> Estimate:
+    """``mean(x) - mean(y)`` with a studentized (bootstrap-t) interval, resampling `x` and `y` independently.
+
+    Each replicate gives ``t* = (d* - d) / se*`` with the Welch standard error ``se = sqrt(s_x^2 / n_x + s_y^2 /
+    n_y)``; the interval is ``[d - q(1 - a/2) se, d - q(a/2) se]`` for the quantiles q of t* (Efron & Tibshirani,
+    1993, Ch. 12), second-order accurate where the percentile interval is first-order. A replicate whose se* is 0
+    (every resampled value equal within both samples) has t* = 0 if d* = d, else +-inf: the interval is unbounded
+    on a side where more than a/2 of the replicates are. Needs 2 values per side; a sample with se = 0 gives a
+    zero-width interval.
+    """
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if xa.size < 2 or ya.size < 2:
+        raise ValueError(f"studentized_difference_ci needs 2 values per side, got {xa.size} and {ya.size}")
+    alpha = 1.0 - _check_confidence(confidence)
+
+    def diff_se(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = a.mean(axis=-1) - b.mean(axis=-1)
+        return d, np.sqrt(a.var(axis=-1, ddof=1) / a.shape[-1] + b.var(axis=-1, ddof=1) / b.shape[-1])
+
+    d, se = (float(v[0]) for v in diff_se(xa[None], ya[None]))
+    if se == 0.0:
+        return Estimate(d, d, d)
+    ds, ses = diff_se(xa[rng.integers(0, xa.size, (n_resamples, xa.size))],
+                      ya[rng.integers(0, ya.size, (n_resamples, ya.size))])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(ses > 0, (ds - d) / ses, np.where(ds == d, 0.0, np.sign(ds - d) * np.inf))
+    # order statistics, not interpolated: t* may be +-inf, and inf - inf would make a NaN bound
+    q_lo, q_hi = np.quantile(t, [alpha / 2.0, 1.0 - alpha / 2.0], method="inverted_cdf")
+    return Estimate(d, float(d - q_hi * se), float(d - q_lo * se))
+
+
+def relative_change(x_mean: float, y_mean: float, floor: float) -> float:
+    """``100 * (x_mean - y_mean) / |y_mean|`` in %, or NaN where that ratio means nothing: the denominator is
+    within `floor` of 0 (a cost of ~1e-16 turns any difference into millions of %) or the two have other signs (a
+    cost going from +0.3 to -0.8 is no percentage of either). Report the absolute difference there."""
+    if not abs(y_mean) > floor or np.sign(x_mean) * np.sign(y_mean) < 0:
+        return np.nan
+    return 100.0 * (x_mean - y_mean) / abs(y_mean)
+
+
+def no_ratio_reason(x_mean: float, y_mean: float, floor: float) -> str:
+    """Why :func:`relative_change` gives no ratio for these means ("" where it gives one)."""
+    if not abs(y_mean) > floor:
+        return f"no ratio: the denominator {y_mean:.3g} is within the margin {floor:g} of 0"
+    if np.sign(x_mean) * np.sign(y_mean) < 0:
+        return f"no ratio: {x_mean:.3g} and {y_mean:.3g} have other signs"
+    return ""
+
+
+def difference_verdict(rank_p: float, shift: ShiftEstimate, seeds: int, margin: float, better: str,
+                       worse: str) -> str:
+    """The study's rule for x against y at few seeds, with an equivalence margin fixed before the numbers:
+
+    - `better` / `worse` when the exact rank test gives ``rank_p`` < :data:`ALPHA` (the exact Hodges-Lehmann
+      interval at 95% then excludes 0), by the sign of the shift;
+    - ``equivalent within +-margin`` when that interval lies inside ``(-margin, +margin)`` (two one-sided tests,
+      each at 2.5%);
+    - otherwise ``inconclusive``, with why (at 3 vs 3 the test cannot reach p < 0.05 and the interval is
+      unbounded, however large the effect).
+
+    `seeds` is the fewer seeds of the two; one seed is not judged (:data:`ONE_SEED`).
+    """
+    if seeds < 2:
+        return ONE_SEED
+    if rank_p < ALPHA:
+        return better if shift.point > 0 else worse
+    if -margin < shift.lo and shift.hi < margin:
+        return f"equivalent within +-{margin:g}"
+    return (f"inconclusive: neither a difference (rank test p = {rank_p:.2f}) nor equivalence within +-{margin:g} "
+            f"(exact interval [{shift.lo:.4g}, {shift.hi:.4g}])")
+
+
+def margin_judgement(change: Estimate, margin: float) -> str:
+    """Where a CI of a change lies against an equivalence margin fixed before the numbers: ``no drop beyond
+    the margin`` (its lower end above ``-margin``: a drop larger than the margin is ruled out), ``a drop beyond
+    the margin`` (its upper end below ``-margin``) or ``inconclusive`` (the CI straddles ``-margin``). A NaN
+    interval (one seed) is ``inconclusive``."""
+    if change.lo > -margin:
+        return "no drop beyond the margin"
+    if change.hi < -margin:
+        return "a drop beyond the margin"
+    return "inconclusive"
 
 
 def mean_ci_over_seeds(

@@ -20,22 +20,35 @@
 # against its MANIFEST's sha256, and runs whose key is not what this code would run are reported stale and left
 # out). **Writes** to `growlib.paths.figures_dir(scale)`, per replication `<stem>` (`replicate_ant`,
 # `replicate_room`): `<stem>_training_<setting>_<grown>.{png,pdf}` and `<stem>_action_size_<setting>.{png,pdf}`
-# where it has shipped runs (Ant only: MiniHack has no action size), and `tab_<stem>.{csv,tex}` always (pairs not
-# run yet say so). A replication with nothing shipped gets one line saying what training it takes.
+# where it has shipped runs (Ant only: MiniHack has no action size), and always (rows not run yet say so):
+# `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
+# `tab_<stem>_2x2` (growth x hyperparameters from the control arms), `tab_<stem>_growth` (the return across growth)
+# and `tab_<stem>_falling` (Ant: the episodes of the early dip). A replication with nothing shipped gets one line
+# saying what training it takes.
 #
 # No HPO: each approach with the thesis's incumbent configuration, evaluated as the protocol says (10 episodes
 # every 25k steps, held-out levels at each stage's end). **Ant** (Tab A.9): grown-d8 (8 stages of ~250k env steps,
 # Net2Deeper after each) against static-d8 (2M), and grown-d4 against static-d4; setting `a` is the authors' code
 # (vf_coef 0.001, no VecNormalize), from which the thesis's numbers came; setting `b` the thesis's text (SB3
-# defaults with VecNormalize). **Room Random 10x10** (Tab A.3's Room rows): grown-d4 (4 x ~500k) against static-d4
-# (2M), and grown-d2 (2 x ~1M) against static-d2; setting `a` the authors' code (no advantage normalisation),
-# `b` the thesis's text (SB3 defaults), the depth-4 pair.
+# defaults with VecNormalize). A pair compares two HPO outputs, so grown against static is confounded with the
+# hyperparameters (grown-d4 makes 1,600 minibatch updates per rollout, static-d4 960): setting `a`'s control arms
+# `static-d4@grown-d4` (static-d4 trained with grown-d4's Tab A.9 values) and `grown-d4@static-d4` make a 2 x 2 of
+# schedule x hyperparameters, from which alone an effect of growth can be read. **Room Random 10x10** (Tab A.3's
+# Room rows): grown-d4 (4 x ~500k) against static-d4 (2M), and grown-d2 (2 x ~1M) against static-d2; setting `a`
+# the authors' code (no advantage normalisation), `b` the thesis's text (SB3 defaults), the depth-4 pair.
 # Curves: per seed the IQM of the evaluation returns, the mean over seeds with a 95% bootstrap CI; black lines:
-# growth. Table: per approach the IQM over seeds of the final held-out return with its CI, the improvement of
-# grown over static in % with its CI, P(improvement), the rank test across seeds, the thesis's improvement (from
-# its final costs, `growlib.comparison.THESIS_REFERENCE`) and the paper's largest gain for the family; the
-# verdict uses notebook 09's rule (`growlib.stats.verdict`). Each replication draws from its own generator
-# (seed 0), so one replication's numbers do not depend on another's.
+# growth. Tables (3-5 seeds per arm; the methods are in every caption and column name,
+# `growlib.replicate_analysis.METHODS`): per arm the **mean** over seeds of the final held-out score with Student's
+# t 95% CI (the IQM beside it, which of 3 values is the plain mean and of 5 the mean of the middle 3); the
+# difference of the means with a studentized-bootstrap 95% CI; the Hodges-Lehmann shift with its exact
+# Mann-Whitney CI; the exact rank test's p (at 3 vs 3 it cannot go below 0.10, at 5 vs 5 below 0.008);
+# P(improvement) as the share of seed pairs, with no interval (a bootstrap's is [1, 1] after a clean sweep); the
+# relative change of the means only where the denominator is not within the margin of 0. Verdict: a difference when
+# the exact rank test gives p < 0.05; equivalent when the exact CI lies within the margin below; else inconclusive.
+# Beside them: the thesis's improvement, **derived** from its final costs as read off Fig 5.14 (approximate; the
+# thesis prints no such number and reports no significance test), and the largest gain of the companion paper
+# (Fehring, Lindauer, Eimer, arXiv 2506.11706: 72% on Ant, 48% on MiniHack Room; not in the thesis). Each
+# replication draws from its own generator (seed 0), each row from its own child of it.
 #
 # In JupyterLab (`make lab`) this file opens as a notebook; `make` passes `-p scale $(SCALE)` (where the figures
 # go); the replications themselves are always read at `replication_scale` (default `full`, the thesis's lengths).
@@ -98,23 +111,69 @@ for key, rep in replicate.REPLICATIONS.items():
 plt.show()
 
 # %% [markdown]
+# ## Equivalence margins, fixed before the numbers
+# Every "no difference", "equivalent" and "no drop" below is judged against its family's margin
+# (`growlib.comparison.EQUIVALENCE_MARGINS`, with its reason in the source): Ant 100 (a tenth of the ~1,000 an Ant
+# earns standing still through a 1,000-step episode; in forward reward 5 m in 50 s), MiniHack Room 0.1 (a tenth of
+# the goal's reward). The same margin is the floor below which no ratio is taken.
+
+# %%
+print("equivalence margins:", {key: replicate_analysis.equivalence_margin(key) for key in replicate.REPLICATIONS})
+print("methods:", replicate_analysis.METHODS)
+
+# %% [markdown]
 # ## The headline tables: replicated, not replicated or inconclusive
+# Grown against static of the same size, on the final held-out return and (Ant) on forward progress: the forward
+# reward of Ant's reward components, recorded for runs trained since issue 29; the runs shipped before say "not
+# recorded". Until the control arms are shipped, a depth-4 "replicated" says that grown-d4's incumbent beats
+# static-d4's incumbent: growth and hyperparameters together.
 
 # %%
 for key, rep in replicate.REPLICATIONS.items():
-    table = replicate_analysis.headline_table(evals[key], n_boot, rngs[key], exp=key)
-    plots.table_to_files(table, figures_dir(scale) / f"tab_{rep.stem}",
-                         caption=f"{rep.description} ({replication_scale} length)")
-    print(rep.description)
-    display(table)
+    for metric in replicate_analysis.METRICS[key]:
+        table = replicate_analysis.headline_table(evals[key], n_boot, rngs[key], exp=key, metric=metric)
+        stem = f"tab_{rep.stem}" + ("" if metric == "return" else f"_{metric}")
+        plots.table_to_files(table, figures_dir(scale) / stem, caption=f"{rep.description}, final held-out "
+                             f"{metric} ({replication_scale} length). {replicate_analysis.METHODS}")
+        print(f"{rep.description}: {metric}")
+        display(table)
+
+# %% [markdown]
+# ## Growth or hyperparameters? The 2 x 2 of the control arms
+# The effect of growth at fixed hyperparameters (grown-d4 vs static-d4@grown-d4; grown-d4@static-d4 vs static-d4)
+# and of the hyperparameters (grown-d4's Tab A.9 values against static-d4's) at a fixed schedule
+# (static-d4@grown-d4 vs static-d4; grown-d4 vs grown-d4@static-d4), each on the return and forward progress.
+
+# %%
+for key, rep in replicate.REPLICATIONS.items():
+    factorial = replicate_analysis.factorial_table(evals[key], n_boot, rngs[key], exp=key)
+    plots.table_to_files(factorial, figures_dir(scale) / f"tab_{rep.stem}_2x2", caption=f"{rep.description}: "
+                         f"schedule x hyperparameters ({replication_scale} length). {replicate_analysis.METHODS}")
+    display(factorial)
 
 # %% [markdown]
 # ## The return across growth (the thesis: Net2Deeper "almost no drop in performance")
-# The first evaluation after each growth minus the last before it, per seed; mean over seeds with a 95% CI.
+# The first evaluation after each growth minus the last before it, per seed; mean over seeds with Student's t 95%
+# CI, judged against the margin above: no drop beyond it, a drop beyond it, or inconclusive.
 
 # %%
 for key, rep in replicate.REPLICATIONS.items():
-    growth = replicate_analysis.growth_table(evals[key], n_boot, rngs[key], exp=key)
-    plots.table_to_files(growth, figures_dir(scale) / f"tab_{rep.stem}_growth",
-                         caption=f"{rep.description}: return across growth ({replication_scale} length)")
+    growth = replicate_analysis.growth_table(evals[key], exp=key)
+    plots.table_to_files(growth, figures_dir(scale) / f"tab_{rep.stem}_growth", caption=f"{rep.description}: return "
+                         f"across growth, mean over seeds with Student's t 95% CI ({replication_scale} length)")
     display(growth)
+
+# %% [markdown]
+# ## The falling Ant: what the early dip is
+# The thesis attributes the early drop to the reward's penalty on large actions (Sec 5.1.3, Fig 5.17). The episodes
+# say otherwise: in the dip the Ant falls. Per arm, over the periodic evaluations in the window: the mean episode
+# length (an episode ends at 1,000 steps or when the Ant falls), its least and largest value at one evaluation
+# point, and the share of episodes that end unhealthy (fallen). A description of the shipped rows, no estimate.
+
+# %%
+for key, window in replicate_analysis.FALL_WINDOW.items():
+    rep = replicate.REPLICATIONS[key]
+    falling = replicate_analysis.falling_table(evals[key], window)
+    plots.table_to_files(falling, figures_dir(scale) / f"tab_{rep.stem}_falling", caption=f"{rep.env}: evaluation "
+                         f"episodes between {window[0]:,} and {window[1]:,} env steps ({replication_scale} length)")
+    display(falling)

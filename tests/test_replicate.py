@@ -238,7 +238,8 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     row = table.iloc[0].to_dict()
     assert row["verdict"].startswith("inconclusive: 1 seed") and row["paper_max_gain_pct"] == pytest.approx(48.0)
     # THESIS_REFERENCE's Room Random costs: static-d4 +0.33, grown-d4 -0.66
-    assert row["thesis_improvement_pct"] == pytest.approx(100 * (0.33 + 0.66) / 0.33)
+    # costs of other signs give no meaningful ratio: the derived difference is given instead
+    assert np.isnan(row["thesis_improvement_pct"]) and row["thesis_difference"] == pytest.approx(0.99)
     assert set(table["verdict"].iloc[1:]) == {"not run yet"}
 
     ok = replicate.verify("ci", ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
@@ -290,21 +291,37 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeyp
 
 
 def test_headline_table_on_known_scores():
+    """Per-seed scores 2001, 2011, ..., 2041 (grown-d8) against 1001, ..., 1041 (static-d8), computed by hand: means
+    2021 and 1021 (t 95% CI: +-t(0.975, 4) * sd / sqrt(5), sd = sqrt(250)); the pairwise differences 960..1040 (by
+    10, multiplicities 1, 2, 3, 4, 5, 4, 3, 2, 1): Hodges-Lehmann 1000, exact 95% interval [D_(3), D_(23)] = [970,
+    1030] (coverage 1 - 8/252); a clean sweep: exact p = 2/252, every seed pair won."""
     rows = []
     for approach, base in (("grown-d8", 2000.0), ("static-d8", 1000.0)):
         for seed in range(5):
             for ep in range(3):
                 rows.append({"setting": "a", "approach": approach, "seed": seed, "stage": 0, "kind": "final",
-                             "timestep": 10, "episode": ep, "return": base + 10 * seed + ep, "action_size": 1.0})
+                             "timestep": 10, "episode": ep, "return": base + 10 * seed + ep, "action_size": 1.0,
+                             "forward": np.nan})
     evals = pd.DataFrame(rows)
     table = replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), THESIS)
     row = table.set_index(["setting", "pair"]).loc[("a", "grown-d8 vs static-d8")]
-    assert row["p_improvement"] == 1.0 and row["rank_test_p"] < 0.01 and row["verdict"] == "replicated"
-    assert row["improvement_pct"] == pytest.approx(100 * (2021 - 1021) / 1021)
-    assert row["thesis_within_ci"] is False  # +98% [~96, ~100] leaves the thesis's +72% out
+    half = 2.7764451051977987 * np.sqrt(250.0) / np.sqrt(5)
+    assert (row["grown_mean"], row["grown_mean_t_lo"], row["grown_mean_t_hi"]) == pytest.approx((2021, 2021 - half,
+                                                                                                  2021 + half))
+    assert row["grown_iqm"] == pytest.approx(2021) and row["grown_iqm_is"] == "mean of the middle 3 of 5"
+    assert (row["hl_shift"], row["hl_exact_lo"], row["hl_exact_hi"], row["hl_exact_coverage"]) == pytest.approx(
+        (1000, 970, 1030, 1 - 8 / 252))
+    assert row["mean_diff"] == pytest.approx(1000) and row["mean_diff_bootstrap_t_lo"] < 1000 < row[
+        "mean_diff_bootstrap_t_hi"]
+    assert row["p_improvement_share_of_pairs"] == 1.0 and row["rank_test_p_exact"] == pytest.approx(2 / 252)
+    assert row["verdict"] == "replicated" and row["margin"] == 100.0 and row["seeds"] == "5 vs 5"
+    assert row["improvement_pct_of_means"] == pytest.approx(100 * (2021 - 1021) / 1021) and row["no_ratio"] == ""
+    # the thesis's derived difference, 1875 - 1090 = 785 (+72%), lies outside [970, 1030]
+    assert row["thesis_difference"] == 785.0 and row["thesis_improvement_pct"] == pytest.approx(100 * 785 / 1090)
+    assert row["thesis_within_hl_exact_ci"] is False and row["thesis_no_ratio"] == ""
     at_point = {"grown-d8": -2021.0, "static-d8": -1021.0}  # a thesis whose improvement is the point estimate
     assert replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), at_point).iloc[0][
-        "thesis_within_ci"] is True
+        "thesis_within_hl_exact_ci"] is True
     assert table.set_index(["setting", "pair"]).loc[("a", "grown-d4 vs static-d4"), "verdict"] == "not run yet"
     # each pair has its own random stream: runs added to an earlier pair leave a later pair's CIs as they were
     both = pd.concat([evals, evals.assign(setting="b")])
@@ -314,24 +331,122 @@ def test_headline_table_on_known_scores():
     assert again.iloc[1]["verdict"] == "replicated" and again.iloc[2].equals(later), (again.iloc[2], later)
     swapped = evals.assign(approach=evals["approach"].map({"grown-d8": "static-d8", "static-d8": "grown-d8"}))
     row = replicate_analysis.headline_table(swapped, 200, np.random.default_rng(0), {}).iloc[0]
-    assert row["verdict"] == "not replicated" and pd.isna(row["thesis_within_ci"])
+    assert row["verdict"] == "not replicated: static better" and pd.isna(row["thesis_within_hl_exact_ci"])
+    # grown = static + 5 on every seed: differences -35..45, exact interval [-25, 35] inside +-100: equivalent
+    close = evals.assign(**{"return": np.where(evals["approach"] == "grown-d8", evals["return"] - 995.0,
+                                               evals["return"])})
+    row = replicate_analysis.headline_table(close, 200, np.random.default_rng(0), THESIS).iloc[0]
+    assert (row["hl_exact_lo"], row["hl_exact_hi"]) == pytest.approx((-25, 35))
+    assert row["verdict"] == "not replicated: equivalent within +-100"
+    # 3 vs 3, a clean sweep: p = 0.10, no finite exact 95% interval: inconclusive however large the gap
+    three = replicate_analysis.headline_table(evals[evals["seed"] < 3], 200, np.random.default_rng(0), THESIS).iloc[0]
+    assert three["rank_test_p_exact"] == pytest.approx(0.1) and three["hl_exact_lo"] == -np.inf
+    assert three["grown_iqm_is"] == "mean of all 3" and three["thesis_within_hl_exact_ci"] is True
+    assert three["verdict"].startswith("inconclusive: neither a difference (rank test p = 0.10)"), three["verdict"]
+
+
+def test_forward_progress_table_is_judged_where_recorded_and_says_so_where_not():
+    """The shipped runs predate the reward components (NaN): "not recorded", never a number; runs with them get
+    the same statistics on the forward reward; an arm without runs is "not run yet"."""
+    rows = [{"setting": "a", "approach": a, "seed": seed, "stage": 3, "kind": "final", "timestep": 10, "episode": 0,
+             "return": 1000.0 + f, "action_size": 1.0, "forward": f}
+            for a, base in (("grown-d4", 900.0), ("static-d4", 150.0)) for seed in range(5)
+            for f in [base + 10 * seed]]
+    evals = pd.DataFrame(rows)
+    table = replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), metric="forward")
+    row = table.set_index(["setting", "pair"]).loc[("a", "grown-d4 vs static-d4")]
+    assert row["metric"] == "forward" and row["hl_shift"] == pytest.approx(750) and row["verdict"] == "replicated"
+    assert "thesis_improvement_pct" not in table.columns  # the thesis reports no forward progress
+    # Room: the thesis's static-d4 cost +0.33 against grown-d4's -0.66 are of other signs: no ratio, the difference
+    room = replicate_analysis.headline_table(evals.iloc[:0], 200, np.random.default_rng(0), exp="room").iloc[0]
+    assert np.isnan(room["thesis_improvement_pct"]) and room["thesis_difference"] == pytest.approx(0.99)
+    assert room["thesis_no_ratio"] == "no ratio: 0.66 and -0.33 have other signs" and room["verdict"] == "not run yet"
+    assert table.set_index(["setting", "pair"]).loc[("a", "grown-d8 vs static-d8"), "verdict"] == "not run yet"
+    old = evals.assign(forward=np.nan)
+    row = replicate_analysis.headline_table(old, 200, np.random.default_rng(0), metric="forward").iloc[1]
+    assert row["verdict"] == replicate_analysis.NOT_RECORDED and row["seeds"] == "0 vs 0" and "hl_shift" not in row
+    # the final score is the last stage's held-out episodes only
+    earlier = evals.assign(stage=0, **{"return": 0.0})
+    scores = replicate_analysis.final_scores(pd.concat([evals, earlier]))
+    assert scores["score"].min() == pytest.approx(1150.0) and len(scores) == 10
+
+
+def test_factorial_table_on_known_scores():
+    """Setting a's 2 x 2 at depth 4, three arms shipped: grown-d4 1601..1641, static-d4@grown-d4 1001..1041,
+    static-d4 1003..1043 (one score per seed). Growth at grown-d4's values: a clean sweep (exact p = 2/252);
+    the hyperparameters at the static schedule: a shift of -2, exact interval [-32, 28] inside +-100, equivalent;
+    the rows needing grown-d4@static-d4 are "not run yet"; forward progress, not recorded, says so."""
+    arms = {"grown-d4": 1600.0, "static-d4@grown-d4": 1000.0, "static-d4": 1002.0}
+    evals = pd.DataFrame([{"setting": "a", "approach": a, "seed": seed, "stage": 0, "kind": "final", "timestep": 10,
+                           "episode": 0, "return": base + 1 + 10 * seed, "action_size": 1.0, "forward": np.nan}
+                          for a, base in arms.items() for seed in range(5)])
+    table = replicate_analysis.factorial_table(evals, 200, np.random.default_rng(0))
+    assert list(table["contrast"].drop_duplicates()) == [
+        "grown-d4 vs static-d4@grown-d4", "grown-d4@static-d4 vs static-d4", "static-d4@grown-d4 vs static-d4",
+        "grown-d4 vs grown-d4@static-d4"]
+    assert list(table["effect"].drop_duplicates()) == ["growth", "hyperparameters"]
+    rows = table.set_index(["contrast", "metric"])
+    growth = rows.loc[("grown-d4 vs static-d4@grown-d4", "return")]
+    assert growth["held_fixed"] == "grown-d4's hyperparameters" and growth["verdict"] == "grown-d4 better"
+    assert growth["rank_test_p_exact"] == pytest.approx(2 / 252) and growth["hl_shift"] == pytest.approx(600)
+    hp = rows.loc[("static-d4@grown-d4 vs static-d4", "return")]
+    assert (hp["hl_shift"], hp["hl_exact_lo"], hp["hl_exact_hi"]) == pytest.approx((-2, -32, 28))
+    assert hp["verdict"] == "equivalent within +-100" and hp["held_fixed"] == "static-d4's schedule"
+    assert rows.loc[("grown-d4@static-d4 vs static-d4", "return"), "verdict"] == "not run yet"
+    assert rows.loc[("grown-d4 vs grown-d4@static-d4", "forward"), "verdict"] == "not run yet"
+    assert rows.loc[("grown-d4 vs static-d4@grown-d4", "forward"), "verdict"] == replicate_analysis.NOT_RECORDED
+    assert set(table["setting"]) == {"a"}  # setting b has no control arms
+    room = replicate_analysis.factorial_table(evals.iloc[:0], 200, np.random.default_rng(0), exp="room")
+    assert list(room["contrast"]) == ["grown-d4 vs static-d4@grown-d4", "static-d4@grown-d4 vs static-d4"]
+    assert set(room["verdict"]) == {"not run yet"} and set(room["margin"]) == {0.1}
+
+
+def test_falling_table_on_known_episodes():
+    """Two seeds, two evaluation points in the window and one outside: lengths 100, 300 (first point) and 1000,
+    200 (second), of which 100, 300 and 200 ended unhealthy: mean length 400, per point 200 and 600, 3 of 4
+    episodes fallen, per point 1.0 and 0.5."""
+    rows = [{"setting": "a", "approach": "grown-d8", "seed": seed, "stage": 0, "kind": "periodic", "timestep": t,
+             "episode": 0, "return": float(length), "length": length, "status": status, "action_size": 1.0}
+            for seed, t, length, status in [(0, 250_000, 100, "unhealthy"), (1, 250_000, 300, "unhealthy"),
+                                            (0, 500_000, 1000, "healthy_end"), (1, 500_000, 200, "unhealthy"),
+                                            (0, 600_000, 1000, "healthy_end")]]
+    table = replicate_analysis.falling_table(pd.DataFrame(rows), (250_000, 500_000))
+    row = table.iloc[0]
+    assert (row["evaluations"], row["episodes"], row["mean_length"], row["length_lo"], row["length_hi"]) == (
+        2, 4, 400.0, 200.0, 600.0)
+    assert (row["unhealthy_share"], row["unhealthy_lo"], row["unhealthy_hi"]) == (0.75, 0.5, 1.0)
+    assert replicate_analysis.falling_table(pd.DataFrame(rows), (0, 1)).empty
 
 
 def test_growth_table_on_known_curves():
-    """grown-d8's periodic returns drop by 10 across every growth on seed 0 and rise by 30 on seed 1: the mean
-    change +10, CI [-10, 30] (2 seeds), "no drop" agrees; an unrun approach says so;
-    one seed alone is not judged."""
-    rows = []
-    for seed, step in ((0, -10.0), (1, 30.0)):
-        for stage in range(8):
-            for t, base in ((0, 0.0), (1, 100.0)):  # two evaluations per stage; the stage's first starts at +step
-                rows.append({"setting": "a", "approach": "grown-d8", "seed": seed, "stage": stage, "kind": "periodic",
-                             "timestep": 1000 * stage + 500 * t, "episode": 0,
-                             "return": stage * (100.0 + step) + base, "action_size": 1.0})
-    table = replicate_analysis.growth_table(pd.DataFrame(rows), 200, np.random.default_rng(0))
+    """grown-d8's periodic returns change across every growth by -10 on seed 0 and +30 on seed 1: the mean change
+    +10, Student's t 95% CI +-t(0.975, 1) * sd / sqrt(2) (sd = sqrt(800)) = [-244.1, 264.1], straddling Ant's
+    margin -100: inconclusive. With a third seed at +10: sd 20, CI 10 +- t(0.975, 2) * 20 / sqrt(3) = [-39.7,
+    59.7], above -100: no drop. Three seeds at -300, -320, -310: CI [-334.8, -285.2], below -100: a drop. An
+    unrun approach says so; one seed alone is not judged."""
+
+    def evals(steps: dict[int, float]) -> pd.DataFrame:
+        rows = []
+        for seed, step in steps.items():
+            for stage in range(8):
+                for t, base in ((0, 0.0), (1, 100.0)):  # two evaluations per stage; the stage's first starts at +step
+                    rows.append({"setting": "a", "approach": "grown-d8", "seed": seed, "stage": stage,
+                                 "kind": "periodic", "timestep": 1000 * stage + 500 * t, "episode": 0,
+                                 "return": stage * (100.0 + step) + base, "action_size": 1.0})
+        return pd.DataFrame(rows)
+
+    table = replicate_analysis.growth_table(evals({0: -10.0, 1: 30.0}))
     row = table.set_index(["setting", "approach"]).loc[("a", "grown-d8")]
-    assert row["change"] == pytest.approx(10.0) and (row["change_lo"], row["change_hi"]) == pytest.approx((-10, 30))
-    assert row["agrees"] == "yes (CI contains 0)" and row["seeds"] == 2
+    half = 12.706204736174698 * np.sqrt(800.0) / np.sqrt(2)
+    assert row["change"] == pytest.approx(10.0)
+    assert (row["change_t_lo"], row["change_t_hi"]) == pytest.approx((10 - half, 10 + half))
+    assert row["agrees"] == "inconclusive" and row["seeds"] == 2 and row["margin"] == 100.0
     assert table.set_index(["setting", "approach"]).loc[("a", "grown-d4"), "agrees"] == "not run yet"
-    one = replicate_analysis.growth_table(pd.DataFrame(rows).query("seed == 1"), 200, np.random.default_rng(0))
+    kept = replicate_analysis.growth_table(evals({0: -10.0, 1: 30.0, 2: 10.0})).iloc[0]
+    assert (kept["change_t_lo"], kept["change_t_hi"]) == pytest.approx((10 - 4.302652729911275 * 20 / np.sqrt(3),
+                                                                        10 + 4.302652729911275 * 20 / np.sqrt(3)))
+    assert kept["agrees"] == "yes (no drop beyond the margin)" and "margin 100" in kept["criterion"]
+    drop = replicate_analysis.growth_table(evals({0: -300.0, 1: -320.0, 2: -310.0})).iloc[0]
+    assert drop["change"] == pytest.approx(-310.0) and drop["agrees"] == "no (a drop beyond the margin)"
+    one = replicate_analysis.growth_table(evals({1: 30.0}))
     assert one.set_index(["setting", "approach"]).loc[("a", "grown-d8"), "agrees"] == "1 seed: no CI"

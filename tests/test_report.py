@@ -130,12 +130,14 @@ def test_comparison_known_answers(tmp_path):
     assert rows.loc["deeper-room-random: cost(grown-d2) - cost(static-d2)", "this_study"] == pytest.approx(-1.1)
     assert rows.loc["deeper-room-random: cost(static-d1) - min(cost of the others)", "agrees"] == "yes"
     gain = rows.loc["deeper-room: max (cost_s - cost_g) / |cost_s|"]
-    assert gain["this_study"] == pytest.approx(1.1 / 0.3) and gain["agrees"] == "sign only"
+    # static-d2 costs +0.3, grown-d2 -0.8: costs of other signs give no meaningful ratio (growlib.stats
+    # .no_ratio_reason), so the largest gain is not judged and the absolute difference is named instead
+    assert np.isnan(gain["this_study"]) and gain["agrees"] == "n/a"
     corr = rows.loc["deeper-room: off-diagonal Spearman (mean; range in CI columns)"]
     assert corr["this_study"] == pytest.approx(0.5) and corr["agrees"] == "no"  # 0.5 is outside 0.58-0.94
     assert rows.loc["wider-room-random: off-diagonal Spearman range", "agrees"] == "n/a"
-    assert comparison.summary_line(table) == ("scale=small: 4 of 40 comparisons agree with the thesis, 1 in sign only, "
-                                          "2 disagree, 33 cannot be judged.")
+    assert comparison.summary_line(table) == ("scale=small: 4 of 40 comparisons agree with the thesis, 0 in sign only, "
+                                          "2 disagree, 34 cannot be judged.")
 
 
 def test_comparison_judges_the_curriculum(tmp_path):
@@ -167,38 +169,43 @@ def _growth_run(st: Store, key: str, returns: list[list[float]]) -> None:
         for stage, rets in enumerate(returns):
             for r in rets:
                 t += 4096
-                con.execute("INSERT INTO evaluations VALUES (?, ?, 'periodic', ?, 0, ?, 10, 'timeout', NULL)",
-                            (key, stage, t, r))
+                con.execute("INSERT INTO evaluations (run_key, stage, kind, timestep, episode, return, length, status)"
+                            " VALUES (?, ?, 'periodic', ?, 0, ?, 10, 'timeout')", (key, stage, t, r))
 
 
 def test_comparison_judges_the_return_across_growth(tmp_path):
-    """Net2Deeper "no drop": the CI over seeds of (first after growth - last before) reaches 0; Net2Wider "a
-    drop": it lies below 0; one seed is not judged."""
+    """Net2Deeper "no drop", Net2Wider "a drop", against MiniHack's equivalence margin 0.1 (fixed before the
+    numbers): the t 95% CI over seeds of (first after growth - last before) above -0.1 is no drop, below it a
+    drop, across it inconclusive; one seed is not judged."""
     st = Store(tmp_path / "results.sqlite")
-    for exp, approach, runs in [
-        ("deeper-room-random", "grown-d2", {"d0": [[-0.9, -0.5], [-0.4]], "d1": [[-0.6], [-0.9, 0.0]]}),  # +0.1, -0.3
-        ("wider-room-random", "grown-w1024", {"w0": [[0.2], [-0.8]], "w1": [[0.0], [-0.5]]}),  # -1.0, -0.5
-        ("wider-room-monster", "grown-w1024", {"m0": [[0.0], [0.5]], "m1": [[0.1], [0.2]]}),  # +0.5, +0.1
-        ("deeper-room-monster", "grown-d2", {"o0": [[0.0], [0.5]]}),  # +0.5 on one seed: not judged
-    ]:
-        for key, returns in runs.items():
-            _growth_run(st, key, returns)
-        st.write_trial(TrialRow(exp, approach, 0, "A", json.dumps({"batch_size": 32}), 2, 0, 0, "random", None, 0.0,
-                                json.dumps([0.0, 0.0]), 100, 1.0, "ok", json.dumps(list(runs))))
+    changes = {  # per seed: first evaluation after the growth minus the last before
+        ("deeper-room-random", "grown-d2"): [0.0, 0.02, -0.02],  # mean 0, t CI +-0.050: no drop
+        ("wider-room-random", "grown-w1024"): [-0.5, -0.55, -0.45],  # mean -0.5, t CI +-0.124: a drop
+        ("wider-room-monster", "grown-w1024"): [0.5, 0.45, 0.55],  # +0.5: no drop, against the claim
+        ("deeper-room-monster", "grown-d2"): [0.0, -0.3, 0.1],  # mean -0.067, t CI +-0.517: inconclusive
+        ("deeper-ant", "grown-d8"): [50.0],  # one seed: not judged
+    }
+    for (exp, approach), per_seed in changes.items():
+        keys = [f"{approach}-{exp}-{i}" for i in range(len(per_seed))]
+        for key, change in zip(keys, per_seed, strict=True):
+            _growth_run(st, key, [[-0.2, 0.0], [change, 0.3]])
+        budget = experiment(exp).approach(approach).n_stages  # the incumbent is taken at the top budget
+        st.write_trial(TrialRow(exp, approach, 0, "A", json.dumps({"batch_size": 32}), budget, 0, 0, "random", None,
+                                0.0, json.dumps([0.0] * len(keys)), 100, 1.0, "ok", json.dumps(keys)))
     rows = comparison.comparison("small", store=st).set_index("quantity")
     deeper = rows.loc["deeper-room-random/grown-d2: return after growth - before"]
-    assert deeper["this_study"] == pytest.approx(-0.1)
-    assert (deeper["ci_lo"], deeper["ci_hi"]) == pytest.approx((-0.3, 0.1))
-    assert deeper["agrees"] == "yes (CI contains 0)"
+    assert deeper["this_study"] == pytest.approx(0.0, abs=1e-12)
+    assert (deeper["ci_lo"], deeper["ci_hi"]) == pytest.approx((-0.0497, 0.0497), abs=1e-4)
+    assert deeper["agrees"] == "yes (no drop beyond the margin)" and "margin 0.1" in deeper["criterion"]
     assert deeper["headline"] == "Net2Deeper keeps performance across growth"
     wider = rows.loc["wider-room-random/grown-w1024: return after growth - before"]
-    assert wider["this_study"] == pytest.approx(-0.75) and wider["agrees"] == "yes"
-    assert rows.loc["wider-room-monster/grown-w1024: return after growth - before", "agrees"] == "no"
-    one = rows.loc["deeper-room-monster/grown-d2: return after growth - before"]
-    assert one["this_study"] == pytest.approx(0.5) and (one["agrees"], one["criterion"]) == ("1 seed: no CI", "")
-    assert rows.loc["deeper-ant/grown-d8: return after growth - before", "agrees"] == "n/a"
-    unjudged = rows["agrees"].eq("n/a").sum() + 1  # the n/a rows and the one-seed row
-    assert comparison.summary_line(rows.reset_index()).endswith(f" {unjudged} cannot be judged.")
+    assert wider["this_study"] == pytest.approx(-0.5) and wider["agrees"] == "yes (a drop beyond the margin)"
+    monster = rows.loc["wider-room-monster/grown-w1024: return after growth - before", "agrees"]
+    assert monster == "no (no drop beyond the margin)"
+    assert rows.loc["deeper-room-monster/grown-d2: return after growth - before", "agrees"] == "inconclusive"
+    one = rows.loc["deeper-ant/grown-d8: return after growth - before"]
+    assert one["this_study"] == pytest.approx(50.0) and (one["agrees"], one["criterion"]) == ("1 seed: no CI", "")
+    assert rows.loc["deeper-ant/grown-d4: return after growth - before", "agrees"] == "n/a"
 
 
 def test_reference_values_are_the_protocols():

@@ -320,3 +320,122 @@ def test_growth_change_is_first_after_minus_last_before_per_run():
     change = stats.growth_change(evals)
     # a: stage 1 starts 0.5 after 1.0 (-0.5), stage 2 starts 2.0 after 2.0 (0); b never grew; c: no stage 1
     assert change.to_dict() == {"a": -0.25}
+
+
+# --- few seeds (issue 29): the mean with t, Hodges-Lehmann with its exact interval, the exact rank test ---------
+
+
+def test_iqm_description_names_what_it_is_at_n() -> None:
+    assert stats.iqm_description(3) == "mean of all 3"
+    assert stats.iqm_description(5) == "mean of the middle 3 of 5"
+    assert stats.iqm_description(8) == "mean of the middle 4 of 8"
+    assert stats.iqm([1.0, 2.0, 9.0]) == np.mean([1.0, 2.0, 9.0])  # of 3 values the plain mean
+
+
+def test_mean_t_ci_known_answers() -> None:
+    est = stats.mean_t_ci([1.0, 2.0, 3.0])  # mean 2, sd 1, t(0.975, 2) = 4.302652729911275
+    assert est.point == 2.0 and (est.lo, est.hi) == pytest.approx((2 - 4.302652729911275 / np.sqrt(3),
+                                                                    2 + 4.302652729911275 / np.sqrt(3)))
+    assert tuple(stats.mean_t_ci([4.0, 4.0])) == (4.0, 4.0, 4.0)
+    one = stats.mean_t_ci([7.0])
+    assert one.point == 7.0 and np.isnan(one.lo) and np.isnan(one.hi)
+
+
+def test_u_null_counts_are_the_exact_mann_whitney_distribution() -> None:
+    # 2 vs 2: the 6 orders give U = 0, 1, 2, 2, 3, 4
+    assert stats.u_null_counts(2, 2).tolist() == [1, 1, 2, 1, 1]
+    assert stats.u_null_counts(3, 3).tolist() == [1, 1, 2, 3, 3, 3, 3, 2, 1, 1]
+    five = stats.u_null_counts(5, 5)
+    assert five.sum() == 252 and five[:5].tolist() == [1, 1, 2, 3, 5] and five.tolist() == five[::-1].tolist()
+    assert stats.u_null_counts(3, 0).tolist() == [1]
+
+
+def test_hodges_lehmann_known_answers() -> None:
+    # x = 10..14, y = 0..4: differences 6..14 with multiplicities 1, 2, 3, 4, 5, 4, 3, 2, 1; at 95% k = 3
+    # (P(U <= 2) = 4/252 <= 0.025 < P(U <= 3) = 7/252): [D_(3), D_(23)] = [7, 13], coverage 1 - 8/252
+    est = stats.hodges_lehmann(np.arange(5.0) + 10, np.arange(5.0))
+    assert tuple(est) == pytest.approx((10.0, 7.0, 13.0, 1 - 8 / 252))
+    # 3 vs 3: P(U = 0) = 1/20 > 0.025, so no finite 95% interval; at 90% the [min, max] of the differences
+    big = stats.hodges_lehmann([1594.0, 1692.4, 2459.2], [806.2, 947.1, 1021.4])
+    assert big.point == pytest.approx(787.8) and (big.lo, big.hi, big.coverage) == (-np.inf, np.inf, 1.0)
+    ninety = stats.hodges_lehmann([1594.0, 1692.4, 2459.2], [806.2, 947.1, 1021.4], confidence=0.90)
+    assert tuple(ninety) == pytest.approx((787.8, 1594.0 - 1021.4, 2459.2 - 806.2, 0.9))
+    with pytest.raises(ValueError, match="two non-empty samples"):
+        stats.hodges_lehmann([], [1.0])
+
+
+def test_hodges_lehmann_interval_is_the_shifts_the_exact_rank_test_keeps() -> None:
+    """Shifts just inside the exact 95% interval are not rejected by the exact test at 5%; just outside, they are."""
+    rng = gen(3)
+    x, y = rng.normal(1.0, 1.0, 5), rng.normal(0.0, 1.0, 5)
+    est = stats.hodges_lehmann(x, y)
+    eps = 1e-9
+    p = {shift: stats.exact_rank_test_p(x - shift, y) for shift in (est.lo - eps, est.lo + eps, est.hi - eps,
+                                                                     est.hi + eps)}
+    assert p[est.lo + eps] >= 0.05 and p[est.hi - eps] >= 0.05 and p[est.lo - eps] < 0.05 and p[est.hi + eps] < 0.05
+
+
+def test_exact_rank_test_p_known_answers() -> None:
+    assert stats.exact_rank_test_p([4.0, 5.0, 6.0], [1.0, 2.0, 3.0]) == pytest.approx(2 / 20)  # 3 vs 3 can't go lower
+    assert stats.exact_rank_test_p(np.arange(5.0) + 10, np.arange(5.0)) == pytest.approx(2 / 252)
+    assert stats.exact_rank_test_p([1.0, 2.0, 3.0], [4.0, 5.0, 6.0, 7.0, 8.0]) == pytest.approx(2 / 56)
+    # ties: x = {0, 1}, y = {1, 2}; over the 6 splits of {0, 1, 1, 2} U_x is 0.5, 0.5, 2, 2, 3.5, 3.5: P(|U - 2| >=
+    # 1.5) = 4/6
+    assert stats.exact_rank_test_p([0.0, 1.0], [1.0, 2.0]) == pytest.approx(2 / 3)
+    assert stats.exact_rank_test_p([1.0], [0.0, 2.0]) == 1.0
+
+
+def test_share_of_pairs_is_a_point_value() -> None:
+    assert stats.share_of_pairs([3.0, 1.0], [2.0]) == 0.5
+    assert stats.share_of_pairs([1.0, 2.0], [2.0]) == 0.25  # the tie counts half
+    assert stats.share_of_pairs(np.arange(5.0) + 10, np.arange(5.0)) == 1.0
+
+
+def test_studentized_difference_ci() -> None:
+    assert tuple(stats.studentized_difference_ci([1.0, 1.0], [0.0, 0.0], 50, rng=gen())) == (1.0, 1.0, 1.0)
+    # x = [0, 2], y constant: a quarter of the replicates draw x* = [0, 0] (se* = 0, d* < d: t* = -inf), a quarter
+    # [2, 2] (+inf): more than 2.5% on each side, so the interval is unbounded on both
+    est = stats.studentized_difference_ci([0.0, 2.0], [0.0, 0.0], 2000, rng=gen())
+    assert est.point == 1.0 and (est.lo, est.hi) == (-np.inf, np.inf)
+    x, y = np.array([5.0, 7.0, 6.0, 9.0, 8.0]), np.array([1.0, 3.0, 2.0, 2.5, 4.0])
+    a = stats.studentized_difference_ci(x, y, 4000, rng=gen(1))
+    assert a == stats.studentized_difference_ci(x, y, 4000, rng=gen(1)) and a.lo < a.point == 4.5 < a.hi
+    with pytest.raises(ValueError, match="2 values per side"):
+        stats.studentized_difference_ci([1.0], [0.0, 1.0], rng=gen())
+
+
+def test_studentized_difference_ci_covers_at_five_seeds() -> None:
+    """Normal data, 5 vs 5, true difference 1: the 95% interval covers it in about 95% of 300 draws (a binomial
+    of 300 at 0.95 lies in [0.91, 0.98] with probability > 0.99)."""
+    rng = gen(7)
+    hits = [(lambda e: e.lo <= 1.0 <= e.hi)(stats.studentized_difference_ci(rng.normal(1, 1, 5), rng.normal(0, 2, 5),
+                                                                            999, rng=rng)) for _ in range(300)]
+    assert 0.91 <= np.mean(hits) <= 0.98, np.mean(hits)
+
+
+def test_relative_change_takes_no_ratio_near_zero_or_across_signs() -> None:
+    assert stats.relative_change(2.0, 1.0, 0.1) == 100.0
+    assert stats.relative_change(-1500.0, -1000.0, 100.0) == -50.0
+    assert np.isnan(stats.relative_change(0.5, 1e-16, 0.1))  # Monster static-d4's ~1e-16
+    assert np.isnan(stats.relative_change(-0.8, 0.3, 0.1))  # other signs
+    assert stats.no_ratio_reason(0.5, 1e-16, 0.1) == "no ratio: the denominator 1e-16 is within the margin 0.1 of 0"
+    assert stats.no_ratio_reason(-0.8, 0.3, 0.1) == "no ratio: -0.8 and 0.3 have other signs"
+    assert stats.no_ratio_reason(2.0, 1.0, 0.1) == ""
+
+
+def test_difference_verdict_three_outcomes() -> None:
+    shift = stats.ShiftEstimate
+    assert stats.difference_verdict(0.008, shift(10.0, 7.0, 13.0, 0.97), 5, 100.0, "x", "y") == "x"
+    assert stats.difference_verdict(0.008, shift(-10.0, -13.0, -7.0, 0.97), 5, 100.0, "x", "y") == "y"
+    assert stats.difference_verdict(0.55, shift(5.0, -25.0, 35.0, 0.97), 5, 100.0, "x", "y") == \
+        "equivalent within +-100"
+    said = stats.difference_verdict(0.1, shift(787.8, -np.inf, np.inf, 1.0), 3, 100.0, "x", "y")
+    assert said.startswith("inconclusive: neither a difference (rank test p = 0.10)"), said
+    assert stats.difference_verdict(1.0, shift(5.0, -np.inf, np.inf, 1.0), 1, 100.0, "x", "y") == stats.ONE_SEED
+
+
+def test_margin_judgement_three_outcomes() -> None:
+    assert stats.margin_judgement(stats.Estimate(10.0, -40.0, 60.0), 100.0) == "no drop beyond the margin"
+    assert stats.margin_judgement(stats.Estimate(-310.0, -335.0, -285.0), 100.0) == "a drop beyond the margin"
+    assert stats.margin_judgement(stats.Estimate(10.0, -244.0, 264.0), 100.0) == "inconclusive"
+    assert stats.margin_judgement(stats.Estimate(10.0, np.nan, np.nan), 100.0) == "inconclusive"
