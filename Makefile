@@ -156,7 +156,7 @@ ship: $(STAMP)  ## ship every finished HPO of SCALE's working store to results/<
 figures: $(STAMP)  ## every figure and table of SCALE from results/<scale>/ alone, no training (notebooks 03-10)
 	$(PY) -m growlib.archive stale --scale $(SCALE)
 	$(PY) -m growlib.archive import --scale $(SCALE)
-	@for nb in $(ANALYSIS_NBS); do $(MAKE) --no-print-directory notebook NB=$$nb SCALE=$(SCALE) || exit 1; done
+	@for nb in $(ANALYSIS_NBS); do $(MAKE) --no-print-directory notebook NB=$$nb SCALE=$(SCALE) ARGS_CHECKED=1 || exit 1; done
 
 verify: $(STAMP)  ## retrain N shipped trials of SCALE (N=3, drawn with a fixed seed; N=all; CHEAPEST=1) and compare
 	$(PY) -m growlib.archive verify --scale $(SCALE) --n $(or $(N),3) $(if $(CHEAPEST),--cheapest)
@@ -168,6 +168,23 @@ verify: $(STAMP)  ## retrain N shipped trials of SCALE (N=3, drawn with a fixed 
 REPLICATE_SCALE ?= full
 SETTINGS ?= a,b
 EXP ?= ant
+
+# --- arguments (growlib/args.py), checked before anything starts: a bad SCALE, FAMILY, APPROACHES, EXP, RUNS or NB
+# is refused in one line naming the valid values (with a "did you mean"), exit 2, nothing started or left behind.
+# SCALE is checked here; the others by `python -m growlib.args` where they are given (once .venv exists; recursive
+# calls pass ARGS_CHECKED=1).
+ifeq ($(filter $(SCALE),ci small full),)
+$(error SCALE='$(SCALE)' is not valid; valid: ci, small, full)
+endif
+ARGS_GIVEN := $(strip $(if $(FAMILY),--family "$(FAMILY)") $(if $(APPROACHES),--approaches "$(APPROACHES)") \
+	$(if $(RUNS),--runs "$(RUNS)") $(if $(NB),--nb "$(NB)") $(if $(filter-out file,$(origin EXP)),--exp "$(EXP)"))
+ifneq ($(and $(ARGS_GIVEN),$(wildcard $(PY)),$(if $(ARGS_CHECKED),,yes)),)
+ARGS_REFUSED := $(shell $(PY) -m growlib.args $(ARGS_GIVEN) --replicate-scale "$(REPLICATE_SCALE)" \
+	--settings "$(SETTINGS)" 2>&1 >/dev/null)
+ifneq ($(ARGS_REFUSED),)
+$(error $(ARGS_REFUSED))
+endif
+endif
 replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|room (SETTINGS=a,b LIMIT=n RUNS=a/grown-d8/seed1,... WORKERS=2)
 	$(PY) -m growlib.replicate run --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS) --workers $(WORKERS) \
 	  $(if $(LIMIT),--limit $(LIMIT)) $(if $(RUNS),--labels $(RUNS))
