@@ -40,6 +40,8 @@ import pandas as pd
 import scipy.stats
 from rliable import metrics as rly_metrics
 
+from growlib.tuning import counts
+
 _MAX_RESAMPLE_ELEMENTS = 2_000_000  # resampled values held at once (bounds bootstrap memory)
 
 
@@ -471,7 +473,9 @@ def incumbent_trajectory(trials: pd.DataFrame, highest_budget: float | None = No
     earlier config stays. Returns one row per trial, columns ``env_interactions`` (cumulative
     ``env_steps`` after that trial), ``incumbent_cost`` and ``incumbent_config_id``; rows before the
     first highest-budget result are missing (NaN / NA). Plot it as a step function (``where="post"``).
-    Non-finite costs (crashed trials) consume interactions but never become the incumbent.
+    Trials that do not count (:func:`growlib.tuning.counts`: crashed, by their ``status`` column where there is
+    one, or of non-finite cost) consume interactions but never become the incumbent: the incumbent rule of
+    :func:`growlib.tuning.incumbent_index`.
     """
     _require(trials, ["config_id", "budget", "cost", "env_steps"], "incumbent_trajectory")
     if trials.empty:
@@ -479,10 +483,10 @@ def incumbent_trajectory(trials: pd.DataFrame, highest_budget: float | None = No
     top = trials["budget"].max() if highest_budget is None else highest_budget
     best, best_id = np.nan, None
     costs, ids = [], []
-    for config_id, budget, cost in zip(
-        trials["config_id"], trials["budget"], trials["cost"].astype(float), strict=True
+    for config_id, budget, cost, ok in zip(
+        trials["config_id"], trials["budget"], trials["cost"].astype(float), _counting(trials), strict=True
     ):
-        if budget == top and np.isfinite(cost) and not cost >= best:  # `not >=` is True while best is NaN
+        if budget == top and ok and not cost >= best:  # `not >=` is True while best is NaN
             best, best_id = cost, config_id
         costs.append(best)
         ids.append(best_id)
@@ -495,19 +499,26 @@ def incumbent_trajectory(trials: pd.DataFrame, highest_budget: float | None = No
     )
 
 
+def _counting(trials: pd.DataFrame) -> np.ndarray:
+    """(n,) bool: which rows of `trials` count as results (:func:`growlib.tuning.counts`, the incumbent rule's)."""
+    statuses = trials["status"] if "status" in trials.columns else [None] * len(trials)
+    return np.array([counts(s, c) for s, c in zip(statuses, trials["cost"].astype(float), strict=True)], dtype=bool)
+
+
 def budget_correlation(trials: pd.DataFrame, min_common: int = 3) -> pd.DataFrame:
     """Spearman rank correlation of cost between every pair of budgets (DeepCAVE's definition).
 
     `trials` has columns ``config_id, budget, cost``. As DeepCAVE's "Budget Correlation" plugin
     does, for budgets (b1, b2) it takes the configs evaluated on both, each config's mean cost on
     each budget (repeated evaluations averaged), and ``scipy.stats.spearmanr`` of the two cost
-    vectors. Rows with a non-finite cost (crashed trials; DeepCAVE keeps only successful ones) are
-    dropped. Returns a symmetric square DataFrame indexed and columned by budget (sorted); the
+    vectors. Trials that do not count (:func:`growlib.tuning.counts`: crashed by their ``status`` column where
+    there is one, or of non-finite cost; DeepCAVE keeps only successful ones) are dropped. Returns a symmetric
+    square DataFrame indexed and columned by budget (sorted); the
     diagonal is 1; an entry is NaN where fewer than `min_common` configs are common or a cost
     vector is constant. Values are not rounded (DeepCAVE rounds to 2 decimals for display).
     """
     _require(trials, ["config_id", "budget", "cost"], "budget_correlation")
-    ok = trials[np.isfinite(trials["cost"].astype(float))]
+    ok = trials[_counting(trials)]
     costs = ok.groupby(["config_id", "budget"])["cost"].mean().unstack("budget")  # (configs, budgets)
     budgets = sorted(trials["budget"].unique())
     costs = costs.reindex(columns=budgets)

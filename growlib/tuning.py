@@ -209,12 +209,19 @@ def rung_sizes(m: int, n0: int = 10, eta: float = 1.3) -> tuple[int, ...]:
     return tuple(max(1, math.floor(n0 / eta**i + 1e-9)) for i in range(int(m)))  # 1e-9: float error at exact powers
 
 
+def counts(status: str | None, cost: float) -> bool:
+    """Whether a trial counts as a result (for the incumbent, its trajectory and the budget correlations): it did
+    not crash and its cost is finite. A crashed trial's stored cost is the finite crash cost SMAC was told
+    (growlib.runner), so its status, not its cost, says it crashed; a missing status (None) counts by the cost."""
+    return status != "crashed" and math.isfinite(float(cost))
+
+
 def incumbent_index(budgets: Sequence[int], statuses: Sequence[str], costs: Sequence[float], top: int) -> int | None:
-    """THE incumbent rule: the position of the trial with the lowest finite cost on budget `top` (the approach's
-    highest), crashed trials excluded, the earliest of equals; None when no trial qualifies."""
+    """THE incumbent rule: the position of the trial with the lowest cost on budget `top` (the approach's
+    highest) among those that :func:`counts`, the earliest of equals; None when no trial qualifies."""
     best: int | None = None
     for i, (budget, status, cost) in enumerate(zip(budgets, statuses, costs, strict=True)):
-        if int(budget) == int(top) and status != "crashed" and math.isfinite(float(cost)):
+        if int(budget) == int(top) and counts(status, cost):
             if best is None or float(cost) < float(costs[best]):
                 best = i
     return best

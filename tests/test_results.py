@@ -11,6 +11,7 @@ import pytest
 
 from growlib import results
 from growlib.store import EpisodeRecord, StageRecord, Store, TrialRow
+from growlib.tuning import counts
 
 EXP = "deeper-room-random"
 SCALE = "small"  # 2 seeds per configuration (the profile's), so per-seed interactions are env_steps / 2
@@ -158,3 +159,26 @@ def test_extractor_weights_of_a_saved_agent(tmp_path):
     for w, layer in zip(weights, extractor_mlp(model).layers, strict=True):
         np.testing.assert_array_equal(w, layer.weight.detach().numpy())
     assert isinstance(pd.DataFrame(weights[0]), pd.DataFrame)
+
+
+def test_one_incumbent_rule_a_crashed_trial_counts_nowhere(tmp_path):
+    """A crashed trial (status 'crashed', its stored cost a finite number: here the lowest of all, as a worst
+    case) is neither the incumbent, nor on the optimization trajectory, nor a point of the budget correlations:
+    every caller uses growlib.tuning.counts (issue 32: one incumbent rule)."""
+    st = Store(tmp_path / "results.sqlite")
+    rows = [  # (trial, config, budget, cost, status): grown-d2 of deeper-room-random, budgets 1 and 2
+        (0, "A", 1, 0.1, "ok"), (1, "B", 1, 0.3, "ok"), (2, "C", 1, 0.5, "ok"), (3, "D", 1, 0.7, "ok"),
+        (4, "A", 2, 0.2, "ok"), (5, "B", 2, 0.4, "ok"), (6, "C", 2, 0.6, "ok"), (7, "D", 2, -9.0, "crashed"),
+    ]
+    for trial, config, budget, cost, status in rows:
+        st.write_trial(TrialRow("deeper-room-random", "grown-d2", trial, config, json.dumps({"batch_size": 32}),
+                                budget, 0, 0, "random", None, cost, json.dumps([cost, cost]), 100, 1.0, status,
+                                json.dumps([])))
+    assert not counts("crashed", -9.0) and counts("ok", 0.2) and not counts("ok", float("nan"))
+    best = results.incumbent_trial("small", "deeper-room-random", "grown-d2", store=st)
+    assert best["config_id"] == "A" and best["cost"] == pytest.approx(0.2)
+    traj = results.optimization_trajectories("small", "deeper-room-random", ["grown-d2"], store=st)["grown-d2"]
+    assert traj["incumbent_cost"].iloc[-1] == pytest.approx(0.2)  # not the crashed -9.0
+    corr = results.budget_correlation("small", "deeper-room-random", "grown-d2", store=st)
+    # A, B, C rank alike on both budgets (rho 1); with the crashed D (0.7 vs -9.0) counted it would be -0.2
+    assert corr.iloc[0, 1] == pytest.approx(1.0)
