@@ -7,12 +7,17 @@ return ``(Figure, ndarray of Axes)`` like ``plt.subplots``. They draw the tidy t
 scale stamped in a corner, :func:`table_to_files` writes a table as CSV + LaTeX.
 
 No backend is chosen here (notebooks keep their inline backend; tests select "Agg"), and no
-global style is set: colours come from seaborn's colourblind-safe "colorblind" palette, passed
-explicitly, with one colour per approach in the order the approaches are given.
+global style is set. Every approach has one colour and line style in every figure (:func:`approach_style`, the
+one mapping): the colour says its network's size (depth or width, from seaborn's colourblind-safe "colorblind"
+palette), the line style its kind (grown solid, static dashed, multi-fidelity static dotted, a fixed-configuration
+ablation dash-dot, a control arm ``<approach>@<donor>`` dash-dot-dot when grown, long dashes when static); the
+curriculum's approaches the same hue, lighter for a switch in the middle (``-mid``), darker at the end
+(``-end``). Curves that are no approach (``return``, ``action size``) take the palette in order.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -38,6 +43,37 @@ def palette(n: int) -> list[tuple[float, float, float]]:
     return [base[i % len(base)] for i in range(n)]
 
 
+_SIZE_COLOUR = {"d1": 2, "d2": 0, "d4": 1, "d8": 4, "w1024": 6, "w4096": 5}
+"""Network size -> index into the colourblind palette (green, blue, orange, purple, pink, brown: no two alike)."""
+_KIND_STYLE = {"grown": "-", "static": "--", "mf-static": ":"}
+_APPROACH = re.compile(r"(?<![\w-])(mf-static|static|grown)-(d\d+|w\d+)(-fixed|-mid|-end)?(@[\w-]+)?")
+
+
+def approach_style(label: str) -> dict[str, object] | None:
+    """The colour and line style (``color``, ``linestyle``) of the approach that `label` names (``grown-d8``,
+    ``static-d4@grown-d4``, ``grown-d4-mid``, or a label containing one, e.g. ``grown-d8 (a)``); None when it names
+    no approach. The same approach gets the same style in every figure (see the module docstring)."""
+    m = _APPROACH.search(label)
+    if m is None:
+        return None
+    kind, size, variant, donor = m.groups()
+    colour = np.array(sns.color_palette("colorblind")[_SIZE_COLOUR.get(size, 7)])
+    if variant == "-mid":  # the curriculum's switch in the middle: the same hue, lighter; at the end: darker
+        colour = colour + (1.0 - colour) * 0.35
+    elif variant == "-end":
+        colour = colour * 0.6
+    linestyle: object = "-." if variant == "-fixed" else _KIND_STYLE[kind]
+    if donor:  # trained with another approach's hyperparameters: grown dash-dot-dot, static long dashes
+        linestyle = (0, (6, 2, 1, 2, 1, 2)) if kind == "grown" else (0, (9, 3))
+    return {"color": tuple(float(c) for c in colour), "linestyle": linestyle}
+
+
+def _styles(labels: Sequence[str]) -> list[dict[str, object]]:
+    """One style per label: the approach's (:func:`approach_style`), else the palette's next colour, solid."""
+    rest = iter(palette(len(labels)))
+    return [approach_style(str(label)) or {"color": next(rest), "linestyle": "-"} for label in labels]
+
+
 def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 3.8)) -> Axes:
     if ax is None:
         _, ax = plt.subplots(figsize=figsize, layout="constrained")
@@ -60,10 +96,11 @@ def _require(df: pd.DataFrame, columns: Sequence[str], what: str) -> None:
         raise ValueError(f"{what} needs columns {list(columns)}; missing {missing} (has {list(df.columns)})")
 
 
-def _band(ax: Axes, df: pd.DataFrame, prefix: str, color: object, label: str | None, x: str = "timestep") -> None:
+def _band(ax: Axes, df: pd.DataFrame, prefix: str, color: object, label: str | None, x: str = "timestep",
+          linestyle: object = "-") -> None:
     """Mean line plus a CI band from columns ``{prefix}mean, {prefix}lo, {prefix}hi`` over column `x`."""
     ax.fill_between(df[x], df[f"{prefix}lo"], df[f"{prefix}hi"], color=color, alpha=BAND_ALPHA, linewidth=0)
-    ax.plot(df[x], df[f"{prefix}mean"], color=color, label=label, linewidth=1.6)
+    ax.plot(df[x], df[f"{prefix}mean"], color=color, label=label, linewidth=1.6, linestyle=linestyle)
 
 
 def optimization_process(curves: Mapping[str, pd.DataFrame], ax: Axes | None = None) -> Axes:
@@ -74,9 +111,9 @@ def optimization_process(curves: Mapping[str, pd.DataFrame], ax: Axes | None = N
     steps-post``; the NaN prefix before the first highest-budget result is left blank.
     """
     ax = _axes(ax)
-    for (name, df), color in zip(curves.items(), palette(len(curves)), strict=True):
+    for (name, df), style in zip(curves.items(), _styles(list(curves)), strict=True):
         _require(df, ["env_interactions", "incumbent_cost"], "optimization_process")
-        ax.step(df["env_interactions"], df["incumbent_cost"], where="post", color=color, label=name, linewidth=1.6)
+        ax.step(df["env_interactions"], df["incumbent_cost"], where="post", label=name, linewidth=1.6, **style)
     _style(ax, "Environment interactions", "Incumbent cost (−mean return)")
     ax.legend(frameon=False)
     return ax
@@ -106,13 +143,17 @@ def training_process(
     (``ax.collections``), then one Line2D per growth and per switch timestep.
     """
     ax = _axes(ax)
-    for (name, df), color in zip(curves.items(), palette(len(curves)), strict=True):
+    for (name, df), style in zip(curves.items(), _styles(list(curves)), strict=True):
         _require(df, ["timestep", "mean", "lo", "hi"], "training_process")
-        _band(ax, df, "", color, name)
-    growth = (
-        [s for steps in growth_steps.values() for s in steps] if isinstance(growth_steps, Mapping) else growth_steps
-    )
-    _vlines(ax, list(growth), GROWTH_COLOR, "growth", "-")
+        _band(ax, df, "", style["color"], name, linestyle=style["linestyle"])
+    growing = {name: list(steps) for name, steps in growth_steps.items() if len(steps)} if isinstance(
+        growth_steps, Mapping) else {"": list(growth_steps)}
+    if len(growing) > 1:  # several approaches grow at different steps: each one's lines in its own colour
+        for name, steps in growing.items():
+            style = approach_style(name)
+            _vlines(ax, steps, style["color"] if style else GROWTH_COLOR, f"growth of {name}", ":")
+    else:
+        _vlines(ax, [s for steps in growing.values() for s in steps], GROWTH_COLOR, "growth", "-")
     _vlines(ax, list(switch_steps), SWITCH_COLOR, "difficulty switch", "--")
     _style(ax, "Environment interactions (timesteps)", ylabel)
     ax.legend(frameon=False)
@@ -126,9 +167,9 @@ def return_vs_flops(curves: Mapping[str, pd.DataFrame], ax: Axes | None = None) 
     ``flops, mean, lo, hi``). Artists: per approach one Line2D and one band.
     """
     ax = _axes(ax)
-    for (name, df), color in zip(curves.items(), palette(len(curves)), strict=True):
+    for (name, df), style in zip(curves.items(), _styles(list(curves)), strict=True):
         _require(df, ["flops", "mean", "lo", "hi"], "return_vs_flops")
-        _band(ax, df, "", color, name, x="flops")
+        _band(ax, df, "", style["color"], name, x="flops", linestyle=style["linestyle"])
     _style(ax, "Training FLOPs (counted matmuls, rollouts + updates)", "Return (mean over seeds of IQM)")
     ax.legend(frameon=False)
     return ax
@@ -296,8 +337,9 @@ def death_share(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
     _require(df, ["approach", "timestep", "mean", "lo", "hi"], "death_share")
     ax = _axes(ax)
     approaches = list(dict.fromkeys(df["approach"]))
-    for name, color in zip(approaches, palette(len(approaches)), strict=True):
-        _band(ax, df[df["approach"] == name].sort_values("timestep"), "", color, str(name))
+    for name, style in zip(approaches, _styles([str(a) for a in approaches]), strict=True):
+        _band(ax, df[df["approach"] == name].sort_values("timestep"), "", style["color"], str(name),
+              linestyle=style["linestyle"])
     _style(ax, "Environment interactions (timesteps)", "Evaluation episodes ending in death")
     ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0))
     ax.set_ylim(0.0, 1.0)

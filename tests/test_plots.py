@@ -76,14 +76,39 @@ def test_training_process_lines_bands_and_markers() -> None:
     assert labels == ["grown 4", "static 4", "growth", "difficulty switch"]
 
 
-def test_training_process_growth_steps_per_approach_deduplicated() -> None:
+def test_training_process_growth_lines_of_several_approaches_are_told_apart() -> None:
+    """One approach growing: black lines, one per distinct step; several: each one's lines in its own colour."""
+    ax = plots.training_process({"grown-d4": curve(0.2), "static-d4": curve(-0.5)},
+                                growth_steps={"grown-d4": [500_000, 1_000_000, 1_000_000], "static-d4": []})
+    assert vertical_lines(ax, plots.GROWTH_COLOR) == 2 and len(ax.lines) == 2 + 2
     ax = plots.training_process(
-        {"grown 2": curve(), "grown 4": curve(0.2), "static 4": curve(-0.5)},
-        growth_steps={"grown 2": [1_000_000], "grown 4": [500_000, 1_000_000, 1_500_000], "static 4": []},
+        {"grown-d2": curve(), "grown-d4": curve(0.2), "static-d4": curve(-0.5)},
+        growth_steps={"grown-d2": [1_000_000], "grown-d4": [500_000, 1_000_000, 1_500_000], "static-d4": []},
     )
-    assert vertical_lines(ax, plots.GROWTH_COLOR) == 3
+    d2, d4 = (plots.approach_style(a)["color"] for a in ("grown-d2", "grown-d4"))
+    assert vertical_lines(ax, plots.GROWTH_COLOR) == 0 and vertical_lines(ax, d2) == 1
+    assert vertical_lines(ax, d4) == 3
     assert vertical_lines(ax, plots.SWITCH_COLOR) == 0
-    assert len(ax.lines) == 3 + 3
+    labels = ax.get_legend_handles_labels()[1]
+    assert "growth of grown-d2" in labels and "growth of grown-d4" in labels
+
+
+def test_every_approach_has_one_style_everywhere() -> None:
+    """One mapping: the colour is the size, the line style the kind; pairs, controls and curriculum variants differ."""
+    style = plots.approach_style
+    names = ["grown-d2", "grown-d4", "grown-d8", "static-d1", "static-d2", "static-d4", "static-d8", "mf-static-d4",
+             "mf-static-d8", "grown-d4-fixed", "static-d4@grown-d4", "grown-d4@static-d4", "grown-d4-mid",
+             "grown-d4-end", "grown-w1024", "static-w4096"]
+    styles = {n: (style(n)["color"], str(style(n)["linestyle"])) for n in names}
+    assert len(set(styles.values())) == len(names)  # no two approaches alike
+    assert style("grown-d8")["color"] == style("static-d8")["color"] != style("grown-d4")["color"]
+    assert (style("grown-d8")["linestyle"], style("static-d8")["linestyle"]) == ("-", "--")
+    assert style("grown-d8 (setting a)") == style("grown-d8") and style("return") is None
+    ax = plots.training_process({"static-d1": curve(), "grown-d4": curve(0.2)})
+    other = plots.training_process({"grown-d4": curve(0.2), "static-d2": curve(), "static-d1": curve()})
+    first = {line.get_label(): line.get_color() for line in ax.lines}
+    second = {line.get_label(): line.get_color() for line in other.lines}
+    assert first["static-d1"] == second["static-d1"] and first["grown-d4"] == second["grown-d4"]  # not by position
 
 
 def test_correlation_matrix_annotated() -> None:
