@@ -15,6 +15,7 @@ which approaches are compared with which (:meth:`Experiment.same_size_static`, :
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,6 +27,9 @@ from growlib.nets import Arch, default_width
 from growlib.params import PPOParams
 from growlib.specs import EvalSpec, RunSpec, StageSpec
 from growlib.tuning import rung_sizes
+
+_WIDEN_FACTOR: int = next(f.default for f in dataclasses.fields(RunSpec) if f.name == "widen_factor")
+"""How much every Net2WiderNet growth of the matrix widens (RunSpec's default; the matrix sets no other)."""
 
 ROOM10, MONSTER10, ROOM15, ANT = "Room-Random-10x10", "Room-Monster-10x10", "Room-Random-15x15", "Ant"
 
@@ -161,10 +165,11 @@ class Approach:
 
     @property
     def final_arch(self) -> Arch:
-        """The extractor after its last growth (Net2WiderNet doubles, as :class:`growlib.specs.RunSpec` does)."""
+        """The extractor after its last growth (Net2WiderNet by :attr:`growlib.specs.RunSpec.widen_factor`'s default,
+        as every run of the matrix grows)."""
         arch = self.arch
         for _ in range(self.n_stages - 1 if self.grown else 0):
-            arch = arch.deeper() if self.op == "deeper" else arch.wider(2)
+            arch = arch.deeper() if self.op == "deeper" else arch.wider(_WIDEN_FACTOR)
         return arch
 
     @property

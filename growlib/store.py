@@ -438,14 +438,6 @@ class Store:
         with self.transaction() as con:
             self._write_stage(con, record, episodes, dormant)
 
-    def delete_stages_from(self, run_key: str, stage: int) -> None:
-        """Forget stage `stage` and every later one of a run (their checkpoint is unusable)."""
-        with self.transaction() as con:
-            con.execute("DELETE FROM dormant WHERE run_key = ? AND stage >= ?", (run_key, stage))
-            con.execute("DELETE FROM evaluations WHERE run_key = ? AND stage >= ?", (run_key, stage))
-            con.execute("DELETE FROM stages WHERE run_key = ? AND stage >= ?", (run_key, stage))
-            con.execute("UPDATE runs SET status = 'running' WHERE run_key = ?", (run_key,))
-
     def stages(self, run_key: str) -> dict[int, StageRecord]:
         """The recorded stages of a run, by index."""
         with self._connect() as con:
