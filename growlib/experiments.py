@@ -115,7 +115,7 @@ PROFILES: dict[str, ScaleProfile] = {
                 budget_per_seed=4096, eval_every=512, eval_episodes=2, final_episodes=3,
                 eval_horizon=200, width_divisor=16, bootstrap=200),
 }
-"""The scale profiles (see the README for what each reproduces and how long it takes)."""
+"""The scale profiles (docs/scales.md says what each reproduces and how long it takes)."""
 
 
 def get_profile(scale: str) -> ScaleProfile:

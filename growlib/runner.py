@@ -330,9 +330,9 @@ def run_matrix(
     Serial in this process when ``n_workers == 1`` and no `scheduler`; otherwise every approach's
     HPO is driven by its own thread here while all trials share ONE Dask cluster: a LocalCluster
     of `n_workers` single-thread processes, or the cluster at `scheduler` (e.g. dask-jobqueue's
-    SLURMCluster, see the README). Each approach's trials are the same either way. `device` (``auto`` |
+    SLURMCluster, see docs/scaling-out.md). Each approach's trials are the same either way. `device` (``auto`` |
     ``cpu`` | ``cuda``) is where every trial's networks live, resolved on the worker running it (one worker per
-    GPU, see the README's *GPU workers*); it is how runs are executed, not part of their keys.
+    GPU, see docs/scaling-out.md, *GPU workers*); it is how runs are executed, not part of their keys.
     """
     check_device(device)
     exps = [experiment(n) for n in names]
