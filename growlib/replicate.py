@@ -277,8 +277,9 @@ def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_wo
                 limit: int | None = None, progress: bool = True, labels: Iterable[str] | None = None,
                 exp: str = "ant") -> list[ReplicationRun]:
     """Train replication `exp`'s unfinished runs (only those of `labels` if given; at most `limit`, in campaign
-    order) on `n_workers` Dask workers (one torch thread each; 1: in this process), recording and shipping each as
-    soon as it finishes. Returns the runs finished by this call."""
+    order) on `n_workers` Dask workers (one torch thread each; 1: in this process, one after the other), recording
+    and shipping each as soon as it finishes, before the next one starts on its worker. Returns the runs finished by
+    this call."""
     runs_root, store = paths.runs_dir(scale), open_store(scale)
     ship_finished(scale, settings, store, exp)
     todo = missing(scale, settings, exp)
@@ -296,7 +297,16 @@ def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_wo
     done: list[ReplicationRun] = []
     with dask_client_or_none(n_workers > 1, n_workers) as client:
         executor = DaskExecutor(client) if client is not None else SerialExecutor()
-        pending = {executor.submit(_train_one, r.spec, str(runs_root)): r for r in todo}
+        queue, pending = list(todo), {}
+
+        def submit_more() -> None:
+            # at most one run per worker in flight: a serial executor trains at submission, so submitting every run
+            # at once would train them all before the first is shipped
+            while queue and len(pending) < max(1, n_workers):
+                run = queue.pop(0)
+                pending[executor.submit(_train_one, run.spec, str(runs_root))] = run
+
+        submit_more()
         while pending:
             for fut in executor.wait_first(list(pending)):
                 run = pending.pop(fut)
@@ -307,6 +317,7 @@ def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_wo
                 if progress:
                     print(f"[replicate] done {run.label}: final return {result.stages[-1].final_return:.1f} "
                           f"({len(done)}/{len(todo)})", flush=True)
+            submit_more()
     return done
 
 

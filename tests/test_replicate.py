@@ -144,6 +144,8 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
     assert set(ms) == {"a/grown-d8/seed0", "a/static-d8/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d8/seed0"]
     assert m["env_steps"] == 2048 and m["computation_version"] >= 2 and m["machine"]["cores"] >= 1
+    # one worker: the first run is shipped before the second starts (not every run trained, then all shipped)
+    assert m["shipped"] <= ms["a/static-d8/seed0"]["started"], (m["shipped"], ms["a/static-d8/seed0"]["started"])
     weights = np.load(Path(m["path"]) / "weights.npz")
     assert len(weights.files) == 8  # grown to depth 8
     assert set(open_store("ci").frame("runs")["status"]) == {"finished"}
