@@ -13,6 +13,7 @@ names the budget of the last surrogate fit and ``_previous_entries`` caches it (
 from __future__ import annotations
 
 import copy
+import inspect
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -110,7 +111,7 @@ class JournalConfigSelector(_JournalReplay, ConfigSelector):
     """Stock SMAC's ConfigSelector (a static baseline's), replaying a resumed HPO's journal (:class:`_JournalReplay`);
     with nothing recorded it is stock SMAC's."""
 
-    def __init__(self, scenario: Scenario, *, retrain_after: int, retries: int = 16) -> None:
+    def __init__(self, scenario: Scenario, *, retrain_after: int, retries: int) -> None:
         super().__init__(scenario, retrain_after=retrain_after, max_new_config_tries=retries)
         self._start_replay()
 
@@ -213,13 +214,16 @@ def make_smac(space: ConfigurationSpace, settings: HPOSettings, out_dir: Path, a
             **common,
         )
     facade = BlackBoxFacade if settings.facade == "blackbox" else HyperparameterOptimizationFacade
-    # the facade's own default retrain_after (BlackBoxFacade 1, HPO facade 8) unless the settings give one
-    default = 1 if facade is BlackBoxFacade else 8
+    # the facade's own defaults (BlackBoxFacade retrain_after 1, HPO facade 8; retries 16), read from SMAC, unless the
+    # settings give a retrain_after
+    defaults = {k: p.default for k, p in inspect.signature(facade.get_config_selector).parameters.items()
+                if k in ("retrain_after", "retries")}
+    retrain_after = defaults["retrain_after"] if settings.retrain_after is None else settings.retrain_after
     return facade(
         scenario,
         None,
         intensifier=facade.get_intensifier(scenario, max_config_calls=1),  # one evaluation per config
         acquisition_maximizer=_deterministic_maximizer(facade, scenario),
-        config_selector=JournalConfigSelector(scenario, retrain_after=settings.retrain_after or default),
+        config_selector=JournalConfigSelector(scenario, retrain_after=retrain_after, retries=defaults["retries"]),
         **common,
     )
