@@ -43,8 +43,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torch import nn  # noqa: E402
 
+from growlib.chars import CharsEncoder  # noqa: E402
 from growlib.morph import net2deeper, net2wider  # noqa: E402
-from growlib.nets import Arch, CharsEncoder, GrowableMLP  # noqa: E402
+from growlib.nets import Arch, GrowableMLP  # noqa: E402
 from growlib.perf import adam_kwargs  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data" / "room_obs.npz"

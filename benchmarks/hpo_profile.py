@@ -43,7 +43,7 @@ the end; its workers import growlib from there), after the current tree -- never
 prints both breakdowns side by side and, as the last line, ``speedup X.XXx`` = current env steps/s over
 the baseline's.
 
-``--chars-input dense,sparse`` runs the current tree once per MiniHack input layer (``growlib.nets.CHARS_INPUTS``;
+``--chars-input dense,sparse`` runs the current tree once per MiniHack input layer (``growlib.chars.CHARS_INPUTS``;
 default ``dense``, the HPO matrix's: each trial's run specs get ``chars_input`` set, Ant's stay as they are), labelled
 ``current <layer>``; the last line's speedup is then the last layer's env steps/s over the baseline's (without a
 baseline: over the first layer's).

@@ -3,8 +3,9 @@
 For each of the Room replication's incumbent configurations of setting ``a`` (``REPLICATIONS['room']``: grown-d4
 at depth 1 and at depth 4, static-d4, static-d2, static-d1), at full width 512 with 5 envs x 2048 steps and one
 torch thread, it builds the agent (``growlib.nets.build_ppo``, the seed of the run's stage 0) twice, with
-``chars_input="dense"`` (the layer of computation version 2) and ``"sparse"`` (:class:`growlib.nets.CharsEncoder`
-on the varying screen positions only) in this process, and times one rollout (SB3's ``collect_rollouts``) and one
+``chars_input="dense"`` (the layer of computation version 2) and ``"sparse"`` (:class:`growlib.chars.
+BlankCollapsedLinear`: per-sample work on the varying screen positions only, the never-varied ones' columns collapsed
+into one shared column with one Adam state) in this process, and times one rollout (SB3's ``collect_rollouts``) and one
 update (``PPO.train``) of each (``learn`` of one rollout), then one periodic evaluation (``growlib.evaluation.
 Evaluator``, 10 episodes, batch 10) of the updated agent; the two agents alternate, ``--repeats`` times (default 2),
 and each phase's fastest iteration counts (the machine is shared). Both start from the same network; the largest
@@ -45,8 +46,9 @@ import torch  # noqa: E402
 from stable_baselines3.common.utils import set_random_seed  # noqa: E402
 
 from growlib import perf  # noqa: E402
+from growlib.chars import CHARS_INPUTS  # noqa: E402
 from growlib.evaluation import Evaluator  # noqa: E402
-from growlib.nets import CHARS_INPUTS, Arch, build_ppo  # noqa: E402
+from growlib.nets import Arch, build_ppo  # noqa: E402
 from growlib.params import PPOParams  # noqa: E402
 from growlib.replicate import REPLICATIONS, runs  # noqa: E402
 from growlib.train import stage_seed  # noqa: E402
@@ -145,8 +147,8 @@ def measure(approach: str, depth: int, n_steps: int, repeats: int) -> tuple[dict
             set_random_seed(stage_seed(0, r + 1))  # both layers' iteration r samples its actions from one stream
             runs_[layer].append(iteration(model, times))
         if r == 0:
-            params = [list(m.policy.parameters()) for m, _ in agents.values()]
-            diff = max((a - b).abs().max().item() for a, b in zip(*params, strict=True))
+            dense, sparse = (m.policy.state_dict() for m, _ in agents.values())  # the dense layer's format, both
+            diff = max((dense[name] - sparse[name]).abs().max().item() for name in dense)
     out = {}
     for layer, its in runs_.items():
         best = {k: min(it[k] for it in its) for k in ("rollout", "update", "clip", "adam")}

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from growlib.nets import Arch, GrowableExtractor, GrowableMLP, extractor_mlp
+from growlib.nets import Arch, GrowableExtractor, GrowableMLP, extractor_mlp, parameter_count
 
 if TYPE_CHECKING:  # the morphisms need torch only (benchmarks/gpu_check.py runs them without SB3)
     from stable_baselines3 import PPO
@@ -242,7 +242,7 @@ def grow_agent(
     policy = model.policy
     mlp = extractor_mlp(model)
     before = mlp.arch
-    n_before = sum(p.numel() for p in policy.parameters())
+    n_before = parameter_count(policy)
     old_opt = policy.optimizer
     old_state = {name: old_opt.state.get(p, {}) for name, p in mlp.named_parameters()}
 
@@ -261,7 +261,7 @@ def grow_agent(
     policy.features_extractor_kwargs = {**policy.features_extractor_kwargs, "sizes": sizes}
     fe_kwargs = {**model.policy_kwargs.get("features_extractor_kwargs", {}), "sizes": sizes}
     model.policy_kwargs = {**model.policy_kwargs, "features_extractor_kwargs": fe_kwargs}
-    n_after = sum(p.numel() for p in policy.parameters())
+    n_after = parameter_count(policy)
     return GrowthReport(op, before, grown.arch, n_before, n_after)
 
 

@@ -42,6 +42,8 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from growlib.chars import layout_frozen
+
 if TYPE_CHECKING:  # torch only at import: benchmarks/gpu_check.py runs growlib.nets / morph without SB3
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
@@ -131,8 +133,9 @@ def minibatch_flops(model: OnPolicyAlgorithm, batch_size: int | None = None) -> 
     """Matmul FLOPs of one PPO minibatch: ``evaluate_actions`` forward + loss backward.
 
     The loss is a stand-in (``-(values + log_prob + entropy).mean()``) that reaches every
-    matmul that PPO's loss reaches. Parameters, gradients and torch's global RNG are left as they
-    were, so counting does not change a training run.
+    matmul that PPO's loss reaches. Parameters, gradients, a sparse input layer's live columns
+    (:func:`growlib.chars.layout_frozen`) and torch's global RNG are left as they were, so counting does not change
+    a training run.
     """
     policy = model.policy
     b = int(batch_size or model.batch_size)
@@ -149,7 +152,8 @@ def minibatch_flops(model: OnPolicyAlgorithm, batch_size: int | None = None) -> 
         return -(values.flatten() + log_prob + ent).mean()
 
     try:
-        flops = count_flops(step, (obs, actions), backward=True)
+        with layout_frozen(policy):
+            flops = count_flops(step, (obs, actions), backward=True)
     finally:
         for p, g in zip(policy.parameters(), saved, strict=True):
             p.grad = g

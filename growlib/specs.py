@@ -7,10 +7,11 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from growlib import checks
+from growlib.chars import CHAR_CHANNELS, check_chars_input
 from growlib.envs import HELDOUT_EPISODES, env_spec
 from growlib.ids import canonical_json, digest
 from growlib.morph import DEFAULT_NOISE, GROWTH_OPS
-from growlib.nets import CHAR_CHANNELS, Arch, check_chars_input, check_fits, default_width
+from growlib.nets import Arch, check_fits, default_width
 from growlib.params import PPOParams
 from growlib.store import DormantRecord, EpisodeRecord, StageRecord
 
@@ -105,7 +106,7 @@ class RunSpec:
     width: int | None = None
     """Preprocessing / head width (None: the protocol's, see :func:`growlib.nets.default_width`)."""
     chars_input: str = "dense"
-    """MiniHack's input layer (:data:`growlib.nets.CHARS_INPUTS`): ``dense`` (every screen position) or ``sparse``
+    """MiniHack's input layer (:data:`growlib.chars.CHARS_INPUTS`): ``dense`` (every screen position) or ``sparse``
     (only where the screen varies: the same network, rounded differently). Ant has none and takes only ``dense``."""
 
     def __post_init__(self) -> None:

@@ -41,7 +41,7 @@ from growlib import checkpoints
 from growlib.checkpoints import Finished
 from growlib.evaluation import Evaluator, Normalize, StageCallback, normalizer, params_finite, worst_return
 from growlib.morph import grow_agent
-from growlib.nets import build_ppo, extractor_mlp, training_env
+from growlib.nets import build_ppo, extractor_mlp, parameter_count, training_env
 from growlib.perf import fast_numerics, resolve_device, rollout_flops_per_step, update_flops
 from growlib.specs import RunResult, RunSpec, StageSpec
 from growlib.store import EpisodeRecord, StageRecord, Store
@@ -156,7 +156,7 @@ def _stage_record(
     stage, ok = spec.stages[k], checkpoint is not None
     return StageRecord(
         run_key=spec.key, stage=k, env=stage.env, grow=stage.grow, arch=extractor_mlp(model).arch.sizes,
-        n_params=sum(p.numel() for p in model.policy.parameters()), step_start=start, step_end=model.num_timesteps,
+        n_params=parameter_count(model.policy), step_start=start, step_end=model.num_timesteps,
         wall_s=wall, steps_per_s=(model.num_timesteps - start) / wall, status="ok" if ok else "diverged",
         final_return=float(np.mean([e.ret for e in final])) if ok else None,
         checkpoint=str(checkpoint.relative_to(runs_root)) if checkpoint is not None else None,

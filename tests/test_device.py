@@ -224,7 +224,8 @@ def test_a_tiny_run_on_an_explicit_cpu_is_bit_identical_to_the_default(tmp_path)
 def test_nets_and_morph_import_with_torch_alone():
     done = _torch_only("""
 import torch, growlib.nets, growlib.morph
-from growlib.nets import Arch, CharsEncoder, GrowableMLP
+from growlib.chars import CharsEncoder
+from growlib.nets import Arch, GrowableMLP
 enc, mlp = CharsEncoder((21, 79), 8), GrowableMLP(8, (8, 8))
 x = mlp(enc(torch.zeros(2, 21, 79)))
 grown, _ = growlib.morph.net2wider(growlib.morph.net2deeper(mlp), 2, 0.0)

@@ -6,7 +6,8 @@ import torch
 from torch import nn
 
 from growlib import perf
-from growlib.nets import Arch, CharsEncoder, NetSpec, build_ppo
+from growlib.chars import CharsEncoder
+from growlib.nets import Arch, NetSpec, build_ppo
 from growlib.params import PPOParams
 
 

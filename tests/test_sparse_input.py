@@ -1,5 +1,6 @@
 """The sparse chars input layer (issue 28): the dense layer's parameters, initialisation, function and gradients on
-real Room observations (float rounding only), its inference cache, its place in a run's identity, and resume."""
+real Room observations (float rounding only), its Adam steps and optimizer state, its place in a run's identity, and
+resume."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ import torch
 from stable_baselines3 import PPO
 from torch import nn
 
+from growlib.chars import BLANK_CHAR, BlankCollapsingAdam, CharsEncoder
 from growlib.envs import collect_observations
-from growlib.nets import BLANK_CHAR, Arch, CharsEncoder, GrowableMLP, NetSpec, build_ppo, extractor_mlp
+from growlib.nets import Arch, GrowableMLP, NetSpec, build_ppo, extractor_mlp, parameter_count
 from growlib.params import PPOParams
-from growlib.perf import adam_kwargs
+from growlib.perf import adam_kwargs, minibatch_flops, rollout_flops_per_step
 from growlib.specs import EvalSpec, RunSpec
 
 ROOM, ROOM15 = "Room-Random-10x10", "Room-Random-15x15"
@@ -43,7 +45,9 @@ def _pair(width: int = 64, seed: int = 0) -> tuple[CharsEncoder, CharsEncoder]:
     torch.manual_seed(seed)
     dense = CharsEncoder(out=width)
     torch.manual_seed(seed)
-    return dense, CharsEncoder(out=width, sparse=True)
+    sparse = CharsEncoder(out=width, sparse=True)
+    sparse.proj.collapse()  # as its optimizer does (BlankCollapsingAdam)
+    return dense, sparse
 
 
 def _grads(enc: nn.Module, obs: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -67,6 +71,23 @@ def test_same_parameters_and_initialisation_as_dense():
         assert a[name].shape == b[name].shape and a[name].dtype == b[name].dtype and torch.equal(a[name], b[name])
 
 
+def _dense_gradient(enc: CharsEncoder) -> torch.Tensor:
+    """The sparse encoder's weight gradient as the dense layer's (out, C * P): live columns as they are, every
+    collapsed column the shared one's (stored sqrt(n) times one column's)."""
+    layer = enc.proj
+    g = layer.weight.grad.clone()
+    g[:, -1] /= layer.grad_scale
+    return layer.dense_state(g)
+
+
+def _assert_gradients_equal(dense: CharsEncoder, grad_d: dict[str, torch.Tensor], sparse: CharsEncoder,
+                            grad_s: dict[str, torch.Tensor]) -> None:
+    assert set(grad_s) == set(grad_d)
+    for name in grad_d:
+        got = _dense_gradient(sparse) if name == "proj.weight" else grad_s[name]
+        torch.testing.assert_close(got, grad_d[name], **GRAD_TOL, msg=name)
+
+
 @pytest.mark.parametrize("batch", [1, 5, 64])
 def test_forward_and_every_gradient_equal_dense(room_obs, batch):
     dense, sparse = _pair()
@@ -75,88 +96,124 @@ def test_forward_and_every_gradient_equal_dense(room_obs, batch):
     y_d, grad_d = _grads(dense, obs, g)
     y_s, grad_s = _grads(sparse, obs, g)
     torch.testing.assert_close(y_s, y_d, **FWD_TOL)
-    assert set(grad_s) == set(grad_d)
-    for name in grad_d:
-        torch.testing.assert_close(grad_s[name], grad_d[name], **GRAD_TOL, msg=name)
+    _assert_gradients_equal(dense, grad_d, sparse, grad_s)
     assert grad_d["proj.weight"].abs().max() > 0.1  # a gradient to compare
+    assert sparse.proj.n_collapsed == 1659 - 100  # only the room's cells have columns of their own
 
 
 def test_a_batch_mixing_10x10_and_15x15_is_exact(room_obs, room15_obs):
     """The curriculum's switch: positions that never varied in 10x10 vary in part of the batch."""
     dense, sparse = _pair()
+    sparse(room_obs[:5])  # recorded for autograd: the room's cells get columns of their own
+    assert sparse.proj.n_collapsed == 1559
+    with torch.no_grad():  # inference on 15x15 positions still collapsed: exact, and the layout is unchanged
+        torch.testing.assert_close(sparse(room15_obs[:10]), dense(room15_obs[:10]), **FWD_TOL)
+        assert sparse.proj.n_collapsed == 1559
     obs = torch.cat([room_obs[:20], room15_obs[:12]])
     g = torch.randn(len(obs), 64, generator=torch.Generator().manual_seed(7))
     y_d, grad_d = _grads(dense, obs, g)
     y_s, grad_s = _grads(sparse, obs, g)
     torch.testing.assert_close(y_s, y_d, **FWD_TOL)
-    for name in grad_d:
-        torch.testing.assert_close(grad_s[name], grad_d[name], **GRAD_TOL, msg=name)
-    with torch.no_grad():  # and the inference path, after 10x10-only batches filled the cache
-        sparse(room_obs[:5])
-        torch.testing.assert_close(sparse(obs[15:25]), dense(obs[15:25]), **FWD_TOL)
+    _assert_gradients_equal(dense, grad_d, sparse, grad_s)
+    assert sparse.proj.n_collapsed == 1659 - 225
 
 
-def _train_20_steps(enc: CharsEncoder, obs: torch.Tensor) -> tuple[list[torch.Tensor], list[float]]:
-    """20 steps of fused Adam (SB3's eps) with global-norm clipping at 0.5, as PPO takes them, on an encoder +
-    extractor + value head regressing fixed targets; returns the parameters and the losses."""
+def _net(enc: CharsEncoder) -> nn.Module:
     torch.manual_seed(1)
-    net = nn.Sequential(enc, GrowableMLP(enc.out_features, (64,)), nn.Linear(64, 1))
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3, **adam_kwargs())
+    return nn.Sequential(enc, GrowableMLP(enc.out_features, (64,)), nn.Linear(64, 1))
+
+
+def _optimizer(net: nn.Module, sparse: bool, lr: float = 1e-3) -> torch.optim.Optimizer:
+    return (BlankCollapsingAdam if sparse else torch.optim.Adam)(net.parameters(), lr=lr, **adam_kwargs())
+
+
+def _train_20_steps(enc: CharsEncoder, obs: torch.Tensor, obs15: torch.Tensor
+                    ) -> tuple[nn.Module, torch.optim.Optimizer, list[float]]:
+    """20 steps of fused Adam (SB3's eps; the sparse layer's optimizer for the sparse encoder) with global-norm
+    clipping at 0.5, as PPO takes them, on an encoder + extractor + value head regressing fixed targets. Step 10's
+    batch is half 15x15 (new positions, the previous step's graph still alive, as in PPO's loop), and after step 15's
+    backward a forward with one more new position comes before its step. Returns the network, its optimizer and the
+    losses."""
+    net = _net(enc)
+    opt = _optimizer(net, enc.sparse)
     target = torch.randn(len(obs), 1, generator=torch.Generator().manual_seed(2))
     losses = []
     for step in range(20):
         batch = slice(16 * step, 16 * step + 16)
-        loss = ((net(obs[batch]) - target[batch]) ** 2).mean()
+        x = torch.cat([obs[batch][:8], obs15[:8]]) if step == 10 else obs[batch]
+        loss = ((net(x) - target[batch]) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(net.parameters(), 0.5)
+        if step == 15:  # recorded, never backpropagated: its new position joins with the pending gradient
+            odd = obs15[8:10].clone()
+            odd[:, 0, 0] = ord("#")  # a corner of the screen no room reaches
+            net(odd)
         opt.step()
         losses.append(loss.item())
-    return [p.detach().clone() for p in net.parameters()], losses
+    return net, opt, losses
 
 
-def test_20_adam_steps_with_clipping_equal_dense(room_obs):
+def test_20_adam_steps_with_clipping_equal_dense(room_obs, room15_obs):
     dense, sparse = _pair()
-    p_d, loss_d = _train_20_steps(dense, room_obs)
-    p_s, loss_s = _train_20_steps(sparse, room_obs)
+    net_d, opt_d, loss_d = _train_20_steps(dense, room_obs, room15_obs)
+    net_s, opt_s, loss_s = _train_20_steps(sparse, room_obs, room15_obs)
     np.testing.assert_allclose(loss_s, loss_d, rtol=1e-5)
+    p_d, p_s = net_d.state_dict(), net_s.state_dict()
     start = _pair()[0].state_dict()["proj.weight"]
-    assert (p_d[2] - start).abs().max() > 1e-2  # the layer moved: 20 steps of ~1e-3
-    for a, b in zip(p_d, p_s, strict=True):
-        torch.testing.assert_close(b, a, **STEPS_TOL)
+    assert (p_d["0.proj.weight"] - start).abs().max() > 1e-2  # the layer moved: 20 steps of ~1e-3
+    for name in p_d:
+        torch.testing.assert_close(p_s[name], p_d[name], **STEPS_TOL, msg=name)
+    assert sparse.proj.n_collapsed == 1659 - 226  # step 10 made the 15x15 cells live, step 15 the corner
+    # the optimizer's state dict is the dense layer's, moments equal within rounding
+    s_d, s_s = opt_d.state_dict(), opt_s.state_dict()
+    assert s_d["param_groups"] == s_s["param_groups"]
+    for i, state in s_d["state"].items():
+        for key in ("exp_avg", "exp_avg_sq"):
+            scale = state[key].abs().max()
+            torch.testing.assert_close(s_s["state"][i][key] / scale, state[key] / scale, rtol=0, atol=1e-5)
 
 
-def test_inference_cache_is_exact_and_dropped_when_the_weights_change(room_obs):
-    dense, sparse = _pair()
-    obs = room_obs[:5]
-    opt = torch.optim.Adam(sparse.parameters(), lr=1e-2, **adam_kwargs())  # fused: bumps no version counter
+def test_loading_collapses_the_columns_whose_moments_agree_and_keeps_everything(room_obs, room15_obs):
+    """What a stage's start does (PPO.load: the policy's state dict, then the optimizer's)."""
+    net, opt, _ = _train_20_steps(_pair()[1], room_obs, room15_obs)
+    trained = net[0].proj
+    torch.manual_seed(9)
+    fresh = CharsEncoder(out=64, sparse=True)
+    net2 = _net(fresh)
+    opt2 = _optimizer(net2, True)
+    net2.load_state_dict(net.state_dict())
+    opt2.load_state_dict(opt.state_dict())
+    # live again: every cell of the rooms; collapsed again: columns whose moments equal the shared ones bit for bit
+    # (the corner made live at step 15 may be one: blank in every batch since, it was stepped like the shared column)
+    cells = set((room15_obs != BLANK_CHAR).flatten(1).any(0).nonzero().squeeze(1).tolist())
+    live = fresh.proj.live.tolist()
+    assert live == sorted(live) and cells <= set(live) <= set(trained.live.tolist())
     with torch.no_grad():
-        first = sparse(obs)
-        memo = sparse._cache
-        again = sparse(obs)
-        assert sparse._cache is memo and torch.equal(again, first)  # served from the cache
-        sparse.clear_cache()
-        assert torch.equal(sparse(obs), first)  # the cache is a memo: bit for bit the uncached value
-        torch.testing.assert_close(first, dense(obs), **FWD_TOL)
-    (sparse(room_obs[5:40]) ** 2).sum().backward()
+        torch.testing.assert_close(net2(room_obs[:32]), net(room_obs[:32]), rtol=0, atol=1e-7)
+    for (k, a), b in zip(opt.state_dict()["state"].items(), opt2.state_dict()["state"].values(), strict=True):
+        for key in a:
+            assert torch.equal(a[key], b[key]), (k, key)  # the dense state round-trips bit for bit
+    # a policy state dict loaded over a trained layer keeps its layout and takes the new function
+    other = CharsEncoder(out=64)
+    before = fresh.proj.weight.shape
+    fresh.load_state_dict(other.state_dict())
+    assert fresh.proj.weight.shape == before
     with torch.no_grad():
-        sparse(obs)  # the cache holds the weights before the step
+        torch.testing.assert_close(fresh(room_obs[:8]), other(room_obs[:8]), **FWD_TOL)
+
+
+def test_the_sparse_layer_refuses_weight_decay_and_counts_as_dense(room_obs):
+    dense, sparse = _pair(width=32)
+    with pytest.raises(ValueError, match="weight decay"):
+        BlankCollapsingAdam(sparse.parameters(), lr=1e-3, weight_decay=0.1)
+    assert parameter_count(sparse) == parameter_count(dense) == sum(p.numel() for p in dense.parameters())
+    torch.manual_seed(0)
+    uncollapsed = CharsEncoder(out=32, sparse=True)  # trained by an optimizer that does not know it: dense, exact
+    opt = torch.optim.Adam(uncollapsed.parameters(), lr=1e-3)
+    (uncollapsed(room_obs[:8]) ** 2).sum().backward()
     opt.step()
-    with torch.no_grad():
-        stepped = sparse(obs)
-        sparse.clear_cache()
-        assert torch.equal(stepped, sparse(obs)) and not torch.equal(stepped, first)
-        dense.load_state_dict(sparse.state_dict())
-        torch.testing.assert_close(stepped, dense(obs), **FWD_TOL)
-        other = CharsEncoder(out=64)
-        sparse.load_state_dict(other.state_dict())  # with a cache in place
-        torch.testing.assert_close(sparse(obs), other(obs), **FWD_TOL)
-        sparse.proj.weight.mul_(2)  # an in-place write
-        doubled = sparse(obs)
-        sparse.clear_cache()
-        assert torch.equal(doubled, sparse(obs))
-        sparse.proj.weight = nn.Parameter(other.proj.weight.clone())  # a replaced parameter
-        torch.testing.assert_close(sparse(obs), other(obs), **FWD_TOL)
+    assert not uncollapsed.proj.compact and uncollapsed.proj.weight.shape == (32, 3318)
 
 
 def _tiny_params() -> PPOParams:
@@ -183,6 +240,15 @@ def test_ppo_agents_have_one_state_dict_format_and_save_load_keeps_the_layer(tmp
     # (no closeness check of PPO's parameters here: Adam turns rounding-level differences of near-zero gradients
     # into steps of the learning rate, as the dense layer on 2 threads does against 1; test_20_adam_steps_... pins it)
     assert [w.shape for w in (layer.weight for layer in extractor_mlp(loaded["sparse"]).layers)] == [(32, 32)] * 2
+    # the sparse agent's optimizer is the layer's, the room's 100 cells stay live through save and load, and counting
+    # FLOPs on random chars (every position non-blank) changes no layout
+    assert isinstance(models["sparse"].policy.optimizer, BlankCollapsingAdam)
+    assert isinstance(loaded["sparse"].policy.optimizer, BlankCollapsingAdam)
+    layers = [m.policy.features_extractor.pre.proj for m in (models["sparse"], loaded["sparse"])]
+    assert [layer.n_collapsed for layer in layers] == [1559, 1559]
+    minibatch_flops(loaded["sparse"])
+    rollout_flops_per_step(loaded["sparse"])
+    assert layers[1].n_collapsed == 1559
 
 
 def test_the_input_layer_is_in_a_minihack_run_key_only_when_sparse_and_never_on_ant():

@@ -40,7 +40,7 @@ TINY_ANT = PPOParams.for_env("Ant", n_steps=64, n_envs=2, batch_size=64, n_epoch
 
 
 def tiny_sparse_spec(n_stages: int = 2) -> RunSpec:
-    """The tiny Room run with MiniHack's sparse input layer (growlib.nets.CharsEncoder)."""
+    """The tiny Room run with MiniHack's sparse input layer (growlib.chars.BlankCollapsedLinear)."""
     return tiny_spec(n_stages, chars_input="sparse")
 
 
@@ -215,7 +215,7 @@ def _dump(db: Path) -> tuple[list, list]:
     return stages, evals
 
 
-# Ant: VecNormalize statistics resume too; sparse: MiniHack's sparse input layer (its inference cache) resumes exactly
+# Ant: VecNormalize statistics resume too; sparse: the sparse layer (collapsed columns, Adam state) resumes exactly
 @pytest.mark.parametrize("spec", ["tiny_spec", "tiny_ant_spec", "tiny_sparse_spec"])
 def test_resume_after_sigkill_equals_uninterrupted(tmp_path, spec):
     ref_db, killed_db = tmp_path / "ref" / "r.sqlite", tmp_path / "killed" / "r.sqlite"
