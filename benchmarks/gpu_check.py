@@ -43,8 +43,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torch import nn  # noqa: E402
 
-from growlib.chars import CharsEncoder  # noqa: E402
 from growlib.morph import net2deeper, net2wider  # noqa: E402
+from growlib.chars import CharsEncoder  # noqa: E402
 from growlib.nets import Arch, GrowableMLP  # noqa: E402
 from growlib.perf import adam_kwargs  # noqa: E402
 
@@ -300,7 +300,7 @@ def check_live_growth(obs: torch.Tensor, device: torch.device, rep: Report) -> N
 def compare_hpo(device: torch.device, rep: Report) -> None:
     """Part 3: one ci HPO on `device` and on the CPU; trial costs side by side."""
     from growlib import experiments as ex
-    from growlib import runner
+    from growlib import plans, trials
     from growlib.hpo import run_hpo
     from growlib.params import search_space
 
@@ -310,9 +310,9 @@ def compare_hpo(device: torch.device, rep: Report) -> None:
     with tempfile.TemporaryDirectory(prefix="gpu_check_") as tmp:
         for name in dict.fromkeys((device.type, "cpu")):  # the CPU run once when --device cpu
             root = Path(tmp) / name
-            fn = runner.TrialFunction(approach, profile, str(root / "runs"), device=name)
+            fn = trials.TrialFunction(approach, profile, str(root / "runs"), device=name)
             t0 = time.perf_counter()
-            res = run_hpo(fn, search_space(), runner.hpo_settings(approach, profile), root / "smac", approach.name,
+            res = run_hpo(fn, search_space(), plans.hpo_settings(approach, profile), root / "smac", approach.name,
                           progress=False)
             out[name] = (res, time.perf_counter() - t0)
             rep.note(f"{exp.name}/{approach.name} at ci on {name}: {len(res.records)} trials, "

@@ -2,7 +2,7 @@
 
 ``benchmarks/throughput.py`` measures one hand-picked PPO configuration; whether the study finishes is
 decided by the HPO's trial loop. This script runs a FIXED, SEEDED slice of the matrix (default scale
-``small``) the way the HPO's Dask workers do: ``runner.TrialFunction(approach, profile, runs_root,
+``small``) the way the HPO's Dask workers do: ``trials.TrialFunction(approach, profile, runs_root,
 threads=1)`` called as ``fn(config, budget, 0)``, on `--workers` worker processes (spawned, one torch
 thread each, ``OMP_NUM_THREADS=1``) that take trials from one shared queue, in a scratch ``GROWLIB_ROOT``
 (a temporary folder per revision, deleted afterwards).
@@ -263,17 +263,22 @@ def _import_growlib(root: str, scratch: str | None) -> Any:
 
 
 def _api() -> tuple[Any, Any, Any, Any]:
-    """This revision's (profile of a scale, TrialFunction, search space, plain_config): the layout of issue 16
-    (growlib.runner, growlib.params, growlib.ids), or the one before it (all in experiments / hpo)."""
+    """This revision's (profile of a scale, TrialFunction, search space, plain_config): the layout of issue 32 (the
+    trial function in growlib.trials), of issue 16 (in growlib.runner; growlib.params, growlib.ids), or the one
+    before it (all in experiments / hpo)."""
     from growlib import experiments
 
     try:
-        from growlib import ids, params, runner
+        from growlib import ids, params
     except ImportError:
         from growlib import hpo
 
         return experiments.scale_profile, experiments.TrialFunction, hpo.search_space, hpo.plain_config
-    return experiments.get_profile, runner.TrialFunction, params.search_space, ids.plain_config
+    try:
+        from growlib.trials import TrialFunction  # issue 32's layout
+    except ImportError:  # issue 16's: beside the driver
+        from growlib.runner import TrialFunction
+    return experiments.get_profile, TrialFunction, params.search_space, ids.plain_config
 
 
 def _resolve(experiments: Any, name: str) -> Any:
@@ -311,16 +316,16 @@ def preflight(root: str, names: list[str], configs: list[dict[str, Any]]) -> lis
 
 def _set_chars_input(chars_input: str) -> None:
     """Make this process's trial function train its MiniHack runs with the input layer `chars_input`."""
-    from growlib import runner
     from growlib.envs import is_minihack
 
-    make = runner.run_spec
+    module = sys.modules[_api()[1].__module__]  # where this revision's TrialFunction looks run_spec up
+    make = module.run_spec
 
     def run_spec(*args: Any, **kwargs: Any) -> Any:
         spec = make(*args, **kwargs)
         return dataclasses.replace(spec, chars_input=chars_input) if is_minihack(spec.stages[0].env) else spec
 
-    runner.run_spec = run_spec
+    module.run_spec = run_spec
 
 
 def worker(wid: int, root: str, scratch: str, scale: str, seeds: int | None, names: list[str], tasks: Any,

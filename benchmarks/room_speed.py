@@ -15,7 +15,7 @@ itself on 1 by ~2e-3 after static-d4's first update).
 
 Printed: per configuration and layer the rollout and update seconds (and the update's clipping and Adam steps in it)
 and training env steps/s (rollout + update), the evaluation's seconds; the projected core-hours of the Room
-replication's runs at full scale (``growlib.replicate.runs('full', exp='room')``: each stage's env steps at its
+replication's runs at full scale (``growlib.replications.runs('full', exp='room')``: each stage's env steps at its
 configuration's rate -- grown-d2's depths, and the grown-d4 depths 2 and 3, interpolated linearly in seconds per step
 between depth 1 and 4 and scaled by epochs -- plus its evaluations), and as the last line ``speedup X.XXx``: the
 geometric mean over the five configurations of sparse over dense training env steps/s.
@@ -46,11 +46,11 @@ import torch  # noqa: E402
 from stable_baselines3.common.utils import set_random_seed  # noqa: E402
 
 from growlib import perf  # noqa: E402
-from growlib.chars import CHARS_INPUTS  # noqa: E402
 from growlib.evaluation import Evaluator  # noqa: E402
+from growlib.chars import CHARS_INPUTS  # noqa: E402
 from growlib.nets import Arch, build_ppo  # noqa: E402
 from growlib.params import PPOParams  # noqa: E402
-from growlib.replicate import REPLICATIONS, runs  # noqa: E402
+from growlib.replications import REPLICATIONS, runs  # noqa: E402
 from growlib.train import stage_seed  # noqa: E402
 
 ROOM = "Room-Random-10x10"

@@ -24,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from growlib import experiments as ex  # noqa: E402
+from growlib import plans  # noqa: E402
 from growlib.perf import configure_torch  # noqa: E402
 from growlib.specs import EvalSpec, RunSpec, StageSpec  # noqa: E402
 from growlib.train import train  # noqa: E402
@@ -36,7 +37,7 @@ def shapes(profile: ex.ScaleProfile) -> dict[tuple[str, tuple[int, ...]], list[t
     out: dict[tuple[str, tuple[int, ...]], list[tuple[str, str, int]]] = defaultdict(list)
     for e in ex.experiments():
         for a in e.approaches:
-            spec = ex.run_spec(a, CONFIG, 0, profile)
+            spec = plans.run_spec(a, CONFIG, 0, profile)
             total = sum(s.steps for s in spec.stages)
             runs = 1 if a.fixed_from else profile.budget_per_seed / total  # runs per seed spent on the budget
             for st, arch in zip(spec.stages, spec.archs, strict=True):
@@ -46,7 +47,7 @@ def shapes(profile: ex.ScaleProfile) -> dict[tuple[str, tuple[int, ...]], list[t
 
 def measure(env: str, sizes: tuple[int, ...], steps: int, profile: ex.ScaleProfile, root: Path) -> float:
     """Env steps/s of one real run of this shape (growlib's trainer, 1 thread)."""
-    template = ex.run_spec(ex.experiment("deeper-ant" if env == ex.ANT else "deeper-room-random")
+    template = plans.run_spec(ex.experiment("deeper-ant" if env == ex.ANT else "deeper-room-random")
                            .approach("static-d2"), CONFIG, 0, profile)
     from growlib.nets import Arch
 

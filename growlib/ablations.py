@@ -18,16 +18,14 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from growlib import stats
+from growlib import curves, stats
 from growlib.experiments import Approach, Experiment, experiment, experiments, get_profile
 from growlib.results import incumbent_trial, tuned
-from growlib.store import Store
+from growlib.store import Store, open_store
 
 
 def _store(scale: str, store: Store | None) -> Store:
     """`store`, or the scale's results store if None."""
-    from growlib.store import open_store
-
     return store if store is not None else open_store(scale)
 
 
@@ -56,7 +54,7 @@ def dormancy_curves(
     for a in _present(scale, experiment_name, approaches, st):
         mine = dormant[dormant["run_key"].isin(_incumbent_keys(scale, experiment_name, a, st))]
         per_seed = mine.groupby(["seed", "timestep"], as_index=False)["fraction"].mean()
-        out[a] = stats.mean_ci_over_seeds(per_seed, ["timestep"], "fraction", get_profile(scale).bootstrap, 0.95, rng)
+        out[a] = curves.mean_ci_over_seeds(per_seed, ["timestep"], "fraction", get_profile(scale).bootstrap, 0.95, rng)
     return out
 
 
@@ -93,7 +91,7 @@ def flops_curves(
         df = pd.concat(rows)
         # seeds share the architecture schedule, so their FLOPs at one timestep agree
         df["flops"] = df.groupby("timestep")["flops"].transform("mean")
-        out[a] = stats.mean_ci_over_seeds(df, ["flops"], "return", get_profile(scale).bootstrap, 0.95, rng)
+        out[a] = curves.mean_ci_over_seeds(df, ["flops"], "return", get_profile(scale).bootstrap, 0.95, rng)
     return out
 
 

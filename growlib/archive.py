@@ -12,10 +12,12 @@ scratch folder and compares them value for value.
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 import sqlite3
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,9 +26,14 @@ import numpy as np
 import pandas as pd
 
 from growlib import paths, shipping
-from growlib.experiments import experiment, get_profile, run_spec
+from growlib.checkpoints import extractor_weights, final_checkpoint
+from growlib.experiments import experiment, get_profile
+from growlib.hpo_store import finished_hpo, hpo_trials, incumbent_row, stop_unpromoted
+from growlib.plans import run_spec
 from growlib.specs import COMPUTATION_VERSION
 from growlib.store import Store, open_store
+from growlib.train import load_result
+from growlib.trials import TrialFunction
 
 
 def hpo_dir(scale: str, experiment_name: str, approach: str) -> Path:
@@ -73,26 +80,10 @@ def merge_store(target: Store, source: Path) -> int:
     return int(added)
 
 
-def _trials(store: Store, experiment_name: str, approach: str) -> pd.DataFrame:
-    df = store.frame("trials")
-    return df[(df["experiment"] == experiment_name) & (df["approach"] == approach)].sort_values("trial")
-
-
-def complete(scale: str, experiment_name: str, approach: str, store: Store | None = None) -> bool:
-    """Whether an HPO finished: its env budget spent by the HPO's own stop rule, or its trial count reached (a
-    fixed-configuration ablation: every stage trained)."""
-    from growlib.runner import hpo_settings
-
-    store = store if store is not None else open_store(scale)
-    trials = _trials(store, experiment_name, approach)
-    if trials.empty:
-        return False
-    a = experiment(experiment_name).approach(approach)
-    if a.fixed_from is not None:
-        return set(trials["budget"]) == set(range(1, a.n_stages + 1))
-    settings = hpo_settings(a, get_profile(scale))
-    spent, last = int(trials["env_steps"].sum()), int(trials["env_steps"].iloc[-1])
-    return bool(settings.stop_reason(spent, last, len(trials)))
+def _finished(scale: str, experiment_name: str, approach: str, store: Store) -> bool:
+    """Whether an HPO of `scale` finished in `store` (:func:`growlib.hpo_store.finished_hpo`)."""
+    return finished_hpo(store, experiment_name, experiment(experiment_name).approach(approach),
+                        get_profile(scale)) is not None
 
 
 _TRIAL_IDENTITY = ["trial", "config_id", "budget", "cost", "seed_costs", "run_keys"]
@@ -105,7 +96,7 @@ def as_shipped(scale: str, experiment_name: str, approach: str, store: Store | N
     if not path.is_file():
         return False
     store = store if store is not None else open_store(scale)
-    mine = _trials(store, experiment_name, approach)[_TRIAL_IDENTITY].reset_index(drop=True)
+    mine = hpo_trials(store, experiment_name, approach)[_TRIAL_IDENTITY].reset_index(drop=True)
     # immutable: a shipped file is checksummed, and a reader must not leave -wal / -shm files beside it
     con = sqlite3.connect(f"{path.resolve().as_uri()}?immutable=1", uri=True)
     try:
@@ -119,21 +110,21 @@ def as_shipped(scale: str, experiment_name: str, approach: str, store: Store | N
 def export(scale: str, experiment_name: str, approach: str, store: Store | None = None) -> Path:
     """Ship one complete HPO of the scale's working store (raises if it is not complete: an unfinished HPO is
     never shipped as if it were)."""
-    from growlib.results import incumbent_trial
-
     store = store if store is not None else open_store(scale)
-    if not complete(scale, experiment_name, approach, store):
+    if not _finished(scale, experiment_name, approach, store):
         raise ValueError(f"{experiment_name}/{approach} at scale={scale} has not finished: not shipped")
-    trials = _trials(store, experiment_name, approach)
+    trials = hpo_trials(store, experiment_name, approach)
     keys = sorted({k for ks in trials["run_keys"] for k in json.loads(ks)})
-    best = incumbent_trial(scale, experiment_name, approach, store=store)
+    best = incumbent_row(trials, experiment(experiment_name).approach(approach).top_budget)
+    if best is None:
+        raise ValueError(f"{experiment_name}/{approach} at scale={scale} has no incumbent: not shipped")
 
     def fill(tmp: Path) -> dict[str, Any]:
         copy_hpo(store, tmp / "store.sqlite", experiment_name, approach, keys)
         smac = paths.smac_dir(scale) / experiment_name / approach
         if smac.is_dir():
             shutil.copytree(smac, tmp / "smac")
-        np.savez_compressed(tmp / "weights.npz", **_incumbent_weights(store, list(best["run_keys"])))
+        np.savez_compressed(tmp / "weights.npz", **_incumbent_weights(store, json.loads(best["run_keys"])))
         return {"scale": scale, "experiment": experiment_name, "approach": approach, "commit": shipping.commit(),
                 "machine": shipping.machine(), "shipped": shipping.now(), "computation_version": COMPUTATION_VERSION,
                 "trials": len(trials), "wall_s": float(trials["wall_s"].sum()),
@@ -144,14 +135,13 @@ def export(scale: str, experiment_name: str, approach: str, store: Store | None 
 
 
 def _incumbent_weights(store: Store, run_keys: Sequence[str]) -> dict[str, np.ndarray]:
-    from growlib.results import extractor_weights
-
     runs = store.frame("runs", run_keys)
     out = {}
     for key, seed in zip(runs["run_key"], runs["seed"], strict=True):
-        done = [s for s in store.stages(key).values() if s.checkpoint]
-        last = max(done, key=lambda s: s.stage)
-        for i, w in enumerate(extractor_weights(store.runs_root / last.checkpoint)):
+        last = final_checkpoint(store.runs_root, store.stages(key).values())
+        if last is None:
+            raise ValueError(f"run {key} has no checkpoint: its weights cannot be shipped")
+        for i, w in enumerate(extractor_weights(last)):
             out[f"seed{int(seed)}_layer{i}"] = w
     return out
 
@@ -182,13 +172,11 @@ def import_all(scale: str) -> list[str]:
     """Merge every shipped HPO of `scale` into its working store (rows it has are kept) and copy the SMAC folders
     it lacks; returns ``experiment/approach`` of each. The runs of a finished shipped HPO that successive halving
     did not promote (shipped as ``running`` before issue 33) are marked ``stopped`` in the working store."""
-    from growlib.runner import stop_unpromoted
-
     manifests = shipped(scale)  # every MANIFEST read and checked before the store is opened or written
     store, out = open_store(scale), []
     for m in manifests:
         merge_store(store, Path(m["path"]) / "store.sqlite")
-        if complete(scale, m["experiment"], m["approach"], store):
+        if _finished(scale, m["experiment"], m["approach"], store):
             stop_unpromoted(store, m["experiment"], m["approach"])
         smac, target = Path(m["path"]) / "smac", paths.smac_dir(scale) / m["experiment"] / m["approach"]
         if smac.is_dir() and not target.exists():
@@ -279,10 +267,6 @@ def verify(scale: str, n: int | None = 3, seed: int = 0, cheapest: bool = False,
     """Retrain shipped trials (:func:`choose`) in a scratch folder and compare cost, per-seed costs and every
     evaluation row with the shipped ones, bit for bit; one line per trial (:func:`growlib.shipping.verify_line`):
     ``OK``, or ``MISMATCH`` naming the first difference (``OTHER-CPU`` for a trial shipped from another CPU kind)."""
-    import tempfile
-
-    from growlib.runner import TrialFunction
-
     profile, lines = get_profile(scale), []
     with tempfile.TemporaryDirectory(dir=scratch) as tmp:
         for _, row in choose(scale, n, seed, cheapest).iterrows():
@@ -301,8 +285,6 @@ def _same(a: float, b: float) -> bool:
 
 def _difference(row: pd.Series, fn: Any, result: Any) -> str | None:
     """The first value in which retrained `result` (of trial function `fn`) differs from shipped trial `row`."""
-    from growlib.train import load_result
-
     shipped_costs = json.loads(row["seed_costs"])
     for name, mine, theirs in [("cost", result.cost, row["cost"])] + [
             (f"seed {i} cost", c, s) for i, (c, s) in enumerate(zip(result.seed_costs, shipped_costs, strict=True))]:
@@ -330,8 +312,6 @@ def _difference(row: pd.Series, fn: Any, result: Any) -> str | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m growlib.archive ship|import|stale|verify --scale S``."""
-    import argparse
-
     ap = argparse.ArgumentParser(prog="python -m growlib.archive", description=__doc__.splitlines()[0])
     ap.add_argument("action", choices=["ship", "import", "stale", "verify"])
     ap.add_argument("--scale", default="small")
@@ -352,7 +332,7 @@ def _main(args: Any) -> int:
         store = open_store(args.scale)
         trials = store.frame("trials")
         for exp, approach in sorted(set(zip(trials["experiment"], trials["approach"], strict=True))):
-            if not complete(args.scale, exp, approach, store):
+            if not _finished(args.scale, exp, approach, store):
                 print(f"[ship] {exp}/{approach}: not finished, not shipped")
             elif as_shipped(args.scale, exp, approach, store):
                 print(f"[ship] {exp}/{approach}: shipped already, its trials unchanged")

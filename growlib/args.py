@@ -55,16 +55,16 @@ def check_approaches(approaches: str, family: str = "") -> str | None:
 
 
 def check_exp(exp: str) -> str | None:
-    """EXP: a replication of :data:`growlib.replicate.REPLICATIONS`."""
-    from growlib.replicate import REPLICATIONS
+    """EXP: a replication of :data:`growlib.replications.REPLICATIONS`."""
+    from growlib.replications import REPLICATIONS
 
     return None if exp in REPLICATIONS else _refusal("EXP", exp, REPLICATIONS)
 
 
 def check_runs(runs: str, exp: str = "ant", scale: str = "full", settings: str = "a,b") -> str | None:
     """RUNS: comma-separated run labels (``a/grown-d8/seed1``) of replication EXP at REPLICATE_SCALE."""
-    from growlib.replicate import REPLICATIONS
-    from growlib.replicate import runs as replication_runs
+    from growlib.replications import REPLICATIONS
+    from growlib.replications import runs as replication_runs
 
     if exp not in REPLICATIONS or scale not in paths.SCALES:
         return None  # EXP / the scale are refused on their own

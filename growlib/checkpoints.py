@@ -4,7 +4,8 @@
 atomically; with the training ``VecNormalize`` statistics where the env normalizes) and, written
 atomically after it, ``stage_<k>.json``: the stage record, its evaluation episodes and dormancy. A
 stage is finished exactly when its sidecar exists. Nothing here knows about run specs: functions take
-the run key and its stage count (:mod:`growlib.train` passes them).
+the run key and its stage count (:mod:`growlib.train` passes them). A finished run's final extractor weights are
+read from its last checkpoint here too (:func:`extractor_weights`: heatmaps, shipped ``weights.npz``).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import json
 import logging
 import os
 import zipfile
+from collections.abc import Iterable
 from dataclasses import asdict
 from pathlib import Path
 
@@ -21,6 +23,7 @@ import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from growlib.nets import extractor_mlp
 from growlib.store import DormantRecord, EpisodeRecord, StageRecord
 
 log = logging.getLogger(__name__)
@@ -67,6 +70,19 @@ def checkpoint_ok(runs_root: Path, rec: StageRecord) -> bool:
                   rec.run_key, rec.stage, path)
         return False
     return True
+
+
+def final_checkpoint(runs_root: Path, stages: Iterable[StageRecord]) -> Path | None:
+    """The checkpoint of a run's last stage that has one (`stages`: its stage records; None: no stage has one)."""
+    done = [s for s in stages if s.checkpoint]
+    return None if not done else Path(runs_root) / str(max(done, key=lambda s: s.stage).checkpoint)
+
+
+def extractor_weights(checkpoint: str | Path) -> list[np.ndarray]:
+    """Weight matrices ``(out_features, in_features)`` of every layer of the growable extractor of
+    an SB3 PPO checkpoint, first layer first (loaded on the CPU)."""
+    model = PPO.load(str(checkpoint), device="cpu")
+    return [layer.weight.detach().cpu().numpy().copy() for layer in extractor_mlp(model).layers]
 
 
 def save_checkpoint(model: PPO, venv: VecEnv, path: Path) -> Path:

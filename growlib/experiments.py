@@ -8,9 +8,9 @@ steps per stage, PPO rollout, seeds, configurations per rung, the env-interactio
 evaluation frequency and episodes, bootstrap resamples and the MiniHack network width
 (Ant's network is small already and keeps its width).
 
-Pure data: what each approach trains at a scale (:func:`run_spec`), its rung schedule and trial count, and
-which approaches are compared with which (:meth:`Experiment.same_size_static`, :meth:`Experiment.ablations`).
-:mod:`growlib.runner` runs it.
+Pure data: the scale profiles, the approaches and which are compared with which
+(:meth:`Experiment.same_size_static`, :meth:`Experiment.ablations`). What an approach runs at a scale (its run
+specs, rung schedule, trial count and HPO settings) is :mod:`growlib.plans`'s; :mod:`growlib.runner` runs it.
 """
 
 from __future__ import annotations
@@ -19,14 +19,10 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 from growlib import paths
-from growlib.envs import is_minihack
-from growlib.nets import Arch, default_width
-from growlib.params import PPOParams
-from growlib.specs import EvalSpec, RunSpec, StageSpec
-from growlib.tuning import rung_sizes
+from growlib.nets import Arch
+from growlib.specs import RunSpec
 
 _WIDEN_FACTOR: int = next(f.default for f in dataclasses.fields(RunSpec) if f.name == "widen_factor")
 """How much every Net2WiderNet growth of the matrix widens (RunSpec's default; the matrix sets no other)."""
@@ -368,49 +364,3 @@ def tuned_in(exp: Experiment, approach: Approach) -> tuple[Experiment, Approach]
     if (shared.arch, shared.stage_steps, shared.envs) != (approach.arch, approach.stage_steps, approach.envs):
         raise ValueError(f"{exp.name}/{approach.name} shares the HPO of {source.name}, which trains something else")
     return source, shared
-
-
-# --- from an approach at a scale profile to runs and rungs -----------------------------------
-
-
-def _scaled_width(width: int, env: str, profile: ScaleProfile) -> int:
-    """A full-scale network width at `profile`: MiniHack widths shrink, Ant keeps its (small) ones."""
-    return max(1, width // profile.width_divisor) if is_minihack(env) else width
-
-
-def run_spec(approach: Approach, config: dict[str, Any], seed: int, profile: ScaleProfile) -> RunSpec:
-    """The run of one configuration and PPO seed of `approach` at `profile` (stage ends rounded by
-    :meth:`ScaleProfile.boundaries`, so equal full-scale steps are equal steps at every scale)."""
-    env = approach.envs[0]
-    stages = tuple(
-        StageSpec(name, steps, approach.op if i else None)
-        for i, (name, steps) in enumerate(zip(approach.envs, profile.stage_steps(approach.stage_steps), strict=True))
-    )
-    return RunSpec(
-        arch=Arch(tuple(_scaled_width(w, env, profile) for w in approach.arch.sizes)),
-        stages=stages,
-        params=PPOParams.from_config(env, config, n_steps=profile.n_steps, n_envs=profile.n_envs),
-        seed=seed,
-        evaluation=EvalSpec(profile.eval_every, profile.eval_episodes, profile.final_episodes, profile.eval_horizon),
-        width=_scaled_width(default_width(env), env, profile),
-    )
-
-
-def rung_schedule(approach: Approach, profile: ScaleProfile) -> tuple[int, ...]:
-    """Configurations per rung of a multi-fidelity approach at `profile` (:func:`growlib.tuning.rung_sizes` of its
-    stages, the profile's n0 and eta; full scale: the thesis's [10, 7, 5, 4], [10, 7], [10, 7, 5, 4, 3, 2, 2, 1])."""
-    return rung_sizes(approach.n_stages, profile.n0, profile.eta)
-
-
-def static_trials(approach: Approach, profile: ScaleProfile) -> int:
-    """Trials a single-fidelity approach gets at `profile`: its env budget per seed over one trial's
-    steps, to the nearest (full scale: 100M / 2,007,040 = 50, the thesis's 50 trials)."""
-    return max(1, round(profile.budget_per_seed / profile.boundaries(approach.stage_steps)[-1]))
-
-
-def timeline(approach: Approach, profile: ScaleProfile) -> dict[str, tuple[int, ...]]:
-    """The approach's growth and env-switch timesteps at `profile` (vertical lines in plots)."""
-    at = profile.boundaries(approach.stage_steps)[:-1]
-    grow = tuple(at) if approach.grown else ()
-    switch = tuple(t for i, t in enumerate(at, 1) if approach.envs[i] != approach.envs[i - 1])
-    return {"growth": grow, "switch": switch}

@@ -21,14 +21,14 @@ in the middle of a bracket: after the trial that brings the spend nearest the bu
 half of that trial's size is left. (Stopping only once the budget is crossed overshoots by up to one
 trial; a static trial is 4-8 growth steps long, so at scale=small, budget 128,000 and static trials of
 31,744, the static baselines got 5 trials, 124% of the budget, against 102% for the grown ones.) Finished
-trials go to a JSON-lines journal (fsynced) beside SMAC's files; rerunning the same HPO replays the journal
-into a fresh, identically seeded SMAC (which asks the same trials again) and continues: nothing is lost,
+trials go to a JSON-lines journal (:mod:`growlib.journal`) beside SMAC's files; rerunning the same HPO replays the
+journal into a fresh, identically seeded SMAC (which asks the same trials again) and continues: nothing is lost,
 nothing runs twice, and SMAC never sees an old folder (so it cannot ``input()``). A journal written on another
 CPU kind, where SMAC's model-based proposals differ in floating point, is replayed as recorded: SMAC is told the
 recorded trials in place of its own proposals, and the HPO goes on from them (one line says so). A trial the
 journal does not hold is computed only once everything replayed before it has been told, so a rerun of a
 finished HPO computes nothing. One process at a time runs an HPO (a lock file beside its run folder, see
-:func:`hpo_lock`); another waits for it, and a killed holder's lock is free at once.
+:func:`growlib.locks.hpo_lock`); another waits for it, and a killed holder's lock is free at once.
 
 The search space is the caller's (:func:`growlib.params.search_space` for the study), as SMAC's ``Scenario``
 takes its configuration space; settings, records and the incumbent rule are :mod:`growlib.tuning`'s, the SMAC
@@ -37,17 +37,11 @@ extensions :mod:`growlib.smac_ext`'s, the Dask executors :mod:`growlib.cluster`'
 
 from __future__ import annotations
 
-import fcntl
-import json
 import math
-import os
 import re
-import socket
-import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,11 +52,10 @@ from smac.runhistory import StatusType, TrialInfo, TrialValue
 
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.ids import config_id, plain_config
+from growlib.journal import JOURNAL_NAME, Journal, check_replay, journal_entry
+from growlib.locks import hpo_lock, lock_path
 from growlib.smac_ext import make_smac
 from growlib.tuning import HPOResult, HPOSettings, TrialFn, TrialRecord, TrialResult, incumbent_index
-
-JOURNAL_NAME = "growlib_journal.jsonl"
-"""File name of the journal of finished trials, inside SMAC's run folder ``<out>/<approach>/<seed>/``."""
 
 _SMAC_STATUS = {"ok": StatusType.SUCCESS, "diverged": StatusType.SUCCESS, "crashed": StatusType.CRASHED}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -76,134 +69,6 @@ def timed_call(trial_fn: TrialFn, config: dict[str, Any], budget: int, seed: int
     if not isinstance(result, TrialResult):
         raise TypeError(f"the trial function must return a TrialResult, got {type(result).__name__}")
     return result, start, end
-
-
-def lock_path(out_dir: str | Path, approach: str, seed: int) -> Path:
-    """The lock file of the HPO whose run folder is ``<out_dir>/<approach>/<seed>/``: beside it, not inside (SMAC's
-    folder is shipped and read by DeepCAVE)."""
-    return Path(out_dir) / f".{approach}.{seed}.lock"
-
-
-_HELD: dict[Path, int] = {}
-"""Lock files this process holds, with how many nested :func:`hpo_lock` calls hold each."""
-_HELD_GUARD = threading.Lock()
-
-
-def _holder(fd: int) -> dict[str, Any]:
-    """Who wrote the lock file open at `fd` (``{}``: nobody yet, or released cleanly)."""
-    os.lseek(fd, 0, os.SEEK_SET)
-    raw = os.read(fd, 4096)
-    try:
-        return dict(json.loads(raw)) if raw.strip() else {}
-    except ValueError:
-        return {}
-
-
-def _who(h: dict[str, Any]) -> str:
-    since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(h["since"])) if "since" in h else "?"
-    return f"pid {h.get('pid', '?')} on host {h.get('host', '?')} (since {since})"
-
-
-@contextmanager
-def hpo_lock(path: str | Path, what: str, timeout_s: float | None = None, poll_s: float = 0.5) -> Iterator[None]:
-    """Hold the lock file `path` of the HPO `what` for the block: one process at a time runs an HPO.
-
-    Another process's holding it is said in one line naming the holder (pid, host), then waited for; after
-    `timeout_s` seconds (None: wait as long as it takes; 0: do not wait) a ``RuntimeError`` naming the holder is
-    raised instead. The lock is an ``flock`` that the kernel releases when its holder ends, however it ends
-    (SIGKILL included), so a killed holder never blocks anyone: the next one takes the lock at once and says whose
-    it was. Nested calls of one process for the same file hold it once."""
-    path = Path(path).resolve()
-    with _HELD_GUARD:
-        if path in _HELD:
-            _HELD[path] += 1
-            nested = True
-        else:
-            nested = False
-    if nested:
-        try:
-            yield
-        finally:
-            with _HELD_GUARD:
-                _HELD[path] -= 1
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        start, said = time.monotonic(), False
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                h = _holder(fd)
-                if timeout_s is not None and time.monotonic() - start >= timeout_s:
-                    raise RuntimeError(f"{what} is being run by {_who(h)} (lock {path}); wait for it to finish, "
-                                       "or stop that process") from None
-                if not said and h:
-                    print(f"[hpo] {what} is being run by {_who(h)}: waiting for it (lock {path})", flush=True)
-                    said = True
-                time.sleep(poll_s)
-        old = _holder(fd)
-        if old:  # its holder ended without releasing it: killed
-            print(f"[hpo] {what}: the lock's last holder, {_who(old)}, ended without releasing it; going on from "
-                  "its journal", flush=True)
-        os.ftruncate(fd, 0)
-        os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.time(),
-                                 "what": what}).encode())
-        os.fsync(fd)
-        with _HELD_GUARD:
-            _HELD[path] = 1
-        try:
-            yield
-        finally:
-            with _HELD_GUARD:
-                del _HELD[path]
-            os.ftruncate(fd, 0)  # released cleanly: nobody's
-    finally:
-        os.close(fd)  # closing releases the flock
-
-
-class _Journal:
-    """JSON lines: a header (the settings' fingerprint), then one line per finished trial, fsynced."""
-
-    def __init__(self, path: Path, fingerprint: dict[str, Any]) -> None:
-        self.path = path
-        self.entries: dict[int, dict[str, Any]] = {}
-        if path.exists():
-            self._load(fingerprint)
-        else:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._append({"header": fingerprint})
-
-    def _load(self, fingerprint: dict[str, Any]) -> None:
-        raw = self.path.read_bytes()
-        good = raw.rfind(b"\n") + 1  # a SIGKILL can leave a partial last line: drop it
-        if good < len(raw):
-            with open(self.path, "r+b") as f:
-                f.truncate(good)
-        lines = [json.loads(line) for line in raw[:good].decode().splitlines() if line.strip()]
-        if not lines or "header" not in lines[0]:
-            raise ValueError(f"{self.path} is not a growlib.hpo journal (no header line); move it away")
-        old = lines[0]["header"]
-        if old != json.loads(json.dumps(fingerprint)):
-            diff = sorted(k for k in set(old) | set(fingerprint) if old.get(k) != fingerprint.get(k))
-            where = self.path.parent
-            raise ValueError(f"{where} holds an HPO run with other settings ({', '.join(diff)}); use another folder")
-        for entry in lines[1:]:
-            self.entries[int(entry["index"])] = entry
-
-    def _append(self, obj: dict[str, Any]) -> None:
-        with open(self.path, "a") as f:
-            f.write(json.dumps(obj) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-
-    def add(self, entry: dict[str, Any]) -> None:
-        """Persist one finished trial (before anything else learns of it)."""
-        self._append(entry)
-        self.entries[int(entry["index"])] = entry
 
 
 # --------------------------------------------------------------------------------------------- the loop
@@ -273,7 +138,7 @@ def run_hpo(
         journal_path = run_dir / JOURNAL_NAME
         if not journal_path.exists() and run_dir.exists() and any(run_dir.iterdir()):
             raise ValueError(f"{run_dir} holds files but no {JOURNAL_NAME}: not a growlib.hpo run; use another folder")
-        journal = _Journal(journal_path, {**settings.fingerprint(space), "smac": smac.version})
+        journal = Journal(journal_path, {**settings.fingerprint(space), "smac": smac.version})
         facade = make_smac(space, settings, out_dir, approach, logging_level)
         selector = facade.intensifier.config_selector
         selector.recorded = _recorded_configs(journal, settings, facade.scenario.configspace)
@@ -294,7 +159,7 @@ def _new_config_position(index: int, settings: HPOSettings) -> int | None:
     return bracket * settings.rungs[0] + pos if pos < settings.rungs[0] else None
 
 
-def _recorded_configs(journal: _Journal, settings: HPOSettings, space: ConfigurationSpace) -> dict[int, Configuration]:
+def _recorded_configs(journal: Journal, settings: HPOSettings, space: ConfigurationSpace) -> dict[int, Configuration]:
     """The journal's new configurations by position (:func:`_new_config_position`), for the config selector to
     replay as recorded."""
     out = {}
@@ -322,7 +187,7 @@ class _Run:
     trial_fn: TrialFn
     settings: HPOSettings
     facade: Any
-    journal: _Journal
+    journal: Journal
     executor: SerialExecutor | DaskExecutor
     n_workers: int
     on_trial: Callable[[TrialRecord], None] | None
@@ -427,7 +292,7 @@ class _Run:
         """Replay `p` from the journal, or submit it."""
         entry = self.journal.entries.get(p.index)
         if entry is not None:
-            _check_replay(entry, p)
+            check_replay(entry, p.index, p.cid, p.budget, int(p.info.seed))
             r = entry["result"]
             res = TrialResult(r["cost"], tuple(r["seed_costs"]), r["env_steps"], r["status"])
             p.outcome = _Outcome(res, float(entry["start_time"]), float(entry["end_time"]), True)
@@ -440,7 +305,8 @@ class _Run:
         for fut in self.executor.wait_first([q.future for q in self.inflight]):
             q = next(q for q in self.inflight if q.future is fut)
             res, start, end = fut.result()
-            self.journal.add(_journal_entry(q, res, start, end))
+            self.journal.add(journal_entry(q.index, q.cid, q.config, q.budget, int(q.info.seed), q.origin, res,
+                                           start, end))
             q.outcome = _Outcome(res, start, end, False)
             self.inflight.remove(q)
 
@@ -502,32 +368,6 @@ def _ask_to_pending(
         origin=str(info.config.origin or "Custom"),
         surrogate_budget=first_seen[cid],
     )
-
-
-def _check_replay(entry: dict[str, Any], p: _Pending) -> None:
-    """A resumed SMAC must ask what the journal says it asked (its new configurations are the journal's, see
-    :class:`growlib.smac_ext._JournalReplay`; promotions follow from the recorded costs); anything else is a changed
-    setup."""
-    if (entry["config_id"], int(entry["budget"]), int(entry["seed"])) != (p.cid, p.budget, int(p.info.seed)):
-        raise RuntimeError(
-            f"journal trial {p.index} was config {entry['config_id']} budget {entry['budget']} seed {entry['seed']}, "
-            f"but SMAC now asks {p.cid} budget {p.budget} seed {p.info.seed}: the schedule or SMAC changed since "
-            "the journal was written; use another folder"
-        )
-
-
-def _journal_entry(p: _Pending, res: TrialResult, start: float, end: float) -> dict[str, Any]:
-    return {
-        "index": p.index,
-        "config_id": p.cid,
-        "config": p.config,
-        "budget": p.budget,
-        "seed": int(p.info.seed),
-        "origin": p.origin,
-        "result": asdict(res),
-        "start_time": start,
-        "end_time": end,
-    }
 
 
 def _tell(facade: Any, p: _Pending, settings: HPOSettings) -> TrialRecord:

@@ -19,10 +19,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from growlib import stats
+from growlib import fewseeds, stats
 from growlib.comparison import EQUIVALENCE_MARGINS, GROWTH_CLAIMS, THESIS_REFERENCE, growth_estimate, growth_judgement
+from growlib.curves import mean_ci_over_seeds, training_curve
 from growlib.experiments import experiment
-from growlib.replicate import Setting, arm_name, replication
+from growlib.replications import Setting, arm_name, replication
 
 NOT_RUN = "not run yet"
 """What a row says whose arms have no finished shipped run on one side."""
@@ -54,9 +55,9 @@ METHODS = ("mean: over seeds, Student's t 95% CI; IQM: scipy trim_mean(0.25) (na
 
 def curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator) -> dict[tuple[str, str], pd.DataFrame]:
     """Per (setting, approach): the training curve (mean over seeds of the IQM of the periodic evaluation returns,
-    95% bootstrap CI over seeds, :func:`growlib.stats.training_curve`)."""
+    95% bootstrap CI over seeds, :func:`growlib.curves.training_curve`)."""
     periodic = evals[evals["kind"] == "periodic"]
-    return {k: stats.training_curve(df, n_resamples, rng=rng) for k, df in periodic.groupby(["setting", "approach"])}
+    return {k: training_curve(df, n_resamples, rng=rng) for k, df in periodic.groupby(["setting", "approach"])}
 
 
 def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
@@ -67,7 +68,7 @@ def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Gen
     out = {}
     for k, df in periodic.groupby(["setting", "approach"]):
         per_seed = df.groupby(["seed", "timestep"])["action_size"].mean().reset_index()
-        out[k] = stats.mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, 0.95, rng)
+        out[k] = mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, 0.95, rng)
     return out
 
 
@@ -102,20 +103,20 @@ def contrast(x: np.ndarray, y: np.ndarray, margin: float, n_resamples: int, rng:
     (:data:`METHODS`): each arm's mean with Student's t 95% CI and its IQM (named), the difference of the means with
     a studentized-bootstrap 95% CI (drawn from `rng`; needs 2 seeds a side), the Hodges-Lehmann shift with its
     exact Mann-Whitney interval, the exact rank test's p, the share of seed pairs x wins, and the verdict by
-    :func:`growlib.stats.difference_verdict` with `margin`: `better`, `worse`, ``equivalent within +-margin`` or
+    :func:`growlib.fewseeds.difference_verdict` with `margin`: `better`, `worse`, ``equivalent within +-margin`` or
     ``inconclusive: ...`` (one seed: :data:`growlib.stats.ONE_SEED`)."""
     row: dict[str, Any] = {}
     for side, v in (("x", x), ("y", y)):
         m = stats.mean_t_ci(v)
         row |= {f"{side}_mean": m.point, f"{side}_mean_t_lo": m.lo, f"{side}_mean_t_hi": m.hi,
-                f"{side}_iqm": stats.iqm(v), f"{side}_iqm_is": stats.iqm_description(len(v))}
-    d = (stats.studentized_difference_ci(x, y, n_resamples, rng=rng) if min(len(x), len(y)) >= 2 else
+                f"{side}_iqm": stats.iqm(v), f"{side}_iqm_is": fewseeds.iqm_description(len(v))}
+    d = (fewseeds.studentized_difference_ci(x, y, n_resamples, rng=rng) if min(len(x), len(y)) >= 2 else
          stats.Estimate(float(x.mean() - y.mean()), np.nan, np.nan))
-    hl, p = stats.hodges_lehmann(x, y), stats.exact_rank_test_p(x, y)
+    hl, p = fewseeds.hodges_lehmann(x, y), stats.rank_test_p(x, y, exact=True)
     return row | {"mean_diff": d.point, "mean_diff_bootstrap_t_lo": d.lo, "mean_diff_bootstrap_t_hi": d.hi,
                   "hl_shift": hl.point, "hl_exact_lo": hl.lo, "hl_exact_hi": hl.hi, "hl_exact_coverage": hl.coverage,
                   "rank_test_p_exact": p, "p_improvement_share_of_pairs": stats.share_of_pairs(x, y),
-                  "verdict": stats.difference_verdict(p, hl, min(len(x), len(y)), margin, better, worse)}
+                  "verdict": fewseeds.difference_verdict(p, hl, min(len(x), len(y)), margin, better, worse)}
 
 
 def _missing(evals: pd.DataFrame, setting: str, arms: tuple[str, ...], metric: str) -> str:
@@ -193,7 +194,7 @@ def _pair_row(row: dict[str, Any], setting: Setting, grown: str, static: str, sc
 
 def factorial_contrasts(setting: Setting) -> list[tuple[str, str, str, str]]:
     """(effect, held fixed, x arm, y arm) of the 2 x 2 of schedule x hyperparameters that `setting`'s control arms
-    (:attr:`~growlib.replicate.Setting.controls`) make with each pair (G, S): growth at fixed hyperparameters (G
+    (:attr:`~growlib.replications.Setting.controls`) make with each pair (G, S): growth at fixed hyperparameters (G
     against S trained with G's values, ``S@G``; ``G@S`` against S) and the hyperparameters at a fixed schedule
     (``S@G`` against S; G against ``G@S``), those whose control arm the setting has, in that order."""
     out = []

@@ -17,10 +17,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from growlib import stats
-from growlib.experiments import EXPERIMENTS, Approach, experiment, get_profile, run_spec, timeline
+from growlib import archive, stats
+from growlib.checkpoints import extractor_weights, final_checkpoint
+from growlib.curves import incumbent_trajectory, training_curve
+from growlib.experiments import EXPERIMENTS, Approach, experiment, get_profile
+from growlib.hpo_store import incumbent_row
+from growlib.plans import run_spec, timeline
 from growlib.store import Store, open_store
-from growlib.tuning import incumbent_index
 
 HYPERPARAMETERS: dict[str, str] = {
     "batch_size": "Batch Size", "ent_coef": "Entropy", "learning_rate": "Learning Rate", "n_epochs": "Epochs",
@@ -69,9 +72,7 @@ def _best(df: pd.DataFrame) -> pd.Series | None:
     """The incumbent's row among one approach's trials `df` (in trial order), by :func:`growlib.tuning.incumbent_index`
     on the approach's highest budget; None when no trial qualifies."""
     exp, name = df["experiment"].iloc[0], df["approach"].iloc[0]
-    top = experiment(exp).approach(name).top_budget
-    i = incumbent_index(df["budget"].tolist(), df["status"].tolist(), df["cost"].astype(float).tolist(), top)
-    return None if i is None else df.iloc[i]
+    return incumbent_row(df, experiment(exp).approach(name).top_budget)
 
 
 def incumbents(scale: str, experiment_name: str | None = None, *, store: Store | None = None) -> pd.DataFrame:
@@ -108,7 +109,7 @@ def incumbent_trial(scale: str, experiment_name: str, approach: str, *, store: S
 def optimization_trajectories(
     scale: str, experiment_name: str, approaches: Sequence[str] | None = None, *, store: Store | None = None,
 ) -> dict[str, pd.DataFrame]:
-    """The optimization process per approach (Fig 5.1): :func:`growlib.stats.incumbent_trajectory`
+    """The optimization process per approach (Fig 5.1): :func:`growlib.curves.incumbent_trajectory`
     over the approach's trials in trial order, with ``env_interactions`` counted per PPO seed (the
     thesis's x-axis; a trial's ``env_steps`` sum over seeds). The incumbent is taken on the
     approach's own highest budget (its number of stages), so before the first trial reaches it the
@@ -123,7 +124,7 @@ def optimization_trajectories(
         if mine.empty:
             continue
         top = a.n_stages if a.multi_fidelity else 1
-        traj = stats.incumbent_trajectory(mine, highest_budget=top)
+        traj = incumbent_trajectory(mine, highest_budget=top)
         traj["env_interactions"] = traj["env_interactions"] / seeds
         out[a.name] = traj
     return out
@@ -165,14 +166,14 @@ def training_curves(
     scale: str, experiment_name: str, approaches: Sequence[str], *, store: Store | None = None,
     rng: np.random.Generator | None = None,
 ) -> dict[str, pd.DataFrame]:
-    """The incumbent training process per approach (Fig 5.3): :func:`growlib.stats.training_curve`
+    """The incumbent training process per approach (Fig 5.3): :func:`growlib.curves.training_curve`
     of the periodic evaluations of each approach's incumbent (per seed the IQM of the episodes,
     then the mean over seeds with a 95% bootstrap CI of the scale's resamples). Keys in the order
     of `approaches`; an approach without trials is left out. `rng` defaults to ``default_rng(0)``."""
     rng = rng if rng is not None else np.random.default_rng(0)
     n = get_profile(scale).bootstrap
     evals = incumbent_evaluations(scale, experiment_name, approaches, store=store)
-    return {a: stats.training_curve(evals[evals["approach"] == a], n, rng=rng)
+    return {a: training_curve(evals[evals["approach"] == a], n, rng=rng)
             for a in approaches if (evals["approach"] == a).any()}
 
 
@@ -260,19 +261,16 @@ def incumbent_checkpoint(
     match = runs[runs["seed"] == seed]
     if match.empty:
         raise LookupError(f"the incumbent of {experiment_name}/{approach} has no run with seed {seed}")
-    stages = st.stages(match["run_key"].iloc[0])
-    done = [s for s in stages.values() if s.checkpoint]
-    if not done:
+    path = final_checkpoint(st.runs_root, st.stages(match["run_key"].iloc[0]).values())
+    if path is None:
         raise LookupError(f"run {match['run_key'].iloc[0]} has no checkpoint")
-    return st.runs_root / max(done, key=lambda s: s.stage).checkpoint
+    return path
 
 
 def incumbent_weights(scale: str, experiment_name: str, approach: str, seed: int = 0, *,
                       store: Store | None = None) -> list[np.ndarray]:
     """The final extractor weight matrices of the incumbent's run with PPO seed `seed`: from its checkpoint, or,
     where the run was imported from the shipped results (no checkpoint here), from the shipped weights."""
-    from growlib import archive
-
     path = incumbent_checkpoint(scale, experiment_name, approach, seed, store=store)
     if path.is_file():
         return extractor_weights(path)
@@ -280,17 +278,6 @@ def incumbent_weights(scale: str, experiment_name: str, approach: str, seed: int
     if weights is None:
         raise LookupError(f"{path} is missing and {experiment_name}/{approach} is not shipped at scale={scale}")
     return weights
-
-
-def extractor_weights(checkpoint: str | Path) -> list[np.ndarray]:
-    """Weight matrices ``(out_features, in_features)`` of every layer of the growable extractor of
-    an SB3 PPO checkpoint, first layer first (loaded on the CPU)."""
-    from stable_baselines3 import PPO
-
-    from growlib.nets import extractor_mlp
-
-    model = PPO.load(str(checkpoint), device="cpu")
-    return [layer.weight.detach().cpu().numpy().copy() for layer in extractor_mlp(model).layers]
 
 
 def seed_cost_estimate(

@@ -1,8 +1,9 @@
-"""Runs the experiment matrix: the HPO's trial function, one approach's HPO or fixed-configuration run, and the
+"""Runs the experiment matrix: one approach's HPO or fixed-configuration run, and the
 whole matrix on one Dask cluster, recording every trial and run in the scale's SQLite store.
 
-What runs is :mod:`growlib.experiments`'s (pure data); only this module's driver writes the store (workers
-write only their run folders, see :class:`TrialFunction`).
+What runs is :mod:`growlib.experiments`'s (pure data) at :mod:`growlib.plans`'s scale; the trial function is
+:class:`growlib.trials.TrialFunction`; an HPO that finished is read back by :mod:`growlib.hpo_store`. Only this
+module's driver writes the store (workers write only their run folders).
 """
 
 from __future__ import annotations
@@ -13,101 +14,25 @@ import time
 from collections.abc import Collection, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from tqdm.auto import tqdm
 
 from growlib import paths
-from growlib.checks import check_config
-from growlib.cluster import dask_client, n_workers_of, worker_client
-from growlib.experiments import (
-    Approach,
-    Experiment,
-    ScaleProfile,
-    experiment,
-    get_profile,
-    run_spec,
-    rung_schedule,
-    static_trials,
-    tuned_in,
-)
-from growlib.hpo import hpo_lock, lock_path, run_hpo
+from growlib.cluster import dask_client, n_workers_of
+from growlib.experiments import Approach, Experiment, experiment, get_profile, tuned_in
+from growlib.hpo import run_hpo
+from growlib.hpo_store import finished_hpo, stop_unpromoted
 from growlib.ids import config_id
+from growlib.locks import hpo_lock, lock_path
 from growlib.params import search_space
-from growlib.perf import RUN_THREADS, check_device, configure_torch
+from growlib.perf import check_device
+from growlib.plans import hpo_settings
 from growlib.progress import MEASURED_STEPS_PER_S, MatrixProgress, store_rate
-from growlib.specs import RunResult, RunSpec
 from growlib.store import Store, TrialRow, open_store
-from growlib.train import RunFailed, load_result, record, record_failure, train_or_fail
-from growlib.tuning import HPOResult, HPOSettings, TrialRecord, TrialResult, incumbent_index
-
-
-@dataclass(frozen=True)
-class TrialFunction:
-    """The HPO's target for one approach: trains a configuration's seeds through `budget` stages.
-
-    A multi-fidelity trial at budget b continues each seed's run from its checkpoint of stage
-    b-1 (grown once by the run's schedule); a single-fidelity trial trains all stages. PPO
-    seeds are 0..seeds-1 for every configuration (SMAC's trial seed is not used), so that
-    configurations are compared on the same seeds. Picklable, for Dask workers; it writes
-    only its run folders, never the store.
-    """
-
-    approach: Approach
-    """What to train."""
-    profile: ScaleProfile
-    """At which scale."""
-    runs_root: str
-    """Folder of the run folders (shared by driver and workers)."""
-    threads: int | None = RUN_THREADS
-    """Torch threads of the process running the trial (:data:`growlib.perf.RUN_THREADS`: results do not depend on
-    the number of workers; None: leave as is)."""
-    device: str = "cpu"
-    """``auto`` | ``cpu`` | ``cuda``: where the trial's networks live, resolved on the process running it (a GPU
-    worker sees its own GPU as ``cuda``); not part of any run key."""
-
-    def __post_init__(self) -> None:
-        check_device(self.device)  # a typo fails on the driver, before any trial is sent out
-
-    def runs(self, config: dict[str, Any], budget: int) -> list[tuple[RunSpec, int]]:
-        """(run spec, stages to train) of every seed of a trial."""
-        upto = budget if self.approach.multi_fidelity else self.approach.n_stages
-        return [(run_spec(self.approach, config, s, self.profile), upto) for s in range(self.profile.seeds)]
-
-    def __call__(self, config: dict[str, Any], budget: int, smac_seed: int) -> TrialResult:
-        check_config(config, search_space())  # a configuration outside the search space is refused before anything runs
-        runs = self.runs(config, budget)
-        client = worker_client()
-        if client is None:  # in this process, one seed after the other
-            results = [_train_seed(spec, self.runs_root, upto, self.threads, self.device) for spec, upto in runs]
-        else:
-            # on a Dask worker each seed is a task of its own: a one-configuration rung keeps every worker busy;
-            # the trial's own task secedes from its worker slot while it waits (worker_client)
-            with client as c:
-                futures = [c.submit(_train_seed, spec, self.runs_root, upto, self.threads, self.device, pure=False)
-                           for spec, upto in runs]
-                results = c.gather(futures)
-        # a multi-fidelity trial spends only its own stage; a single-fidelity one all stages
-        steps = sum(_trial_steps(r, self.approach.multi_fidelity) for r in results)
-        status = "diverged" if any(r.status == "diverged" for r in results) else "ok"
-        costs = tuple(r.cost for r in results)
-        return TrialResult(sum(costs) / len(costs), costs, steps, status)
-
-
-def _train_seed(spec: RunSpec, runs_root: str, upto: int, threads: int | None, device: str) -> RunResult:
-    """One PPO seed of a trial, where it is scheduled (`threads`: torch threads of that process)."""
-    if threads is not None:
-        configure_torch(threads)
-    return train_or_fail(spec, runs_root, upto=upto, progress=False, device=device)
-
-
-def _trial_steps(result: RunResult, multi_fidelity: bool) -> int:
-    stages = result.stages[-1:] if multi_fidelity else result.stages
-    return sum(s.step_end - s.step_start for s in stages)
-
-
+from growlib.train import RunFailed, load_result, record, record_failure
+from growlib.trials import TrialFunction
+from growlib.tuning import HPOResult, TrialRecord, TrialResult
 
 
 def _record_trial(store: Store, exp: Experiment, fn: TrialFunction, rec: TrialRecord) -> None:
@@ -129,73 +54,6 @@ def _record_trial(store: Store, exp: Experiment, fn: TrialFunction, rec: TrialRe
         rec.bracket, rec.seed, rec.origin, rec.surrogate_budget, cost, json.dumps(r.seed_costs), r.env_steps,
         rec.wall_time, r.status, json.dumps(keys),
     ))
-
-
-def hpo_settings(approach: Approach, profile: ScaleProfile) -> HPOSettings:
-    """SMAC settings of one approach at `profile`.
-
-    A static baseline tells SMAC its real number of trials, so that SMAC's default initial design is
-    its own ``max_ratio`` (25%) share of them (full scale: 12 of 50 trials; it was 32 of 50 when
-    SMAC was told 10,000). A grown approach refits its surrogate once per bracket, before the
-    bracket's first rung is drawn (``retrain_after`` = the first rung's size), so that no
-    configuration of a bracket comes from a fit older than the previous bracket's results.
-    """
-    mf = approach.multi_fidelity
-    schedule = rung_schedule(approach, profile) if mf else None
-    return HPOSettings(
-        facade="multi_fidelity" if mf else approach.facade,
-        schedule=schedule,
-        min_trials=profile.min_trials,
-        env_budget_per_seed=profile.budget_per_seed,
-        n_seeds=profile.seeds,
-        max_trials=HPOSettings.max_trials if mf else static_trials(approach, profile),
-        seed=0,
-        retrain_after=schedule[0] if schedule else None,
-        static_batch=profile.static_batch,
-    )
-
-
-def _stored_records(store: Store, exp_name: str, approach: str) -> list[TrialRecord]:
-    """The trials of one HPO as the store holds them (trained here, or imported from the shipped results), in trial
-    order, as replayed records (start 0, end its wall time: the store keeps durations only)."""
-    df = store.frame("trials")
-    df = df[(df["experiment"] == exp_name) & (df["approach"] == approach)].sort_values("trial")
-    return [TrialRecord(
-        int(r.trial), json.loads(r.config), r.config_id, int(r.budget), int(r.smac_seed),
-        TrialResult(r.cost, tuple(json.loads(r.seed_costs)), int(r.env_steps), r.status), 0.0, float(r.wall_s),
-        int(r.bracket), r.origin, None if r.surrogate_budget is None or math.isnan(r.surrogate_budget)
-        else int(r.surrogate_budget), replayed=True,
-    ) for r in df.itertuples(index=False)]
-
-
-def finished_hpo(store: Store, exp_name: str, settings: HPOSettings, approach: str,
-                 run_dir: Path | None = None) -> HPOResult | None:
-    """The result of an HPO that finished in this store (its trials 0..n-1 there, the last of them stopping it by
-    :meth:`HPOSettings.stop_reason`), read from the store alone; None if it has not finished. A finished HPO needs
-    nothing of SMAC: its journal is not replayed, nothing is trained."""
-    recs = _stored_records(store, exp_name, approach)
-    if not recs or [r.index for r in recs] != list(range(len(recs))):
-        return None
-    spent = sum(r.result.env_steps for r in recs)
-    reason = settings.stop_reason(spent, recs[-1].result.env_steps, len(recs))
-    if not reason:
-        return None
-    best = incumbent_index([r.budget for r in recs], [r.result.status for r in recs], [r.result.cost for r in recs],
-                           max(settings.budgets))
-    return HPOResult(tuple(recs), None if best is None else dict(recs[best].config),
-                     None if best is None else recs[best].result.cost, spent / settings.n_seeds,
-                     reason == "env budget spent", run_dir)
-
-
-def stop_unpromoted(store: Store, exp_name: str, approach: str, before_bracket: int | None = None) -> int:
-    """Mark ``stopped`` the runs of an HPO's trials that are still ``running`` (successive halving did not promote
-    them): of the brackets before `before_bracket` (a later bracket never continues them), or of all (the HPO
-    ended)."""
-    df = store.frame("trials")
-    df = df[(df["experiment"] == exp_name) & (df["approach"] == approach)]
-    if before_bracket is not None:
-        df = df[df["bracket"] < before_bracket]
-    return store.stop_runs(k for ks in df["run_keys"] for k in json.loads(ks))
 
 
 @contextmanager
@@ -243,7 +101,7 @@ def run_approach(
             report.trial(job, rec.result.env_steps, rec.replayed)
 
     with hpo_lock(lock_path(out_dir, approach.name, settings.seed), f"HPO {job} (scale={scale})", lock_timeout_s):
-        result = finished_hpo(store, exp.name, settings, approach.name, out_dir / approach.name / str(settings.seed))
+        result = finished_hpo(store, exp.name, approach, profile, out_dir / approach.name / str(settings.seed))
         if result is not None:
             for rec in result.records:
                 if report is not None:
@@ -343,7 +201,7 @@ def run_matrix(
     report = _announce(exps, jobs, fixed, scale, n_workers) if progress else None
     # an HPO that finished in the store is read back from it in this process: no Dask cluster starts for it
     profile, store = get_profile(scale), open_store(scale)
-    done = [(e, a) for e, a in jobs if finished_hpo(store, e.name, hpo_settings(a, profile), a.name) is not None]
+    done = [(e, a) for e, a in jobs if finished_hpo(store, e.name, a, profile) is not None]
     serial = jobs if n_workers <= 1 and not scheduler else done
     out = {(e.name, a.name): run_approach(e, a, scale, progress=progress, device=device, report=report)
            for e, a in serial}
@@ -368,12 +226,10 @@ def _announce(exps: list[Experiment], jobs: list[tuple[Experiment, Approach]],
     """The matrix's progress reporter, after its first line: what will run and how long it should take.
     HPOs that already finished in this store (imported from ``results/<scale>/`` or cached) are replayed, not
     trained: they count neither in the env steps nor in the expected time."""
-    from growlib.archive import complete
-
     profile, store = get_profile(scale), open_store(scale)
     totals = {f"{e.name}/{a.name}": hpo_settings(a, profile).env_budget_total for e, a in jobs}
     totals |= {f"{e.name}/{a.name}": profile.boundaries(a.stage_steps)[-1] * profile.seeds for e, a in fixed}
-    finished = [f"{e.name}/{a.name}" for e, a in [*jobs, *fixed] if complete(scale, e.name, a.name, store)]
+    finished = [f"{e.name}/{a.name}" for e, a in [*jobs, *fixed] if finished_hpo(store, e.name, a, profile) is not None]
     report = MatrixProgress(scale, {k: v for k, v in totals.items() if k not in finished}, n_workers)
     stages = store.frame("stages")
     measured = store_rate(list(zip(stages["step_end"] - stages["step_start"], stages["wall_s"], strict=True)),

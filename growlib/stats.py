@@ -1,10 +1,11 @@
-"""Statistics of the study: IQM, bootstrap CIs, probability of improvement, and the tidy tables
-behind every figure (training curves, incumbent trajectories, budget rank correlations).
+"""Statistics of the study: IQM, bootstrap CIs, probability of improvement, the rank test, budget rank
+correlations, the change across growth and the verdict rules.
 
-Every function takes a tidy :class:`pandas.DataFrame` (one row per observation, the columns named
-in its docstring) and returns a tidy one; none reads a database. Every random draw comes from an
-explicit :class:`numpy.random.Generator`; with the same generator state the results are
-bit-identical.
+Every function takes arrays or a tidy :class:`pandas.DataFrame` (one row per observation, the columns named
+in its docstring); none reads a database. Every random draw comes from an explicit
+:class:`numpy.random.Generator`; with the same generator state the results are bit-identical. The tidy tables
+behind the figures (training curves, incumbent trajectories) are :mod:`growlib.curves`'s, the estimators of
+the replication at 3-5 seeds (Hodges-Lehmann shift, studentized bootstrap, its verdict) :mod:`growlib.fewseeds`'s.
 
 Conventions:
 
@@ -16,11 +17,9 @@ Conventions:
 - Confidence intervals are percentile bootstrap intervals ``[q(a/2), q(1 - a/2)]`` of the
   statistic over resamples, ``a = 1 - confidence`` (rliable's default method), except where few
   seeds make them invalid (issue 29: at 3-5 seeds a percentile bootstrap under-covers): there the
-  mean with Student's t interval (:func:`mean_t_ci`), the Hodges-Lehmann shift with its exact
-  Mann-Whitney interval (:func:`hodges_lehmann`), the exact rank test (:func:`exact_rank_test_p`), a
-  studentized bootstrap of a difference of means (:func:`studentized_difference_ci`), P(improvement)
-  as a point value (:func:`share_of_pairs`) and verdicts against an equivalence margin
-  (:func:`difference_verdict`, :func:`margin_judgement`).
+  mean with Student's t interval (:func:`mean_t_ci`), the rank test with its exact distribution
+  (:func:`rank_test_p` with ``exact=True``), P(improvement) as a point value (:func:`share_of_pairs`), a
+  judgement against an equivalence margin (:func:`margin_judgement`) and :mod:`growlib.fewseeds`.
 - ``rliable.library`` (its ``StratifiedBootstrap``) cannot be imported with the pinned pandas 3
   (``arch`` 7.2 fails on ``pandas.util._decorators.deprecate_kwarg``), and it draws from a global
   ``RandomState``; the stratified bootstrap is therefore implemented here, with rliable's
@@ -56,14 +55,15 @@ class Estimate(NamedTuple):
     """Upper end of the confidence interval."""
 
 
-def _require(df: pd.DataFrame, columns: Sequence[str], what: str) -> None:
+def require_columns(df: pd.DataFrame, columns: Sequence[str], what: str) -> None:
     """Raise one clear error naming the columns `df` lacks."""
     missing = [c for c in columns if c not in df.columns]
     if missing:
         raise ValueError(f"{what} needs columns {list(columns)}; missing {missing} (has {list(df.columns)})")
 
 
-def _check_confidence(confidence: float) -> float:
+def check_confidence(confidence: float) -> float:
+    """`confidence` itself, or one clear error where it is not in (0, 1)."""
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     return confidence
@@ -71,7 +71,7 @@ def _check_confidence(confidence: float) -> float:
 
 def _percentile_interval(stats: np.ndarray, confidence: float) -> tuple[float, float]:
     """The percentile interval of bootstrap replicates `stats` (shape ``(n_resamples,)``)."""
-    alpha = 1.0 - _check_confidence(confidence)
+    alpha = 1.0 - check_confidence(confidence)
     lo, hi = np.quantile(stats, [alpha / 2.0, 1.0 - alpha / 2.0])
     return float(lo), float(hi)
 
@@ -208,37 +208,41 @@ def probability_of_improvement(
     return Estimate(point, lo, hi)
 
 
-def rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
-    """Two-sided Mann-Whitney U p-value of per-run scores `x` against `y` (1-D; exact without ties).
+def rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike, exact: bool = False) -> float:
+    """Two-sided Mann-Whitney U p-value of per-run scores `x` against `y` (1-D). One run on either side gives 1.0
+    (nothing to test).
 
-    The companion of :func:`probability_of_improvement` for few seeds: a bootstrap over 2 runs per
-    side gives the CI [1, 1] whenever one side wins every pair, yet 2 against 2 can never reach
-    p < 0.05 (the exact p of a complete separation is 1/3; 5 against 5 gives 2/252 = 0.0079).
-    One run on either side gives 1.0 (nothing to test).
+    The companion of :func:`probability_of_improvement` for few seeds: a bootstrap over 2 runs per side gives the
+    CI [1, 1] whenever one side wins every pair, yet 2 against 2 can never reach p < 0.05. The smallest p it can
+    give is ``2 / C(nx + ny, nx)``: 1/3 at 2 vs 2, 0.10 at 3 vs 3, 0.036 at 3 vs 5, 2/252 = 0.0079 at 5 vs 5.
+
+    The two methods differ only where there are ties or 8 runs or more on both sides:
+
+    - ``exact=False`` (the small study's comparison and ablation tables, notebooks 08 and 09, whose 2-seed costs
+      tie): scipy's ``method="auto"``, the exact null distribution of U for untied samples with fewer than 8 runs
+      on a side, else the normal approximation with tie correction;
+    - ``exact=True`` (the replication's verdicts, notebook 10, :data:`ALPHA`): the exact distribution of U
+      (``method="exact"``); with ties, the exact permutation distribution over all ``C(nx + ny, nx)`` splits
+      (``scipy.stats.PermutationMethod(n_resamples=inf)``, which accounts for them).
     """
     xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
     if len(xa) < 2 or len(ya) < 2:
         return 1.0
-    return float(scipy.stats.mannwhitneyu(xa, ya, alternative="two-sided", method="auto").pvalue)
+    method: Any = "auto"
+    if exact:
+        tied = np.unique(np.concatenate([xa, ya])).size < xa.size + ya.size
+        method = scipy.stats.PermutationMethod(n_resamples=np.inf) if tied else "exact"
+    return float(scipy.stats.mannwhitneyu(xa, ya, alternative="two-sided", method=method).pvalue)
+
+
+ALPHA = 0.05
+"""The study's significance level: a difference is claimed when the two-sided rank test gives p < ALPHA."""
 
 
 # --------------------------------------------------------------------------------- few seeds (n = 3-5 per arm)
 # At 3-5 seeds a percentile bootstrap has few distinct resamples (an IQM over 5 seeds: 35 atoms) and
-# under-covers, and a bootstrap CI of P(improvement) collapses to [1, 1] on a clean sweep. What follows is
-# valid at that n: the mean with Student's t interval, the Hodges-Lehmann shift with its exact Mann-Whitney
-# interval, the exact rank test, a studentized bootstrap of the mean difference, and verdicts against an
-# equivalence margin fixed before the numbers are seen.
-
-ALPHA = 0.05
-"""The study's significance level: a difference is claimed when the exact two-sided rank test gives p < ALPHA."""
-
-
-def iqm_description(n: int) -> str:
-    """What :func:`iqm` is of `n` values, in words: ``mean of all 3`` (n < 4), ``mean of the middle 3 of 5``."""
-    if n < 1:
-        raise ValueError(f"iqm_description needs n >= 1, got {n}")
-    kept = n - 2 * (n // 4)
-    return f"mean of all {n}" if kept == n else f"mean of the middle {kept} of {n}"
+# under-covers: the mean with Student's t interval below, and :mod:`growlib.fewseeds`'s Hodges-Lehmann shift,
+# studentized bootstrap and verdict, are valid at that n.
 
 
 def mean_t_ci(x: npt.ArrayLike, confidence: float = 0.95) -> Estimate:
@@ -253,86 +257,9 @@ def mean_t_ci(x: npt.ArrayLike, confidence: float = 0.95) -> Estimate:
     mean = float(xa.mean())
     if xa.size < 2:
         return Estimate(mean, np.nan, np.nan)
-    half = float(scipy.stats.t.ppf(0.5 + _check_confidence(confidence) / 2, xa.size - 1) * xa.std(ddof=1)
+    half = float(scipy.stats.t.ppf(0.5 + check_confidence(confidence) / 2, xa.size - 1) * xa.std(ddof=1)
                  / np.sqrt(xa.size))
     return Estimate(mean, mean - half, mean + half)
-
-
-def u_null_counts(nx: int, ny: int) -> np.ndarray:
-    """How many of the ``C(nx + ny, nx)`` equally likely rank orders give the Mann-Whitney statistic U = u (the
-    pairs (x_i, y_j) with x_i > y_j), for u = 0 .. nx * ny: its exact null distribution without ties.
-
-    Recurrence on the largest value: it is an x (which then beats all ``ny`` ys) or a y, so
-    ``f(m, n, u) = f(m - 1, n, u - n) + f(m, n - 1, u)``, with ``f(0, n, u) = f(m, 0, u) = [u == 0]``.
-    """
-    if nx < 0 or ny < 0:
-        raise ValueError(f"u_null_counts needs sizes >= 0, got {nx}, {ny}")
-    table: dict[tuple[int, int], np.ndarray] = {}
-    for m in range(nx + 1):
-        for n in range(ny + 1):
-            if m == 0 or n == 0:
-                table[m, n] = np.ones(1, dtype=np.int64)
-                continue
-            f = np.zeros(m * n + 1, dtype=np.int64)
-            f[n:n + (m - 1) * n + 1] += table[m - 1, n]
-            f[:(n - 1) * m + 1] += table[m, n - 1]
-            table[m, n] = f
-    return table[nx, ny]
-
-
-class ShiftEstimate(NamedTuple):
-    """The Hodges-Lehmann shift of x over y with its exact Mann-Whitney interval (unpacks as ``point, lo, hi,
-    coverage``)."""
-
-    point: float
-    """The median of the ``nx * ny`` pairwise differences x_i - y_j."""
-    lo: float
-    """Lower end: the k-th smallest difference (-inf where no finite interval reaches the confidence asked)."""
-    hi: float
-    """Upper end: the k-th largest difference (+inf likewise)."""
-    coverage: float
-    """The interval's exact coverage, ``1 - 2 P(U <= k - 1)`` (>= the confidence asked; U takes few values, so
-    it is rarely equal: 5 vs 5 at 95% gives 96.8%)."""
-
-
-def hodges_lehmann(x: npt.ArrayLike, y: npt.ArrayLike, confidence: float = 0.95) -> ShiftEstimate:
-    """The Hodges-Lehmann estimate of the shift of `x` over `y` with its exact distribution-free interval.
-
-    The point is the median of all pairwise differences ``x_i - y_j``; the interval ``[D_(k), D_(N + 1 - k)]``
-    of the sorted differences (N = nx * ny), with k the largest integer such that ``P(U <= k - 1) <= a / 2`` under
-    the exact null distribution of the Mann-Whitney U (:func:`u_null_counts`; Lehmann, *Nonparametrics*, 1975,
-    Sec 2.6): the set of shifts that the exact two-sided rank test at level a does not reject. It assumes that
-    the two samples differ by a shift (not that they are normal) and no ties. Where even ``[min, max]`` of the
-    differences has coverage below `confidence` (3 vs 3 reaches 90% at most: ``1 - 2 / 20``), no finite interval
-    exists at that confidence and ``(-inf, inf)`` is returned with coverage 1.
-    """
-    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
-    if xa.size == 0 or ya.size == 0:
-        raise ValueError("hodges_lehmann needs two non-empty samples")
-    alpha = 1.0 - _check_confidence(confidence)
-    diffs = np.sort((xa[:, None] - ya[None, :]).ravel())  # (nx * ny,)
-    counts = u_null_counts(xa.size, ya.size)
-    cdf = np.cumsum(counts) / counts.sum()  # P(U <= u), u = 0 .. N
-    k = int(np.sum(cdf <= alpha / 2 + 1e-12))  # cdf[0 .. k-1] <= a/2 (the tolerance absorbs float rounding)
-    point = float(np.median(diffs))
-    if k == 0:
-        return ShiftEstimate(point, -np.inf, np.inf, 1.0)
-    return ShiftEstimate(point, float(diffs[k - 1]), float(diffs[diffs.size - k]), float(1.0 - 2.0 * cdf[k - 1]))
-
-
-def exact_rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
-    """Two-sided Mann-Whitney p-value from the exact distribution of U (``scipy.stats.mannwhitneyu``,
-    ``method="exact"``); with ties, the exact permutation distribution over all ``C(nx + ny, nx)`` splits
-    (``scipy.stats.PermutationMethod(n_resamples=inf)``, which accounts for them). One run on either side: 1.0.
-
-    The smallest p it can give is ``2 / C(nx + ny, nx)``: 0.10 at 3 vs 3, 0.036 at 3 vs 5, 0.0079 at 5 vs 5.
-    """
-    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
-    if len(xa) < 2 or len(ya) < 2:
-        return 1.0
-    tied = np.unique(np.concatenate([xa, ya])).size < xa.size + ya.size
-    method: Any = scipy.stats.PermutationMethod(n_resamples=np.inf) if tied else "exact"
-    return float(scipy.stats.mannwhitneyu(xa, ya, alternative="two-sided", method=method).pvalue)
 
 
 def share_of_pairs(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
@@ -341,38 +268,6 @@ def share_of_pairs(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
     seeds a bootstrap interval of it is degenerate ([1, 1] after a clean sweep); the exact rank test is its
     companion."""
     return float(_poi(_as_runs_by_tasks(x, "x"), _as_runs_by_tasks(y, "y")).mean())
-
-
-def studentized_difference_ci(x: npt.ArrayLike, y: npt.ArrayLike, n_resamples: int = 2000,
-                              confidence: float = 0.95, *, rng: np.random.Generator) -> Estimate:
-    """``mean(x) - mean(y)`` with a studentized (bootstrap-t) interval, resampling `x` and `y` independently.
-
-    Each replicate gives ``t* = (d* - d) / se*`` with the Welch standard error ``se = sqrt(s_x^2 / n_x + s_y^2 /
-    n_y)``; the interval is ``[d - q(1 - a/2) se, d - q(a/2) se]`` for the quantiles q of t* (Efron & Tibshirani,
-    1993, Ch. 12), second-order accurate where the percentile interval is first-order. A replicate whose se* is 0
-    (every resampled value equal within both samples) has t* = 0 if d* = d, else +-inf: the interval is unbounded
-    on a side where more than a/2 of the replicates are. Needs 2 values per side; a sample with se = 0 gives a
-    zero-width interval.
-    """
-    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
-    if xa.size < 2 or ya.size < 2:
-        raise ValueError(f"studentized_difference_ci needs 2 values per side, got {xa.size} and {ya.size}")
-    alpha = 1.0 - _check_confidence(confidence)
-
-    def diff_se(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d = a.mean(axis=-1) - b.mean(axis=-1)
-        return d, np.sqrt(a.var(axis=-1, ddof=1) / a.shape[-1] + b.var(axis=-1, ddof=1) / b.shape[-1])
-
-    d, se = (float(v[0]) for v in diff_se(xa[None], ya[None]))
-    if se == 0.0:
-        return Estimate(d, d, d)
-    ds, ses = diff_se(xa[rng.integers(0, xa.size, (n_resamples, xa.size))],
-                      ya[rng.integers(0, ya.size, (n_resamples, ya.size))])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(ses > 0, (ds - d) / ses, np.where(ds == d, 0.0, np.sign(ds - d) * np.inf))
-    # order statistics, not interpolated: t* may be +-inf, and inf - inf would make a NaN bound
-    q_lo, q_hi = np.quantile(t, [alpha / 2.0, 1.0 - alpha / 2.0], method="inverted_cdf")
-    return Estimate(d, float(d - q_hi * se), float(d - q_lo * se))
 
 
 def relative_change(x_mean: float, y_mean: float, floor: float) -> float:
@@ -393,29 +288,6 @@ def no_ratio_reason(x_mean: float, y_mean: float, floor: float) -> str:
     return ""
 
 
-def difference_verdict(rank_p: float, shift: ShiftEstimate, seeds: int, margin: float, better: str,
-                       worse: str) -> str:
-    """The study's rule for x against y at few seeds, with an equivalence margin fixed before the numbers:
-
-    - `better` / `worse` when the exact rank test gives ``rank_p`` < :data:`ALPHA` (the exact Hodges-Lehmann
-      interval at 95% then excludes 0), by the sign of the shift;
-    - ``equivalent within +-margin`` when that interval lies inside ``(-margin, +margin)`` (two one-sided tests,
-      each at 2.5%);
-    - otherwise ``inconclusive``, with why (at 3 vs 3 the test cannot reach p < 0.05 and the interval is
-      unbounded, however large the effect).
-
-    `seeds` is the fewer seeds of the two; one seed is not judged (:data:`ONE_SEED`).
-    """
-    if seeds < 2:
-        return ONE_SEED
-    if rank_p < ALPHA:
-        return better if shift.point > 0 else worse
-    if -margin < shift.lo and shift.hi < margin:
-        return f"equivalent within +-{margin:g}"
-    return (f"inconclusive: neither a difference (rank test p = {rank_p:.2f}) nor equivalence within +-{margin:g} "
-            f"(exact interval [{shift.lo:.4g}, {shift.hi:.4g}])")
-
-
 def margin_judgement(change: Estimate, margin: float) -> str:
     """Where a CI of a change lies against an equivalence margin fixed before the numbers: ``no drop beyond
     the margin`` (its lower end above ``-margin``: a drop larger than the margin is ruled out), ``a drop beyond
@@ -428,78 +300,7 @@ def margin_judgement(change: Estimate, margin: float) -> str:
     return "inconclusive"
 
 
-def mean_ci_over_seeds(
-    per_seed: pd.DataFrame, keys: list[str], value: str, n_resamples: int, confidence: float, rng: np.random.Generator
-) -> pd.DataFrame:
-    """Per group of `keys`: the mean of `value` over the seeds (rows) with a bootstrap CI over seeds.
-
-    Groups are visited in sorted order, so one generator gives a deterministic result.
-    """
-    rows = []
-    for group, frame in per_seed.groupby(keys, sort=True):
-        est = bootstrap_ci(frame[value].to_numpy(float), np.mean, n_resamples, confidence, rng=rng)
-        group = group if isinstance(group, tuple) else (group,)
-        rows.append((*group, est.point, est.lo, est.hi, len(frame)))
-    return pd.DataFrame(rows, columns=[*keys, "mean", "lo", "hi", "n_seeds"])
-
-
-def training_curve(
-    evals: pd.DataFrame,
-    n_resamples: int = 2000,
-    confidence: float = 0.95,
-    *,
-    rng: np.random.Generator,
-) -> pd.DataFrame:
-    """The thesis's training curve: mean over seeds of the per-seed IQM of the evaluation returns.
-
-    `evals` has one row per evaluation episode, columns ``seed, timestep, episode, return``. Per
-    (seed, timestep) the IQM over the episodes; per timestep the mean over the seeds with a
-    percentile bootstrap CI over the seeds. Returns columns ``timestep, mean, lo, hi, n_seeds``,
-    sorted by timestep (``n_seeds`` may vary if some seed has not reached a timestep yet).
-    """
-    _require(evals, ["seed", "timestep", "episode", "return"], "training_curve")
-    per_seed = evals.groupby(["seed", "timestep"], sort=True)["return"].agg(iqm).rename("iqm").reset_index()
-    return mean_ci_over_seeds(per_seed, ["timestep"], "iqm", n_resamples, confidence, rng)
-
-
-def incumbent_trajectory(trials: pd.DataFrame, highest_budget: float | None = None) -> pd.DataFrame:
-    """The optimization process: incumbent cost against cumulative environment interactions.
-
-    `trials` has one row per finished trial, in the order the trials finished, columns
-    ``config_id, budget, cost, env_steps``; ``env_steps`` is the number of environment interactions
-    that trial consumed (not cumulative; a survivor continuing from its checkpoint counts only its
-    new steps). The incumbent is the lowest cost among the trials on `highest_budget` (default: the
-    largest budget in `trials`) finished so far; a strictly lower cost replaces it, so on ties the
-    earlier config stays. Returns one row per trial, columns ``env_interactions`` (cumulative
-    ``env_steps`` after that trial), ``incumbent_cost`` and ``incumbent_config_id``; rows before the
-    first highest-budget result are missing (NaN / NA). Plot it as a step function (``where="post"``).
-    Trials that do not count (:func:`growlib.tuning.counts`: crashed, by their ``status`` column where there is
-    one, or of non-finite cost) consume interactions but never become the incumbent: the incumbent rule of
-    :func:`growlib.tuning.incumbent_index`.
-    """
-    _require(trials, ["config_id", "budget", "cost", "env_steps"], "incumbent_trajectory")
-    if trials.empty:
-        return pd.DataFrame({"env_interactions": [], "incumbent_cost": [], "incumbent_config_id": []})
-    top = trials["budget"].max() if highest_budget is None else highest_budget
-    best, best_id = np.nan, None
-    costs, ids = [], []
-    for config_id, budget, cost, ok in zip(
-        trials["config_id"], trials["budget"], trials["cost"].astype(float), _counting(trials), strict=True
-    ):
-        if budget == top and ok and not cost >= best:  # `not >=` is True while best is NaN
-            best, best_id = cost, config_id
-        costs.append(best)
-        ids.append(best_id)
-    return pd.DataFrame(
-        {
-            "env_interactions": trials["env_steps"].cumsum().to_numpy(),
-            "incumbent_cost": np.asarray(costs, dtype=float),
-            "incumbent_config_id": ids,
-        }
-    )
-
-
-def _counting(trials: pd.DataFrame) -> np.ndarray:
+def counted(trials: pd.DataFrame) -> np.ndarray:
     """(n,) bool: which rows of `trials` count as results (:func:`growlib.tuning.counts`, the incumbent rule's)."""
     statuses = trials["status"] if "status" in trials.columns else [None] * len(trials)
     return np.array([counts(s, c) for s, c in zip(statuses, trials["cost"].astype(float), strict=True)], dtype=bool)
@@ -517,8 +318,8 @@ def budget_correlation(trials: pd.DataFrame, min_common: int = 3) -> pd.DataFram
     diagonal is 1; an entry is NaN where fewer than `min_common` configs are common or a cost
     vector is constant. Values are not rounded (DeepCAVE rounds to 2 decimals for display).
     """
-    _require(trials, ["config_id", "budget", "cost"], "budget_correlation")
-    ok = trials[_counting(trials)]
+    require_columns(trials, ["config_id", "budget", "cost"], "budget_correlation")
+    ok = trials[counted(trials)]
     costs = ok.groupby(["config_id", "budget"])["cost"].mean().unstack("budget")  # (configs, budgets)
     budgets = sorted(trials["budget"].unique())
     costs = costs.reindex(columns=budgets)
@@ -535,54 +336,6 @@ def budget_correlation(trials: pd.DataFrame, min_common: int = 3) -> pd.DataFram
                     rho = float(scipy.stats.spearmanr(both[b1], both[b2]).statistic)
             out.loc[b1, b2] = out.loc[b2, b1] = rho
     return out
-
-
-def share_by_status(
-    episodes: pd.DataFrame,
-    status: str = "death",
-    n_resamples: int = 2000,
-    confidence: float = 0.95,
-    *,
-    rng: np.random.Generator,
-) -> pd.DataFrame:
-    """Share of evaluation episodes that ended in `status`, per (approach, timestep), CI over seeds.
-
-    `episodes` has one row per evaluation episode, columns ``approach, seed, timestep, episode,
-    status`` (the episode's end status, e.g. ``"death"``, ``"goal"``, ``"timeout"``). Per (approach,
-    seed, timestep) the fraction of episodes with that status (0..1); per (approach, timestep) the
-    mean over seeds with a percentile bootstrap CI over seeds. Returns columns ``approach,
-    timestep, mean, lo, hi, n_seeds``.
-    """
-    _require(episodes, ["approach", "seed", "timestep", "episode", "status"], "share_by_status")
-    hit = (episodes["status"] == status).astype(float).rename("share")
-    per_seed = hit.groupby([episodes["approach"], episodes["seed"], episodes["timestep"]], sort=True).mean()
-    return mean_ci_over_seeds(per_seed.reset_index(), ["approach", "timestep"], "share", n_resamples, confidence, rng)
-
-
-def action_size_vs_return(
-    evals: pd.DataFrame,
-    n_resamples: int = 2000,
-    confidence: float = 0.95,
-    *,
-    rng: np.random.Generator,
-) -> pd.DataFrame:
-    """Training curve and mean action size side by side (thesis Fig 5.17, Ant).
-
-    `evals` has one row per evaluation episode, columns ``seed, timestep, episode, return,
-    action_size`` (the episode's mean squared action norm per step, as growlib.train records it).
-    The return is aggregated as :func:`training_curve` (IQM over episodes, mean over seeds); the
-    action size as the mean over episodes, then the mean over seeds; both with bootstrap CIs over
-    seeds. Returns columns ``timestep, return_mean, return_lo, return_hi, action_size_mean,
-    action_size_lo, action_size_hi, n_seeds``.
-    """
-    _require(evals, ["seed", "timestep", "episode", "return", "action_size"], "action_size_vs_return")
-    ret = training_curve(evals, n_resamples, confidence, rng=rng)
-    per_seed = evals.groupby(["seed", "timestep"], sort=True)["action_size"].mean().reset_index()
-    size = mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, confidence, rng)
-    ret = ret.rename(columns={"mean": "return_mean", "lo": "return_lo", "hi": "return_hi"})
-    size = size.rename(columns={"mean": "action_size_mean", "lo": "action_size_lo", "hi": "action_size_hi"})
-    merged = ret.drop(columns="n_seeds").merge(size, on="timestep", how="outer", validate="one_to_one")
-    return merged.sort_values("timestep", ignore_index=True)
 
 
 def dormant_fraction(activations: npt.ArrayLike, tau: float) -> float:
@@ -617,7 +370,7 @@ def verdict(p_lo: float, p_hi: float, rank_p: float, seeds: int, better: str, wo
     if p_lo <= 0.5 <= p_hi:
         return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
     side = better if p_lo > 0.5 else worse
-    if rank_p < 0.05:
+    if rank_p < ALPHA:
         return side
     return f"{side} on every seed pair, but not significant ({seeds} seeds: rank test p = {rank_p:.2f})"
 
@@ -660,7 +413,7 @@ def growth_change(evals: pd.DataFrame) -> pd.Series:
     the mean return of the first evaluation of stage k minus that of the last evaluation of stage k - 1, for
     every k >= 1 the run has both of (a periodic evaluation stream: one timestep, many episodes). Runs that
     never grew are left out."""
-    _require(evals, ["run_key", "stage", "timestep", "return"], "growth_change")
+    require_columns(evals, ["run_key", "stage", "timestep", "return"], "growth_change")
     by_time = evals.groupby(["run_key", "stage", "timestep"], sort=True)["return"].mean().reset_index()
     out = {}
     for key, run in by_time.groupby("run_key", sort=True):

@@ -34,7 +34,8 @@ scale: str = "ci"  # ci | small | full
 import matplotlib.pyplot as plt
 import numpy as np
 
-from growlib import plots, report, results, stats
+from growlib import plots, report, results
+from growlib.curves import action_size_vs_return, share_by_status
 from growlib.experiments import get_profile
 from growlib.paths import figures_dir
 
@@ -59,7 +60,7 @@ plt.show()
 # %%
 for item in report.available(report.artifacts("action_size"), scale):
     evals = results.incumbent_evaluations(scale, item.experiment, item.approaches)
-    ax = plots.action_size_vs_return(stats.action_size_vs_return(evals, n_boot, rng=rng))
+    ax = plots.action_size_vs_return(action_size_vs_return(evals, n_boot, rng=rng))
     ax.set_title(item.title, fontsize=9)
     plots.save(ax, figures_dir(scale) / item.stem, scale)
 plt.show()
@@ -70,7 +71,7 @@ plt.show()
 # %%
 for item in report.available(report.artifacts("death_share"), scale):
     evals = results.incumbent_evaluations(scale, item.experiment, item.approaches)
-    ax = plots.death_share(stats.share_by_status(evals, "death", n_boot, rng=rng))
+    ax = plots.death_share(share_by_status(evals, "death", n_boot, rng=rng))
     ax.set_title(item.title, fontsize=9)
     plots.save(ax, figures_dir(scale) / item.stem, scale)
 plt.show()

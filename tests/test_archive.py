@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from growlib import archive, paths, results, runner, shipping, specs
-from growlib.experiments import experiment
-from growlib.store import open_store
+from growlib.experiments import experiment, get_profile
+from growlib.hpo_store import finished_hpo
+from growlib.store import TrialRow, open_store
 
 EXP, APPROACH = "deeper-ant", "static-d2"
 
@@ -42,6 +43,31 @@ def test_export_ships_the_hpo_whole_with_a_manifest(hpo_root, monkeypatch):
     assert archive.stale("ci") == []
 
 
+def test_finished_hpo_is_the_one_answer_of_the_runner_and_the_archive(hpo_root, tmp_path, monkeypatch):
+    """Whether an HPO finished, read from the store (growlib.hpo_store.finished_hpo): what the runner replays instead
+    of asking SMAC and what the archive ships, with the incumbent results.incumbent_trial names; without its last
+    trial it has not finished. A fixed-configuration ablation finished when every stage is a trial."""
+    shutil.copytree(hpo_root / "data", tmp_path / "data")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    store, profile = open_store("ci"), get_profile("ci")
+    done = finished_hpo(store, EXP, experiment(EXP).approach(APPROACH), profile)
+    best = results.incumbent_trial("ci", EXP, APPROACH)
+    assert done is not None and [r.index for r in done.records] == [0, 1]
+    assert (done.incumbent, done.incumbent_cost) == (best["config"], best["cost"])
+    con = sqlite3.connect(paths.db_path("ci"))
+    con.execute("DELETE FROM trials WHERE trial = 1")
+    con.commit()
+    con.close()
+    assert finished_hpo(store, EXP, experiment(EXP).approach(APPROACH), profile) is None
+    fixed = experiment(EXP).approach("grown-d4-fixed")
+    for budget in range(1, fixed.n_stages + 1):
+        assert finished_hpo(store, EXP, fixed, profile) is None
+        store.write_trial(TrialRow(EXP, fixed.name, budget - 1, "c0", json.dumps(best["config"]), budget, 0, 0,
+                                   "fixed", None, -float(budget), "[]", 10, 1.0, "ok", "[]"))
+    done = finished_hpo(store, EXP, fixed, profile)
+    assert done is not None and done.incumbent == best["config"] and done.incumbent_cost == -fixed.n_stages
+
+
 def test_an_unfinished_hpo_is_never_shipped(hpo_root, tmp_path, monkeypatch):
     shutil.copytree(hpo_root / "data", tmp_path / "data")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
@@ -49,7 +75,7 @@ def test_an_unfinished_hpo_is_never_shipped(hpo_root, tmp_path, monkeypatch):
     con.execute("DELETE FROM trials WHERE trial = 1")
     con.commit()
     con.close()
-    assert not archive.complete("ci", EXP, APPROACH)
+    assert finished_hpo(open_store("ci"), EXP, experiment(EXP).approach(APPROACH), get_profile("ci")) is None
     with pytest.raises(ValueError, match="has not finished: not shipped"):
         archive.export("ci", EXP, APPROACH)
     assert not (tmp_path / "results").exists()

@@ -17,7 +17,7 @@ import torch
 from stable_baselines3 import PPO
 
 from growlib import experiments as ex
-from growlib import runner
+from growlib import runner, trials
 from growlib.envs import make_vec_env
 from growlib.morph import grow_agent
 from growlib.nets import Arch, build_ppo, extractor_mlp
@@ -181,13 +181,13 @@ def test_device_is_not_part_of_a_run_key():
     assert "device" not in {f.name for f in dataclasses.fields(RunSpec)}
     exp = ex.experiment("deeper-room-random")
     approach, profile = exp.approach("grown-d2"), ex.get_profile("ci")
-    fns = [runner.TrialFunction(approach, profile, "runs", device=d) for d in DEVICES]
+    fns = [trials.TrialFunction(approach, profile, "runs", device=d) for d in DEVICES]
     keys = {tuple(spec.key for spec, _ in fn.runs(CONFIG, 2)) for fn in fns}
     assert len(keys) == 1
     assert pickle.loads(pickle.dumps(fns[2])) == fns[2] and fns[2].device == "cuda"  # Dask ships it as is
-    assert runner.TrialFunction(approach, profile, "runs").device == "cpu"
+    assert trials.TrialFunction(approach, profile, "runs").device == "cpu"
     with pytest.raises(ValueError, match="unknown device 'gpu'"):
-        runner.TrialFunction(approach, profile, "runs", device="gpu")
+        trials.TrialFunction(approach, profile, "runs", device="gpu")
     with pytest.raises(ValueError, match="unknown device 'gpu'"):  # before any HPO starts
         runner.run_matrix(["deeper-room-random"], "ci", device="gpu")
 

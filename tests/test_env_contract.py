@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from growlib import envs
-from growlib.envs import ENVS, NETHACK_CLOCK, end_status, make_env, make_vec_env, nethack_clock
+from growlib import nethack
+from growlib.envs import ENVS, end_status, make_env, make_vec_env
+from growlib.nethack import NETHACK_CLOCK, nethack_clock
 
 ROOM = "Room-Random-10x10"
 ROOMS = [n for n, s in ENVS.items() if s.kind == "minihack"]
@@ -110,7 +111,7 @@ def test_a_removed_zone_file_is_written_again_at_the_next_reset():
     """A cleaner of the temporary folder must not leave NetHack on UTC: reset writes it again."""
     env = make_env("Room-Monster-10x10")
     env.reset()
-    zone = Path(envs._clock_tz(time.time())[1:])  # TZ is ":<path>"
+    zone = Path(nethack._clock_tz(time.time())[1:])  # TZ is ":<path>"
     zone.unlink()
     env.reset()
     assert zone.exists()

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from growlib import experiments as ex
-from growlib import paths, runner
+from growlib import paths, plans, runner, trials
 from growlib.nets import Arch
 from growlib.params import PPOParams
 from growlib.store import Store
@@ -28,13 +28,13 @@ def test_full_scale_is_the_thesis_protocol():
     s4 = room.approach("static-d4")
     assert not s4.multi_fidelity and s4.arch == Arch((512,) * 4) and s4.stage_steps == (2_000_000,)
     assert s4.facade == "blackbox"
-    assert ex.static_trials(s4, FULL) == 50  # 50 static trials of 2M (4.2.2)
+    assert plans.static_trials(s4, FULL) == 50  # 50 static trials of 2M (4.2.2)
     ant = ex.experiment("deeper-ant")
     assert ant.approach("grown-d8").stage_steps == (250_000,) * 8
     assert ant.approach("static-d8").arch == Arch((64,) * 8)
     wide = ex.experiment("wider-room-monster")
     assert wide.env == "Room-Monster-10x10"
-    assert ex.run_spec(wide.approach("grown-w4096"), {}, 0, FULL).archs[-1] == Arch((4096, 512))
+    assert plans.run_spec(wide.approach("grown-w4096"), {}, 0, FULL).archs[-1] == Arch((4096, 512))
     assert wide.approach("static-w4096").arch == Arch((4096, 512))
 
 
@@ -50,7 +50,7 @@ def test_every_grown_approach_trains_the_baselines_2m():
         assert ex.experiment(name).approach("grown-d2").stage_steps == (1_000_000, 1_000_000)
     for name in ("wider-room-random", "wider-room-monster"):
         assert ex.experiment(name).approach("grown-w1024").stage_steps == (1_000_000, 1_000_000)
-    g2 = ex.run_spec(ex.experiment("deeper-room-random").approach("grown-d2"), {}, 0, FULL)
+    g2 = plans.run_spec(ex.experiment("deeper-room-random").approach("grown-d2"), {}, 0, FULL)
     assert [s.steps for s in g2.stages] == [1_003_520, 1_003_520]  # 98 rollouts of 10,240 each
 
 
@@ -63,11 +63,11 @@ def test_baselines_train_at_least_as_long_and_switch_with_their_grown_counterpar
     for e in ex.experiments():
         grown = [a for a in e.approaches if a.grown]
         for static in (a for a in e.approaches if not a.multi_fidelity):
-            total = ex.run_spec(static, {}, 0, profile).total_steps
+            total = plans.run_spec(static, {}, 0, profile).total_steps
             for g in grown:
-                assert total >= ex.run_spec(g, {}, 0, profile).total_steps, (scale, e.name, static.name, g.name)
+                assert total >= plans.run_spec(g, {}, 0, profile).total_steps, (scale, e.name, static.name, g.name)
     cur = ex.experiment("curriculum")
-    line = {a.name: ex.timeline(a, profile)["switch"] for a in cur.approaches}
+    line = {a.name: plans.timeline(a, profile)["switch"] for a in cur.approaches}
     assert line["static-d1-mid"] == line["static-d2-mid"] == line["static-d4-mid"] == line["grown-d2-mid"]
     assert line["grown-d4-mid"] == line["grown-d2-mid"]
     assert line["static-d1-end"] == line["static-d4-end"] == line["grown-d4-end"]
@@ -85,7 +85,7 @@ def test_static_baselines_tell_smac_their_real_trial_count(scale, trials, design
     profile = ex.get_profile(scale)
     for e in ex.experiments():
         for a in e.approaches:
-            settings = runner.hpo_settings(a, profile)
+            settings = plans.hpo_settings(a, profile)
             if a.multi_fidelity:
                 assert settings.retrain_after == settings.rungs[0]  # one surrogate fit per bracket
                 continue
@@ -102,13 +102,13 @@ def test_wider_experiments_share_the_depth_1_baseline():
         base = w.approach("static-d1")
         assert base.arch == Arch((512,)) and base.hpo_of == deeper
         assert ex.tuned_in(w, base) == (d, d.approach("static-d1"))
-        assert ex.run_spec(base, {}, 0, FULL).key == ex.run_spec(d.approach("static-d1"), {}, 0, FULL).key
+        assert plans.run_spec(base, {}, 0, FULL).key == plans.run_spec(d.approach("static-d1"), {}, 0, FULL).key
         assert "static-w512" not in {a.name for a in w.approaches}
 
 
 def test_curriculum_switches_where_the_protocol_says():
     cur = ex.experiment("curriculum")
-    line = {a.name: ex.timeline(a, FULL) for a in cur.approaches}
+    line = {a.name: plans.timeline(a, FULL) for a in cur.approaches}
     assert FULL.rollout == 10_240  # SB3 trains whole rollouts; stage ends are rounded up to them
     r = lambda steps: -(-steps // FULL.rollout) * FULL.rollout  # noqa: E731 - ceil to whole rollouts
     assert line["grown-d2-mid"] == {"growth": (r(1_000_000),), "switch": (r(1_000_000),)}
@@ -116,7 +116,7 @@ def test_curriculum_switches_where_the_protocol_says():
     assert line["grown-d4-end"]["switch"] == (r(1_500_000),)
     assert line["static-d4-mid"] == {"growth": (), "switch": (r(1_000_000),)}
     assert line["static-d4-end"] == {"growth": (), "switch": (r(1_500_000),)}
-    spec = ex.run_spec(cur.approach("static-d4-end"), {}, 0, FULL)
+    spec = plans.run_spec(cur.approach("static-d4-end"), {}, 0, FULL)
     assert [s.env for s in spec.stages] == ["Room-Random-10x10", "Room-Random-15x15"]
 
 
@@ -130,12 +130,12 @@ def test_smaller_scales_shrink_every_axis(scale):
     assert FULL.eval_horizon is None and s.eval_horizon is not None and s.eval_horizon < 1000  # Ant's episodes
     for e in ex.experiments():
         for a in e.approaches:
-            spec = ex.run_spec(a, {"batch_size": 256}, 0, s)
+            spec = plans.run_spec(a, {"batch_size": 256}, 0, s)
             assert all(st.steps % s.rollout == 0 for st in spec.stages)
             assert spec.params.batch_size <= s.rollout
             if a.multi_fidelity:  # the grown approach and the static baseline compare at equal budgets
-                assert runner.hpo_settings(a, s).env_budget_per_seed == s.budget_per_seed
-    assert ex.run_spec(ex.experiment("deeper-ant").approach("static-d2"), {}, 0, s).arch == Arch((64, 64))
+                assert plans.hpo_settings(a, s).env_budget_per_seed == s.budget_per_seed
+    assert plans.run_spec(ex.experiment("deeper-ant").approach("static-d2"), {}, 0, s).arch == Arch((64, 64))
 
 
 def test_every_family_compares_grown_with_static():
@@ -170,7 +170,7 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     approach = exp.approach("grown-d2")
     result = runner.run_approach(exp, approach, "ci", progress=False)
     ci = ex.get_profile("ci")
-    schedule = ex.rung_schedule(approach, ci)
+    schedule = plans.rung_schedule(approach, ci)
     budgets = [r.budget for r in result.records]
     assert 2 in budgets and budgets == ([1] * schedule[0] + [2] * schedule[1])[: len(budgets)]  # the budget ends it
     assert result.budget_exhausted and result.incumbent is not None
@@ -222,14 +222,14 @@ def test_a_crashed_trial_is_recorded_with_the_crash_cost_smac_saw(tmp_path, monk
     monkeypatch.setattr(runner, "record", lambda *a, **k: None)  # no run folders: only the trial row matters
     monkeypatch.setattr(runner, "load_result", lambda *a, **k: None)
     exp = ex.experiment("deeper-room-random")
-    fn = runner.TrialFunction(exp.approach("grown-d2"), ex.get_profile("ci"), str(tmp_path / "runs"))
+    fn = trials.TrialFunction(exp.approach("grown-d2"), ex.get_profile("ci"), str(tmp_path / "runs"))
     result = TrialResult(math.nan, (math.nan,), 0, "crashed")
     rec = TrialRecord(0, {"learning_rate": 1e-3}, "c0", 1, 0, result, 0.0, 1.0, 0, "Initial Design", None)
     store = Store(tmp_path / "s.sqlite")
     runner._record_trial(store, exp, fn, rec)
     row = store.frame("trials").iloc[0]
     assert row.status == "crashed"
-    assert row.cost == runner.hpo_settings(fn.approach, fn.profile).crash_cost
+    assert row.cost == plans.hpo_settings(fn.approach, fn.profile).crash_cost
 
 
 def test_run_matrix_can_run_only_some_approaches(monkeypatch):
@@ -262,10 +262,10 @@ def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(t
     import torch
 
     torch.set_num_threads(2)  # as a notebook kernel with OMP_NUM_THREADS=2 has
-    serial = runner.TrialFunction(approach, profile, str(tmp_path / "serial"))(config, 1, 0)
+    serial = trials.TrialFunction(approach, profile, str(tmp_path / "serial"))(config, 1, 0)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
-        fn = runner.TrialFunction(approach, profile, str(tmp_path / "dask"))
+        fn = trials.TrialFunction(approach, profile, str(tmp_path / "dask"))
         parallel = client.submit(fn, config, 1, 0, pure=False).result()
         tasks = client.run_on_scheduler(lambda dask_scheduler: [k for k in dask_scheduler.task_prefixes])
     assert parallel == serial

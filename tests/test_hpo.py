@@ -18,8 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from growlib.hpo import JOURNAL_NAME, run_hpo
+from growlib.hpo import run_hpo
 from growlib.ids import config_id
+from growlib.journal import JOURNAL_NAME
 from growlib.params import search_space
 from growlib.tuning import HPOSettings, TrialRecord, TrialResult, incumbent_index, rung_sizes
 

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from growlib.hpo import JOURNAL_NAME, run_hpo
+from growlib.hpo import run_hpo
 from growlib.ids import config_id
+from growlib.journal import JOURNAL_NAME
 from growlib.params import search_space
 from growlib.tuning import HPOSettings, TrialResult
 
@@ -101,7 +102,7 @@ def test_a_timeout_refuses_naming_the_holder_and_a_killed_holder_blocks_nobody(t
     assert f"last holder, pid {proc.pid} on host {socket.gethostname()}" in capsys.readouterr().out
     assert sorted(e["index"] for e in _journal(tmp_path)) == list(range(6))
     # released cleanly now: the next holder takes it at once and finds nobody's record in it
-    from growlib.hpo import hpo_lock, lock_path
+    from growlib.locks import hpo_lock, lock_path
 
     with hpo_lock(lock_path(tmp_path / "out", "grown", 0), "again", timeout_s=0):
         pass

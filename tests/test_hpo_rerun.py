@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from growlib import archive, paths, runner
+from growlib import archive, paths, runner, trials
 from growlib.experiments import experiment
 from growlib.store import open_store
 
@@ -41,7 +41,7 @@ def ci_root(tmp_path_factory):
 def _train_nothing(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("a seed was trained")
-    monkeypatch.setattr(runner, "_train_seed", refuse)
+    monkeypatch.setattr(trials, "_train_seed", refuse)
 
 
 @pytest.mark.parametrize("n_workers", [1, 2])

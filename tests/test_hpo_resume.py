@@ -11,10 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from growlib import archive, runner
+from growlib import archive, plans
 from growlib.experiments import experiment, get_profile
-from growlib.hpo import JOURNAL_NAME, run_hpo
+from growlib.hpo import run_hpo
 from growlib.ids import config_id, plain_config
+from growlib.journal import JOURNAL_NAME
 from growlib.params import search_space
 from growlib.tuning import HPOSettings, TrialResult
 
@@ -149,7 +150,7 @@ def test_a_shipped_small_journal_replays_here_without_training(tmp_path, exp, ap
     m = next(m for m in archive.shipped("small", check=False) if (m["experiment"], m["approach"]) == (exp, approach))
     shutil.copytree(Path(m["path"]) / "smac", tmp_path / exp / approach)
     a = experiment(exp).approach(approach)
-    s = runner.hpo_settings(a, get_profile("small"))
+    s = plans.hpo_settings(a, get_profile("small"))
     res = run_hpo(_must_not_train, SPACE, s, tmp_path / exp, approach, progress=False)
     assert len(res.records) == m["trials"] and all(r.replayed for r in res.records)
     assert res.incumbent_cost == pytest.approx(m["incumbent_cost"])

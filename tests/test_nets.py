@@ -13,11 +13,10 @@ from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
+from growlib.chars import N_CHARS, CharsEncoder
 from growlib.envs import make_env, make_vec_env
 from growlib.nets import (
-    N_CHARS,
     Arch,
-    CharsEncoder,
     GrowableExtractor,
     GrowableMLP,
     NetSpec,

@@ -18,7 +18,7 @@ from matplotlib.axes import Axes
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
-from growlib import plots, stats
+from growlib import curves, plots
 
 
 @pytest.fixture(autouse=True)
@@ -38,7 +38,7 @@ def trajectory(seed: int) -> pd.DataFrame:
     trials = pd.DataFrame(
         {"config_id": np.arange(20), "budget": r.integers(1, 3, 20), "cost": r.normal(size=20), "env_steps": 500_000}
     )
-    return stats.incumbent_trajectory(trials)
+    return curves.incumbent_trajectory(trials)
 
 
 def vertical_lines(ax: Axes, color: str) -> int:

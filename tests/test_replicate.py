@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from growlib import paths, replicate, replicate_analysis
+from growlib import paths, replicate, replicate_analysis, replications
 from growlib.experiments import experiment, get_profile
 from growlib.store import open_store
 from growlib.train import train
@@ -25,11 +25,11 @@ THESIS = {"grown-d8": -1875.0, "static-d8": -1090.0}
 
 
 def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
-    exp, incumbents = experiment("deeper-ant"), replicate.REPLICATIONS["ant"].incumbents
+    exp, incumbents = experiment("deeper-ant"), replications.REPLICATIONS["ant"].incumbents
     assert set(incumbents) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
     assert incumbents["grown-d8"] == {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001, "n_epochs": 12}
     assert incumbents["static-d8"] == {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006, "n_epochs": 5}
-    full = replicate.runs("full")
+    full = replications.runs("full")
     # setting a: two pairs and the depth-4 pair's two controls x 5 seeds; b: the depth-8 pair x 5 seeds
     assert len(full) == 4 * 5 + 2 * 5 + 2 * 5
     first = full[0]
@@ -44,11 +44,11 @@ def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
 
 def test_unknown_setting_is_one_clear_error():
     with pytest.raises(ValueError, match="unknown setting 'c'"):
-        replicate.runs("ci", ["c"])
+        replications.runs("ci", ["c"])
 
 
 def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
-    room = replicate.REPLICATIONS["room"]
+    room = replications.REPLICATIONS["room"]
     exp = experiment(room.experiment)
     assert (room.name, room.experiment, exp.env) == ("replicate-room", "deeper-room-random", "Room-Random-10x10")
     tab_a3 = {  # thesis Tab A.3, the "Room" rows: batch size, entropy, learning rate, epochs
@@ -59,7 +59,7 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
     keys = ("batch_size", "ent_coef", "learning_rate", "n_epochs")
     assert room.incumbents == {a: dict(zip(keys, v, strict=True)) for a, v in tab_a3.items()}
     assert set(room.incumbents) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
-    full = replicate.runs("full", exp="room")
+    full = replications.runs("full", exp="room")
     # setting a: two pairs, static-d1 and static-d4 with grown-d4's values x 5 seeds; b: the depth-4 pair x 3
     assert len(full) == 4 * 5 + 5 + 5 + 2 * 3
     assert {r.arm for r in full} == {"grown-d2", "static-d2", "grown-d4", "static-d4", "static-d1",
@@ -71,7 +71,7 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
     assert all(r.spec.params.normalize_advantage == (r.setting == "b") for r in full)
     assert not any(r.spec.params.normalize_env for r in full)  # MiniHack: no VecNormalize in either setting
     assert [r.label for r in full if r.setting == "b"][:2] == ["b/grown-d4/seed0", "b/static-d4/seed0"]
-    ant = {r.spec.key for r in replicate.runs("full")}
+    ant = {r.spec.key for r in replications.runs("full")}
     assert len({r.spec.key for r in full}) == len(full) and not ant & {r.spec.key for r in full}
     assert replicate.shipped_dir("full", "room") == paths.ROOT / "results" / "replicate-room" / "full"
 
@@ -79,9 +79,9 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
 def test_a_control_arm_is_its_approach_trained_with_the_donor_s_values():
     """static-d4@grown-d4: static-d4's architecture and schedule, grown-d4's four tuned values, setting a's fixed
     ones; its key is neither arm's."""
-    full = {r.label: r for r in replicate.runs("full")}
+    full = {r.label: r for r in replications.runs("full")}
     ctrl, static, grown = full["a/static-d4@grown-d4/seed0"], full["a/static-d4/seed0"], full["a/grown-d4/seed0"]
-    assert (ctrl.approach, ctrl.donor, replicate.arm_parts(ctrl.arm)) == ("static-d4", "grown-d4",
+    assert (ctrl.approach, ctrl.donor, replications.arm_parts(ctrl.arm)) == ("static-d4", "grown-d4",
                                                                          ("static-d4", "grown-d4"))
     assert ctrl.spec.stages == static.spec.stages and ctrl.spec.params == grown.spec.params
     other = full["a/grown-d4@static-d4/seed0"]
@@ -92,17 +92,17 @@ def test_a_control_arm_is_its_approach_trained_with_the_donor_s_values():
 
 def test_ant_full_scale_keys_are_unchanged():
     """The shipped Ant runs are found by these keys: the generalisation to several replications keeps them."""
-    keys = {r.label: r.spec.key for r in replicate.runs("full")}
+    keys = {r.label: r.spec.key for r in replications.runs("full")}
     assert keys["a/grown-d8/seed0"] == "fa763940570c2eee"
     assert keys["a/static-d8/seed0"] == "bfe1852cf5ee8bb0"
     assert keys["b/static-d8/seed2"] == "48942f5c07eed59a"
-    assert replicate.runs("full") == replicate.runs("full", exp="ant")
+    assert replications.runs("full") == replications.runs("full", exp="ant")
     assert replicate.shipped_dir("full") == paths.ROOT / "results" / "replicate-ant" / "full"
 
 
 def test_unknown_replication_is_one_clear_error(capsys):
     with pytest.raises(ValueError, match="unknown replication 'monster'; valid: ant, room"):
-        replicate.runs("ci", exp="monster")
+        replications.runs("ci", exp="monster")
     assert replicate.main(["list", "--exp", "monster", "--scale", "ci"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown replication 'monster'; valid: ant, room" in err, err
@@ -171,7 +171,7 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
     with pytest.raises(ValueError, match="does not match its MANIFEST"):
         replicate.manifests("ci", check=True)
     manifest = json.loads((path.parent / "MANIFEST.json").read_text())
-    assert manifest["run_key"] == replicate.runs("ci", ["a"])[0].spec.key
+    assert manifest["run_key"] == replications.runs("ci", ["a"])[0].spec.key
 
 
 def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, monkeypatch):
@@ -211,11 +211,11 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
 
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
     listed = [line.split() for line in capsys.readouterr().out.splitlines()]
-    keys = {r.label: r.spec.key for r in replicate.runs("ci", exp="room")}
+    keys = {r.label: r.spec.key for r in replications.runs("ci", exp="room")}
     assert [(lbl, key) for lbl, key, _ in listed] == list(keys.items())
     assert [state for *_, state in listed] == ["shipped"] * 2 + ["missing"] * 6
     # a run interrupted after its first stage is listed with what a rerun resumes from
-    a_runs = {r.label: r for r in replicate.runs("ci", ["a"], "room")}
+    a_runs = {r.label: r for r in replications.runs("ci", ["a"], "room")}
     partial, fresh = a_runs["a/grown-d2/seed0"], a_runs["a/static-d2/seed0"]
     train(partial.spec, paths.runs_dir("ci"), upto=1, progress=False, tensorboard=False)
     row = replicate.status("ci", ["a"], "room").set_index("label").loc[partial.label]

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from growlib import results
+from growlib import checkpoints, results
 from growlib.store import EpisodeRecord, StageRecord, Store, TrialRow
 from growlib.tuning import counts
 
@@ -154,7 +154,7 @@ def test_extractor_weights_of_a_saved_agent(tmp_path):
     room = "Room-Random-10x10"
     model = build_ppo(room, Arch((8, 4)), PPOParams.for_env(room, n_envs=1, n_steps=16, batch_size=16), width=16)
     model.save(tmp_path / "agent.zip")
-    weights = results.extractor_weights(tmp_path / "agent.zip")
+    weights = checkpoints.extractor_weights(tmp_path / "agent.zip")
     assert [w.shape for w in weights] == [(8, 16), (4, 8)]
     for w, layer in zip(weights, extractor_mlp(model).layers, strict=True):
         np.testing.assert_array_equal(w, layer.weight.detach().numpy())

@@ -266,8 +266,9 @@ def test_the_input_layer_is_in_a_minihack_run_key_only_when_sparse_and_never_on_
 
 
 def test_the_room_replication_is_sparse_and_the_ant_replication_and_hpo_dense():
-    from growlib.experiments import EXPERIMENTS, get_profile, run_spec
-    from growlib.replicate import runs
+    from growlib.experiments import EXPERIMENTS, get_profile
+    from growlib.plans import run_spec
+    from growlib.replications import runs
 
     assert {r.spec.chars_input for r in runs("full", exp="room")} == {"sparse"}
     assert {r.spec.chars_input for r in runs("ci", exp="room")} == {"sparse"}

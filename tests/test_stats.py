@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rliable import metrics as rly_metrics
 
-from growlib import stats
+from growlib import curves, fewseeds, stats
 
 
 def gen(seed: int = 0) -> np.random.Generator:
@@ -156,20 +156,20 @@ def test_training_curve_known_values() -> None:
             (1, 25_000): [1, 1, 1, 1, 1, 1, 1, 1],
         }
     )
-    curve = stats.training_curve(evals, n_resamples=200, rng=gen())
+    curve = curves.training_curve(evals, n_resamples=200, rng=gen())
     assert list(curve.columns) == ["timestep", "mean", "lo", "hi", "n_seeds"]
     assert curve["timestep"].tolist() == [0, 25_000]
     assert curve["mean"].tolist() == pytest.approx([76.75 / 2, 1.0])
     assert curve["n_seeds"].tolist() == [2, 2]
     assert (curve.loc[1, "lo"], curve.loc[1, "hi"]) == (1.0, 1.0)  # identical seeds: zero width
     assert 0.0 <= curve.loc[0, "lo"] <= curve.loc[0, "mean"] <= curve.loc[0, "hi"] <= 76.75
-    again = stats.training_curve(evals.sample(frac=1.0, random_state=0), n_resamples=200, rng=gen())
+    again = curves.training_curve(evals.sample(frac=1.0, random_state=0), n_resamples=200, rng=gen())
     pd.testing.assert_frame_equal(curve, again)  # row order of the input does not matter
 
 
 def test_training_curve_missing_column() -> None:
     with pytest.raises(ValueError, match="return"):
-        stats.training_curve(pd.DataFrame({"seed": [0], "timestep": [0], "episode": [0]}), rng=gen())
+        curves.training_curve(pd.DataFrame({"seed": [0], "timestep": [0], "episode": [0]}), rng=gen())
 
 
 # --- incumbent trajectory ------------------------------------------------------------------------
@@ -190,14 +190,14 @@ def test_incumbent_trajectory_hand_made_history() -> None:
         ],
         columns=["config_id", "budget", "cost", "env_steps"],
     )
-    traj = stats.incumbent_trajectory(trials)
+    traj = curves.incumbent_trajectory(trials)
     assert traj["env_interactions"].tolist() == [100, 200, 300, 400, 500, 600, 700, 750]
     np.testing.assert_array_equal(traj["incumbent_cost"], [np.nan, np.nan, -0.4, -0.4, -0.4, -0.4, -0.4, -0.7])
     ids = traj["incumbent_config_id"]
     assert ids.isna().tolist() == [True, True] + [False] * 6
     assert ids.iloc[2:].tolist() == ["b", "b", "b", "b", "b", "d"]
     # an explicit highest budget: the trajectory of budget 1
-    low = stats.incumbent_trajectory(trials, highest_budget=1)
+    low = curves.incumbent_trajectory(trials, highest_budget=1)
     np.testing.assert_array_equal(low["incumbent_cost"], [-0.2, -0.5, -0.5, -0.9, -0.9, -0.9, -0.9, -0.9])
 
 
@@ -206,10 +206,10 @@ def test_incumbent_trajectory_monotone_and_empty() -> None:
     trials = pd.DataFrame(
         {"config_id": np.arange(40), "budget": r.integers(1, 4, 40), "cost": r.normal(size=40), "env_steps": 10}
     )
-    inc = stats.incumbent_trajectory(trials)["incumbent_cost"].dropna().to_numpy()
+    inc = curves.incumbent_trajectory(trials)["incumbent_cost"].dropna().to_numpy()
     assert np.all(np.diff(inc) <= 0)
     assert inc[-1] == trials.loc[trials["budget"] == 3, "cost"].min()
-    assert stats.incumbent_trajectory(trials.iloc[:0]).empty
+    assert curves.incumbent_trajectory(trials.iloc[:0]).empty
 
 
 # --- budget correlation --------------------------------------------------------------------------
@@ -265,18 +265,18 @@ def test_share_by_status() -> None:
             for episode in range(4):
                 rows.append((approach, seed, 0, episode, "death" if episode < d else "goal"))
     df = pd.DataFrame(rows, columns=["approach", "seed", "timestep", "episode", "status"])
-    out = stats.share_by_status(df, n_resamples=200, rng=gen())
+    out = curves.share_by_status(df, n_resamples=200, rng=gen())
     assert list(out.columns) == ["approach", "timestep", "mean", "lo", "hi", "n_seeds"]
     assert out["mean"].tolist() == pytest.approx([0.75, 0.0])  # (0.5 + 1.0) / 2 and 0
     assert out.loc[0, "lo"] >= 0.5 and out.loc[0, "hi"] <= 1.0
     assert (out.loc[1, "lo"], out.loc[1, "hi"]) == (0.0, 0.0)
-    assert stats.share_by_status(df, status="goal", n_resamples=10, rng=gen())["mean"].tolist() == [0.25, 1.0]
+    assert curves.share_by_status(df, status="goal", n_resamples=10, rng=gen())["mean"].tolist() == [0.25, 1.0]
 
 
 def test_action_size_vs_return() -> None:
     evals = _evals({(s, t): [float(t)] * 4 for s in range(3) for t in (0, 10)})
     evals["action_size"] = evals["timestep"] / 10 + evals["seed"]  # per-seed means 0,1,2 and 1,2,3
-    out = stats.action_size_vs_return(evals, n_resamples=100, rng=gen())
+    out = curves.action_size_vs_return(evals, n_resamples=100, rng=gen())
     assert out["timestep"].tolist() == [0, 10]
     assert out["return_mean"].tolist() == [0.0, 10.0]
     assert out["action_size_mean"].tolist() == pytest.approx([1.0, 2.0])
@@ -326,9 +326,9 @@ def test_growth_change_is_first_after_minus_last_before_per_run():
 
 
 def test_iqm_description_names_what_it_is_at_n() -> None:
-    assert stats.iqm_description(3) == "mean of all 3"
-    assert stats.iqm_description(5) == "mean of the middle 3 of 5"
-    assert stats.iqm_description(8) == "mean of the middle 4 of 8"
+    assert fewseeds.iqm_description(3) == "mean of all 3"
+    assert fewseeds.iqm_description(5) == "mean of the middle 3 of 5"
+    assert fewseeds.iqm_description(8) == "mean of the middle 4 of 8"
     assert stats.iqm([1.0, 2.0, 9.0]) == np.mean([1.0, 2.0, 9.0])  # of 3 values the plain mean
 
 
@@ -343,46 +343,59 @@ def test_mean_t_ci_known_answers() -> None:
 
 def test_u_null_counts_are_the_exact_mann_whitney_distribution() -> None:
     # 2 vs 2: the 6 orders give U = 0, 1, 2, 2, 3, 4
-    assert stats.u_null_counts(2, 2).tolist() == [1, 1, 2, 1, 1]
-    assert stats.u_null_counts(3, 3).tolist() == [1, 1, 2, 3, 3, 3, 3, 2, 1, 1]
-    five = stats.u_null_counts(5, 5)
+    assert fewseeds.u_null_counts(2, 2).tolist() == [1, 1, 2, 1, 1]
+    assert fewseeds.u_null_counts(3, 3).tolist() == [1, 1, 2, 3, 3, 3, 3, 2, 1, 1]
+    five = fewseeds.u_null_counts(5, 5)
     assert five.sum() == 252 and five[:5].tolist() == [1, 1, 2, 3, 5] and five.tolist() == five[::-1].tolist()
-    assert stats.u_null_counts(3, 0).tolist() == [1]
+    assert fewseeds.u_null_counts(3, 0).tolist() == [1]
 
 
 def test_hodges_lehmann_known_answers() -> None:
     # x = 10..14, y = 0..4: differences 6..14 with multiplicities 1, 2, 3, 4, 5, 4, 3, 2, 1; at 95% k = 3
     # (P(U <= 2) = 4/252 <= 0.025 < P(U <= 3) = 7/252): [D_(3), D_(23)] = [7, 13], coverage 1 - 8/252
-    est = stats.hodges_lehmann(np.arange(5.0) + 10, np.arange(5.0))
+    est = fewseeds.hodges_lehmann(np.arange(5.0) + 10, np.arange(5.0))
     assert tuple(est) == pytest.approx((10.0, 7.0, 13.0, 1 - 8 / 252))
     # 3 vs 3: P(U = 0) = 1/20 > 0.025, so no finite 95% interval; at 90% the [min, max] of the differences
-    big = stats.hodges_lehmann([1594.0, 1692.4, 2459.2], [806.2, 947.1, 1021.4])
+    big = fewseeds.hodges_lehmann([1594.0, 1692.4, 2459.2], [806.2, 947.1, 1021.4])
     assert big.point == pytest.approx(787.8) and (big.lo, big.hi, big.coverage) == (-np.inf, np.inf, 1.0)
-    ninety = stats.hodges_lehmann([1594.0, 1692.4, 2459.2], [806.2, 947.1, 1021.4], confidence=0.90)
+    ninety = fewseeds.hodges_lehmann([1594.0, 1692.4, 2459.2], [806.2, 947.1, 1021.4], confidence=0.90)
     assert tuple(ninety) == pytest.approx((787.8, 1594.0 - 1021.4, 2459.2 - 806.2, 0.9))
     with pytest.raises(ValueError, match="two non-empty samples"):
-        stats.hodges_lehmann([], [1.0])
+        fewseeds.hodges_lehmann([], [1.0])
 
 
 def test_hodges_lehmann_interval_is_the_shifts_the_exact_rank_test_keeps() -> None:
     """Shifts just inside the exact 95% interval are not rejected by the exact test at 5%; just outside, they are."""
     rng = gen(3)
     x, y = rng.normal(1.0, 1.0, 5), rng.normal(0.0, 1.0, 5)
-    est = stats.hodges_lehmann(x, y)
+    est = fewseeds.hodges_lehmann(x, y)
     eps = 1e-9
-    p = {shift: stats.exact_rank_test_p(x - shift, y) for shift in (est.lo - eps, est.lo + eps, est.hi - eps,
+    p = {shift: stats.rank_test_p(x - shift, y, exact=True) for shift in (est.lo - eps, est.lo + eps, est.hi - eps,
                                                                      est.hi + eps)}
     assert p[est.lo + eps] >= 0.05 and p[est.hi - eps] >= 0.05 and p[est.lo - eps] < 0.05 and p[est.hi + eps] < 0.05
 
 
-def test_exact_rank_test_p_known_answers() -> None:
-    assert stats.exact_rank_test_p([4.0, 5.0, 6.0], [1.0, 2.0, 3.0]) == pytest.approx(2 / 20)  # 3 vs 3 can't go lower
-    assert stats.exact_rank_test_p(np.arange(5.0) + 10, np.arange(5.0)) == pytest.approx(2 / 252)
-    assert stats.exact_rank_test_p([1.0, 2.0, 3.0], [4.0, 5.0, 6.0, 7.0, 8.0]) == pytest.approx(2 / 56)
+def test_rank_test_p_exact_known_answers() -> None:
+    assert stats.rank_test_p([4.0, 5.0, 6.0], [1.0, 2.0, 3.0], exact=True) == pytest.approx(2 / 20)  # 3 vs 3: the least
+    assert stats.rank_test_p(np.arange(5.0) + 10, np.arange(5.0), exact=True) == pytest.approx(2 / 252)
+    assert stats.rank_test_p([1.0, 2.0, 3.0], [4.0, 5.0, 6.0, 7.0, 8.0], exact=True) == pytest.approx(2 / 56)
     # ties: x = {0, 1}, y = {1, 2}; over the 6 splits of {0, 1, 1, 2} U_x is 0.5, 0.5, 2, 2, 3.5, 3.5: P(|U - 2| >=
     # 1.5) = 4/6
-    assert stats.exact_rank_test_p([0.0, 1.0], [1.0, 2.0]) == pytest.approx(2 / 3)
-    assert stats.exact_rank_test_p([1.0], [0.0, 2.0]) == 1.0
+    assert stats.rank_test_p([0.0, 1.0], [1.0, 2.0], exact=True) == pytest.approx(2 / 3)
+    assert stats.rank_test_p([1.0], [0.0, 2.0], exact=True) == 1.0
+
+
+def test_rank_test_p_methods_differ_only_on_ties_or_many_runs() -> None:
+    # untied, under 8 runs a side: scipy's "auto" is the exact distribution, so the two agree
+    for x, y in [([3.0, 4.0, 5.0], [0.0, 1.0, 2.0]), (np.arange(5.0) + 10, np.arange(5.0)), ([1.0, 3.0], [2.0, 4.0])]:
+        assert stats.rank_test_p(x, y) == stats.rank_test_p(x, y, exact=True)
+    # ties: "auto" takes the normal approximation with tie correction, exact=True the permutation distribution
+    assert stats.rank_test_p([0.0, 1.0], [1.0, 2.0]) == pytest.approx(0.4142, abs=1e-4)
+    assert stats.rank_test_p([0.0, 1.0], [1.0, 2.0], exact=True) == pytest.approx(2 / 3)
+    # 8 vs 8: "auto" is asymptotic, exact=True the exact distribution of U
+    x, y = np.arange(8.0) + 4, np.arange(8.0)
+    assert stats.rank_test_p(x, y) == pytest.approx(0.01331, abs=1e-5)
+    assert stats.rank_test_p(x, y, exact=True) == pytest.approx(0.009946, abs=1e-6)
 
 
 def test_share_of_pairs_is_a_point_value() -> None:
@@ -392,23 +405,23 @@ def test_share_of_pairs_is_a_point_value() -> None:
 
 
 def test_studentized_difference_ci() -> None:
-    assert tuple(stats.studentized_difference_ci([1.0, 1.0], [0.0, 0.0], 50, rng=gen())) == (1.0, 1.0, 1.0)
+    assert tuple(fewseeds.studentized_difference_ci([1.0, 1.0], [0.0, 0.0], 50, rng=gen())) == (1.0, 1.0, 1.0)
     # x = [0, 2], y constant: a quarter of the replicates draw x* = [0, 0] (se* = 0, d* < d: t* = -inf), a quarter
     # [2, 2] (+inf): more than 2.5% on each side, so the interval is unbounded on both
-    est = stats.studentized_difference_ci([0.0, 2.0], [0.0, 0.0], 2000, rng=gen())
+    est = fewseeds.studentized_difference_ci([0.0, 2.0], [0.0, 0.0], 2000, rng=gen())
     assert est.point == 1.0 and (est.lo, est.hi) == (-np.inf, np.inf)
     x, y = np.array([5.0, 7.0, 6.0, 9.0, 8.0]), np.array([1.0, 3.0, 2.0, 2.5, 4.0])
-    a = stats.studentized_difference_ci(x, y, 4000, rng=gen(1))
-    assert a == stats.studentized_difference_ci(x, y, 4000, rng=gen(1)) and a.lo < a.point == 4.5 < a.hi
+    a = fewseeds.studentized_difference_ci(x, y, 4000, rng=gen(1))
+    assert a == fewseeds.studentized_difference_ci(x, y, 4000, rng=gen(1)) and a.lo < a.point == 4.5 < a.hi
     with pytest.raises(ValueError, match="2 values per side"):
-        stats.studentized_difference_ci([1.0], [0.0, 1.0], rng=gen())
+        fewseeds.studentized_difference_ci([1.0], [0.0, 1.0], rng=gen())
 
 
 def test_studentized_difference_ci_covers_at_five_seeds() -> None:
     """Normal data, 5 vs 5, true difference 1: the 95% interval covers it in about 95% of 300 draws (a binomial
     of 300 at 0.95 lies in [0.91, 0.98] with probability > 0.99)."""
     rng = gen(7)
-    hits = [(lambda e: e.lo <= 1.0 <= e.hi)(stats.studentized_difference_ci(rng.normal(1, 1, 5), rng.normal(0, 2, 5),
+    hits = [(lambda e: e.lo <= 1.0 <= e.hi)(fewseeds.studentized_difference_ci(rng.normal(1, 1, 5), rng.normal(0, 2, 5),
                                                                             999, rng=rng)) for _ in range(300)]
     assert 0.91 <= np.mean(hits) <= 0.98, np.mean(hits)
 
@@ -424,14 +437,14 @@ def test_relative_change_takes_no_ratio_near_zero_or_across_signs() -> None:
 
 
 def test_difference_verdict_three_outcomes() -> None:
-    shift = stats.ShiftEstimate
-    assert stats.difference_verdict(0.008, shift(10.0, 7.0, 13.0, 0.97), 5, 100.0, "x", "y") == "x"
-    assert stats.difference_verdict(0.008, shift(-10.0, -13.0, -7.0, 0.97), 5, 100.0, "x", "y") == "y"
-    assert stats.difference_verdict(0.55, shift(5.0, -25.0, 35.0, 0.97), 5, 100.0, "x", "y") == \
+    shift = fewseeds.ShiftEstimate
+    assert fewseeds.difference_verdict(0.008, shift(10.0, 7.0, 13.0, 0.97), 5, 100.0, "x", "y") == "x"
+    assert fewseeds.difference_verdict(0.008, shift(-10.0, -13.0, -7.0, 0.97), 5, 100.0, "x", "y") == "y"
+    assert fewseeds.difference_verdict(0.55, shift(5.0, -25.0, 35.0, 0.97), 5, 100.0, "x", "y") == \
         "equivalent within +-100"
-    said = stats.difference_verdict(0.1, shift(787.8, -np.inf, np.inf, 1.0), 3, 100.0, "x", "y")
+    said = fewseeds.difference_verdict(0.1, shift(787.8, -np.inf, np.inf, 1.0), 3, 100.0, "x", "y")
     assert said.startswith("inconclusive: neither a difference (rank test p = 0.10)"), said
-    assert stats.difference_verdict(1.0, shift(5.0, -np.inf, np.inf, 1.0), 1, 100.0, "x", "y") == stats.ONE_SEED
+    assert fewseeds.difference_verdict(1.0, shift(5.0, -np.inf, np.inf, 1.0), 1, 100.0, "x", "y") == stats.ONE_SEED
 
 
 def test_margin_judgement_three_outcomes() -> None:

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from growlib import experiments as ex
-from growlib import nets, paths, runner
+from growlib import nets, paths, runner, trials
 from growlib.envs import make_env, make_vec_env
 from growlib.nets import Arch, build_ppo
 from growlib.params import PPOParams
@@ -43,7 +43,7 @@ def _params(env: str = ROOM, **kw) -> Callable[[], object]:
 
 def _trial(config: dict) -> Callable[[Path], object]:
     exp = ex.experiment("deeper-room-random")
-    return lambda root: runner.TrialFunction(exp.approach("static-d1"), ex.get_profile("ci"), str(root))(config, 1, 0)
+    return lambda root: trials.TrialFunction(exp.approach("static-d1"), ex.get_profile("ci"), str(root))(config, 1, 0)
 
 
 # (case id, action: () -> spec | (runs root) -> anything, field the message must name)
