@@ -17,7 +17,7 @@ LIB := $(sort $(wildcard growlib/*.py growlib/*/*.py))
 export OMP_NUM_THREADS ?= 2
 export PYTHONWARNINGS ?= ignore::DeprecationWarning
 
-.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate ship figures verify
+.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate ship figures verify report
 .DEFAULT_GOAL := help
 
 help:  ## list targets
@@ -78,7 +78,7 @@ NB_DEPS_FILES := $(sort $(wildcard notebooks/[0-9][0-9]_*.py)) $(LIB)
 NB_DEPS_SKIPS :=
 # Targets that run no notebook read no fragment (`make help` writes nothing).
 NO_NB_GOALS := help setup test test-all notebook benchmark clean clean-runs distclean replicate verify-replicate ship \
-	figures verify deepcave-setup \
+	figures verify report deepcave-setup \
 	deepcave-check deepcave lab slurm-check
 ifneq ($(filter-out $(NO_NB_GOALS),$(or $(MAKECMDGOALS),$(.DEFAULT_GOAL))),)
 include $(NB_DEPS_MK)
@@ -153,10 +153,27 @@ ANALYSIS_NBS := $(filter-out 00_% 01_% 02_%,$(NOTEBOOKS))
 ship: $(STAMP)  ## ship every finished HPO of SCALE's working store to results/<scale>/ (then commit it)
 	$(PY) -m growlib.archive ship --scale $(SCALE)
 
+# No progress bar (TQDM_DISABLE=1 turns off papermill's "Executing" bar, which off a terminal writes \r-joined copies
+# into a log); it ends with one line: the thesis ids found of the inventory and where INDEX.md is (growlib.report).
 figures: $(STAMP)  ## every figure and table of SCALE from results/<scale>/ alone, no training (notebooks 03-10)
 	$(PY) -m growlib.archive stale --scale $(SCALE)
 	$(PY) -m growlib.archive import --scale $(SCALE)
-	@for nb in $(ANALYSIS_NBS); do $(MAKE) --no-print-directory notebook NB=$$nb SCALE=$(SCALE) ARGS_CHECKED=1 || exit 1; done
+	@for nb in $(ANALYSIS_NBS); do TQDM_DISABLE=1 $(MAKE) --no-print-directory notebook NB=$$nb SCALE=$(SCALE) \
+		ARGS_CHECKED=1 || exit 1; done
+	@$(PY) -m growlib.report --scale $(SCALE)
+
+# --- the committed report (growlib/site.py): report/ from results/ alone: the small study's figures and tables
+# (make figures SCALE=small), the Ant replication's at full length (notebook 10, into figures/), then the site:
+# PNGs at REPORT_DPI, the tables, the comparison with thesis ids, the executed notebooks as HTML, index.html,
+# README.md and SOURCES.json (the sha256 of every results/**/MANIFEST.json; tests/test_report_current.py fails
+# when a shipped result changed and the report was not rebuilt). REPORT_ONLY=1: the site from what is built.
+REPORT_DPI ?= 100
+report: $(STAMP)  ## report/ (committed): every figure and table of the shipped results, from results/ alone (REPORT_ONLY=1: site only)
+ifeq ($(REPORT_ONLY),)
+	$(MAKE) --no-print-directory figures SCALE=small
+	TQDM_DISABLE=1 $(MAKE) --no-print-directory notebook NB=10_replicate_headline SCALE=full ARGS_CHECKED=1
+endif
+	$(PY) -m growlib.site build --dpi $(REPORT_DPI)
 
 verify: $(STAMP)  ## retrain N shipped trials of SCALE (N=3, drawn with a fixed seed; N=all; CHEAPEST=1) and compare
 	$(PY) -m growlib.archive verify --scale $(SCALE) --n $(or $(N),3) $(if $(CHEAPEST),--cheapest)
@@ -190,8 +207,9 @@ replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|roo
 	  $(if $(LIMIT),--limit $(LIMIT)) $(if $(RUNS),--labels $(RUNS))
 	$(PY) -m growlib.replicate list --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS)
 
-verify-replicate: $(STAMP)  ## retrain the shipped run of EXP=ant|room cheapest to retrain (this CPU kind's first), its first STAGES stage(s), and compare bit for bit
-	$(PY) -m growlib.replicate verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1)
+verify-replicate: $(STAMP)  ## retrain the shipped run of EXP=ant|room cheapest to retrain (this CPU kind's first), its first STAGES stage(s) or only its first STEPS env steps, and compare bit for bit
+	$(PY) -m growlib.replicate verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1) \
+	  $(if $(STEPS),--steps $(STEPS))
 
 benchmark: $(STAMP)  ## throughput benchmarks: one PPO config vs machine limits, then the real HPO trial loop (BASELINE=rev, QUICK=1)
 	$(PY) benchmarks/throughput.py $(if $(QUICK),--quick)

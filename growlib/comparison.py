@@ -97,8 +97,23 @@ CORRELATION_TABLES: dict[str, tuple[str, ...]] = {"deeper-room": ("Tab A.1", "Ta
 """The thesis tables (an id, or an id and its part) each ``correlation_range`` is read off."""
 
 _COLUMNS = ("headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds", "agrees", "criterion",
-            "p_improvement", "rank_test_p", "verdict", "scale")
+            "p_improvement", "rank_test_p", "verdict", "unit", "thesis_ids", "scale")
 """Columns of :func:`comparison`."""
+
+UNITS: dict[str, str] = {
+    "cost": "cost (-return)",
+    "cost_difference": "cost difference (-return; < 0 favours the first)",
+    "fraction": "fraction of |cost_s|",
+    "spearman": "Spearman rho",
+    "spearman_difference": "Spearman rho difference",
+    "return_difference": "return difference (after - before; > 0: better after)",
+}
+"""The unit of ``this_study``, ``ci_lo`` and ``ci_hi`` of each kind of :func:`comparison` row (its ``unit`` column):
+costs are -return (lower is better), the return across growth is in return (higher is better), the largest gain
+a fraction (the companion paper's is in percent: :func:`format_value` writes fractions as percent)."""
+
+AGREEMENT: tuple[str, ...] = ("yes", "no", "inconclusive")
+"""The three values of :func:`agreement`."""
 
 
 class _Row(NamedTuple):
@@ -126,6 +141,23 @@ class _Row(NamedTuple):
     """Grown against static: the rank test's p across seeds (NaN for other rows)."""
     verdict: str = ""
     """Grown against static: what the study claims by :func:`growlib.stats.verdict` (empty for other rows)."""
+    unit: str = ""
+    """The unit of the estimate and its CI (a value of :data:`UNITS`)."""
+    thesis_ids: str = ""
+    """The thesis figures and tables that show the claim (``; ``-separated, e.g. ``Fig 5.16; Fig 5.14``)."""
+
+
+def _shown_in(kind: str, exp: str, approach: str | None = None) -> list[str]:
+    """The thesis ids of the :data:`~growlib.report.ARTIFACTS` of `kind` that draw `exp` (with focal `approach`,
+    if given), a part letter appended (``Tab A.1a``)."""
+    return [i + a.part for a in ARTIFACTS if a.kind == kind and exp in a.experiments
+            and (approach is None or a.approaches[0] == approach) for i in a.ids]
+
+
+def _tagged(rows: Iterable[_Row], unit: str, ids: Iterable[str]) -> list[_Row]:
+    """`rows` with their ``unit`` (a key of :data:`UNITS`) and ``thesis_ids`` set."""
+    joined = "; ".join(dict.fromkeys(ids))
+    return [r._replace(unit=UNITS[unit], thesis_ids=joined) for r in rows]
 
 
 def _not_judged(headline: str, quantity: str, thesis: str, why: str) -> _Row:
@@ -177,7 +209,7 @@ def _cost_rows(est: _Estimates, exp: str, costs: dict[str, float], headline: str
             continue
         rows.append(_Row(headline, quantity, thesis, e.point, e.lo, e.hi, "yes" if e.lo <= value <= e.hi else "no",
                          "95% CI over seeds contains the thesis value"))
-    return rows
+    return _tagged(rows, "cost", _shown_in("optimization", exp))
 
 
 def _same_size_pairs(families: Iterable[str]) -> list[tuple[str, str, str]]:
@@ -200,8 +232,9 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
             (exp, grown))
         claim = "grown < static" if exception is None else f"grown >= static ({exception})"
         quantity = f"{exp}: cost({grown}) - cost({static})"
+        ids = [*_shown_in("training", exp, grown), *_shown_in("optimization", exp)]
         if g is None or s is None:
-            rows.append(_not_judged(headline, quantity, claim, "no trials"))
+            rows.extend(_tagged([_not_judged(headline, quantity, claim, "no trials")], "cost_difference", ids))
             continue
         cg, cs = est.costs(exp, grown), est.costs(exp, static)
         diff = stats.difference_ci(cg, cs, n, rng=rng)
@@ -209,10 +242,11 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
         rank_p = stats.rank_test_p(-cg, -cs)
         ordered = "yes" if (diff.point < 0) == (exception is None) else "no"
         qualifier = f" ({stats.ONE_SEED})" if seeds == 1 else " (CI contains 0)" if diff.lo <= 0 <= diff.hi else ""
-        rows.append(_Row(headline, quantity, claim, diff.point, diff.lo, diff.hi, ordered + qualifier,
-                         "same ordering of the incumbents' mean costs; CI of the difference over seeds",
-                         poi.point, rank_p, stats.verdict(poi.lo, poi.hi, rank_p, min(len(cg), len(cs)),
-                                                          f"{grown} better", f"{static} better")))
+        rows.extend(_tagged([_Row(headline, quantity, claim, diff.point, diff.lo, diff.hi, ordered + qualifier,
+                                  "same ordering of the incumbents' mean costs; CI of the difference over seeds",
+                                  poi.point, rank_p, stats.verdict(poi.lo, poi.hi, rank_p, min(len(cg), len(cs)),
+                                                                   f"{grown} better", f"{static} better"))],
+                            "cost_difference", ids))
     return rows
 
 
@@ -228,11 +262,10 @@ def _growth_rows(scale: str, store: Store | None) -> list[_Row]:
                 claim = "no drop" if keeps else "a drop"
                 evals = results.incumbent_evaluations(scale, e.name, [a.name], kind="periodic", store=store)
                 c, seeds = growth_estimate(evals)
-                if c is None:
-                    rows.append(_not_judged(headline, quantity, claim, "no evaluations across a growth"))
-                    continue
-                rows.append(_Row(headline, quantity, claim, c.point, c.lo, c.hi,
-                                 *growth_judgement(c, keeps, seeds, EQUIVALENCE_MARGINS[family])))
+                row = _not_judged(headline, quantity, claim, "no evaluations across a growth") if c is None else \
+                    _Row(headline, quantity, claim, c.point, c.lo, c.hi,
+                         *growth_judgement(c, keeps, seeds, EQUIVALENCE_MARGINS[family]))
+                rows.extend(_tagged([row], "return_difference", _shown_in("training", e.name, a.name)))
     return rows
 
 
@@ -272,10 +305,12 @@ def _best_row(est: _Estimates, exp: str, best: str, approaches: Iterable[str], h
     found = {a: est(exp, a) for a in approaches}
     mine, others = found[best], [e for a, e in found.items() if a != best and e is not None]
     if mine is None or not others:
-        return _not_judged(headline, quantity, claim, "no trials")
-    other = min(others, key=lambda e: e.point)
-    return _Row(headline, quantity, claim, mine.point - other.point, np.nan, np.nan, _ordered(mine, other, True, seeds),
-                f"{best} has the lowest mean cost")
+        row = _not_judged(headline, quantity, claim, "no trials")
+    else:
+        other = min(others, key=lambda e: e.point)
+        row = _Row(headline, quantity, claim, mine.point - other.point, np.nan, np.nan,
+                   _ordered(mine, other, True, seeds), f"{best} has the lowest mean cost")
+    return _tagged([row], "cost_difference", _shown_in("optimization", exp))[0]
 
 
 def _gain_rows(est: _Estimates) -> list[_Row]:
@@ -302,11 +337,12 @@ def _gain_rows(est: _Estimates) -> list[_Row]:
         verdict = ("n/a" if not gains else "no" if best <= 0 else
                    "yes" if abs(best - value) <= 0.5 * value else "sign only")
         left_out = f"; left out of the ratio: {'; '.join(absolute)}" if absolute else ""
-        rows.append(_Row("Largest gain of grown over static of the same size",
-                         f"{family}: max (cost_s - cost_g) / |cost_s|", f"{value:.0%} ({MAX_GAIN_SOURCE})", best,
-                         np.nan, np.nan, verdict,
-                         "yes: grown wins by a gain within +-50% of the paper's; sign only: grown wins by a "
-                         f"different margin{left_out}"))
+        rows.extend(_tagged([_Row("Largest gain of grown over static of the same size",
+                                  f"{family}: max (cost_s - cost_g) / |cost_s|", f"{value:.0%} ({MAX_GAIN_SOURCE})",
+                                  best, np.nan, np.nan, verdict,
+                                  "yes: grown wins by a gain within +-50% of the paper's; sign only: grown wins by a "
+                                  f"different margin{left_out}")],
+                            "fraction", [i for e in experiments(family) for i in _shown_in("optimization", e.name)]))
     return rows
 
 
@@ -349,12 +385,13 @@ def _correlation_rows(scale: str, store: Store | None) -> list[_Row]:
         vals = _off_diagonal(results.budget_correlation(scale, e, a, store=store)
                              for e, a in _correlation_sources(CORRELATION_TABLES[key]))
         means[key] = float(vals.mean()) if len(vals) else np.nan
-        rows.append(_range_row(key, lo, hi, vals))
+        rows.extend(_tagged([_range_row(key, lo, hi, vals)], "spearman", CORRELATION_TABLES[key]))
     d, w = means["deeper-room"], means["wider-room-random"]
-    rows.append(_Row("Budget rank correlations", "mean(Net2Wider Room Random) - mean(Net2Deeper Room)",
-                     "Net2Wider lower", w - d, np.nan, np.nan,
-                     "n/a" if np.isnan(d) or np.isnan(w) else ("yes" if w < d else "no"),
-                     "same ordering of the mean correlations"))
+    rows.extend(_tagged([_Row("Budget rank correlations", "mean(Net2Wider Room Random) - mean(Net2Deeper Room)",
+                              "Net2Wider lower", w - d, np.nan, np.nan,
+                              "n/a" if np.isnan(d) or np.isnan(w) else ("yes" if w < d else "no"),
+                              "same ordering of the mean correlations")],
+                        "spearman_difference", [i for ids in CORRELATION_TABLES.values() for i in ids]))
     return rows
 
 
@@ -366,8 +403,9 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
     not applicable), ``n_seeds``, ``agrees`` (``yes`` / ``no`` / ``sign only`` / ``n/a``, possibly
     qualified), ``criterion`` (how agreement is judged), ``p_improvement``, ``rank_test_p`` and
     ``verdict`` (grown against static of the same size only: P(grown better), the rank test across
-    seeds and what the study claims by :func:`growlib.stats.verdict`, notebook 09's rule) and
-    ``scale``. Costs are the incumbents' (best configuration on the highest budget; -mean final
+    seeds and what the study claims by :func:`growlib.stats.verdict`, notebook 09's rule), ``unit``
+    (of ``this_study`` and its CI: :data:`UNITS`), ``thesis_ids`` (the thesis figures and tables that show
+    the claim) and ``scale``. Costs are the incumbents' (best configuration on the highest budget; -mean final
     return). A cost agrees when its CI contains the thesis value (with one seed the CI has zero
     width); grown against static agrees when the difference of mean costs has the thesis's sign
     (qualified ``CI contains 0``); "static depth 1 is best" when its mean cost is the lowest
@@ -398,9 +436,35 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
     return pd.DataFrame([dict(zip(_COLUMNS, (*r[:6], seeds, *r[6:], scale), strict=True)) for r in rows])
 
 
+def judged(agrees: str) -> str:
+    """An ``agrees`` cell of :func:`comparison` without its qualifier: ``yes (CI contains 0)`` -> ``yes``."""
+    return agrees.split(" (", 1)[0]
+
+
+def agreement(agrees: str) -> str:
+    """An ``agrees`` cell of :func:`comparison` as one of :data:`AGREEMENT`: ``yes`` and ``no`` as judged (their
+    qualifiers, e.g. "CI contains 0", dropped: :func:`judged`); everything that is neither, ``inconclusive``: a CI
+    straddling the margin, a gain of the right sign but another size (``sign only``), a row that cannot be judged
+    (``n/a``, one seed)."""
+    word = judged(agrees)
+    return word if word in ("yes", "no") else "inconclusive"
+
+
+def format_value(value: float, unit: str) -> str:
+    """`value` in `unit` (a value of :data:`UNITS`) as text: a fraction in percent, a Spearman rho to 2 decimals,
+    the rest to 4 significant digits with a sign; ``--`` for NaN."""
+    if value != value:  # NaN
+        return "--"
+    if unit == UNITS["fraction"]:
+        return f"{value:+.0%}"
+    if unit in (UNITS["spearman"], UNITS["spearman_difference"]):
+        return f"{value:+.2f}"
+    return f"{value:+.4g}"
+
+
 def summary_line(table: pd.DataFrame) -> str:
     """One sentence counting the verdicts of a :func:`comparison` table."""
-    counts = table["agrees"].str.split(" (", regex=False).str[0].value_counts()
+    counts = table["agrees"].map(judged).value_counts()
     undecided = counts.get("inconclusive", 0)
     return (f"scale={table['scale'].iloc[0]}: {counts.get('yes', 0)} of {len(table)} comparisons agree with the "
             f"thesis, {counts.get('sign only', 0)} in sign only, {counts.get('no', 0)} disagree, "

@@ -31,7 +31,7 @@ DORMANT_OBS = 256
 """Observations of an evaluation on which dormancy is measured."""
 
 _ANT_PARTS: tuple[str, ...] = ("reward_forward", "reward_survive", "reward_ctrl")
-"""Ant-v5's per-step reward components, in the order of :data:`growlib.store.EPISODE_COMPONENTS` (forward, healthy,
+"""Ant-v5's per-step reward components, in the order of :data:`growlib.schema.EPISODE_COMPONENTS` (forward, healthy,
 ctrl); the contact cost is off (the thesis's reward), so they sum to the step's reward."""
 
 Normalize = Callable[[np.ndarray], np.ndarray]

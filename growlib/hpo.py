@@ -220,7 +220,7 @@ class _Run:
         from tqdm.auto import tqdm
 
         self.bar = tqdm(total=self.settings.env_budget_per_seed, unit="step", desc=self.run_dir.parent.name,
-                        disable=not progress)
+                        disable=None if progress else True)
         try:
             for bracket, budget, size in _segments(self.settings):
                 self._segment(bracket, budget, size)

@@ -25,7 +25,7 @@ def data_dir(scale: str) -> Path:
 
 
 def figures_dir(scale: str) -> Path:
-    """Figures and tables: figures/ at full scale, data/<scale>/figures otherwise."""
+    """Figures and tables of the runs of one scale: figures/ at full scale, data/<scale>/figures otherwise."""
     out = ROOT / "figures" if check_scale(scale) == "full" else data_dir(scale) / "figures"
     out.mkdir(parents=True, exist_ok=True)
     return out
@@ -44,3 +44,13 @@ def runs_dir(scale: str) -> Path:
 def smac_dir(scale: str) -> Path:
     """SMAC's own output folders (DeepCAVE reads them)."""
     return data_dir(scale) / "smac"
+
+
+def shipped_dir() -> Path:
+    """The shipped results (results/, tracked): one MANIFEST.json per shipped folder."""
+    return ROOT / "results"
+
+
+def report_dir() -> Path:
+    """The committed report built from the shipped results (report/, tracked; :mod:`growlib.site`)."""
+    return ROOT / "report"

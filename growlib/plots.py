@@ -106,7 +106,7 @@ def _band(ax: Axes, df: pd.DataFrame, prefix: str, color: object, label: str | N
 def optimization_process(curves: Mapping[str, pd.DataFrame], ax: Axes | None = None) -> Axes:
     """Incumbent cost against environment interactions, one step line per approach (Fig 5.1).
 
-    `curves` maps an approach's label to :func:`growlib.stats.incumbent_trajectory` output
+    `curves` maps an approach's label to :func:`growlib.curves.incumbent_trajectory` output
     (columns ``env_interactions, incumbent_cost``). One Line2D per approach, ``drawstyle
     steps-post``; the NaN prefix before the first highest-budget result is left blank.
     """
@@ -135,7 +135,7 @@ def training_process(
     """Incumbent training process: mean return with its 95% CI band per approach (Fig 5.3); with
     another `ylabel`, any per-timestep curve of that shape (e.g. the share of dormant units).
 
-    `curves` maps an approach's label to :func:`growlib.stats.training_curve` output (columns
+    `curves` maps an approach's label to :func:`growlib.curves.training_curve` output (columns
     ``timestep, mean, lo, hi``). A black vertical line marks each growth, a red dashed one each
     difficulty switch (curriculum). `growth_steps` is a list of timesteps or a mapping approach ->
     timesteps (e.g. ``{"grown 4": [...], "static 4": []}``); either way one line is drawn per
@@ -309,7 +309,7 @@ def morphism_weights(
 def action_size_vs_return(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
     """Return (left axis) and mean action size (right, twin axis) over training (Fig 5.17).
 
-    `df` is :func:`growlib.stats.action_size_vs_return` output. Each quantity is a line with its
+    `df` is :func:`growlib.curves.action_size_vs_return` output. Each quantity is a line with its
     CI band; the left Axes is returned and holds the return line, its twin (``ax.figure.axes``,
     sharing the x-axis) the action-size line; one legend lists both.
     """
@@ -330,7 +330,7 @@ def action_size_vs_return(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
 def death_share(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
     """Share of evaluation episodes ending in death over training, per approach (Fig A.2).
 
-    `df` is :func:`growlib.stats.share_by_status` output (columns ``approach, timestep, mean, lo,
+    `df` is :func:`growlib.curves.share_by_status` output (columns ``approach, timestep, mean, lo,
     hi``; shares in 0..1, shown in percent). One line and one CI band per approach, in the order
     the approaches first appear.
     """
@@ -364,6 +364,16 @@ def save(fig_or_ax: Figure | Axes, path: str | Path, scale: str, dpi: int = 200)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     out = [path.with_name(path.name + suffix) for suffix in (".png", ".pdf")]
-    for target in out:
-        fig.savefig(target, dpi=dpi, bbox_inches="tight")
+    title = figure_title(fig)
+    for target in out:  # the title travels in the file (PNG tEXt / PDF info): growlib.site captions it from there
+        fig.savefig(target, dpi=dpi, bbox_inches="tight", metadata={"Title": title} if title else None)
     return out
+
+
+def figure_title(fig: Figure) -> str:
+    """What a figure says it shows: its suptitle, else its Axes' titles (left, centre, right) joined by " | ", with
+    line breaks as spaces; empty when it has none."""
+    sup = fig.get_suptitle()
+    titles = [sup] if sup else [t for ax in fig.axes for loc in ("left", "center", "right")
+                                if (t := ax.get_title(loc=loc))]
+    return " | ".join(" ".join(t.split()) for t in dict.fromkeys(titles))

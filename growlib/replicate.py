@@ -250,12 +250,15 @@ def growth_steps(approach: str, scale: str = "full", exp: str = "ant") -> tuple[
 
 
 def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int | None = 1,
-           scratch: str | Path | None = None, exp: str = "ant") -> list[str]:
+           scratch: str | Path | None = None, exp: str = "ant", steps: int | None = None) -> list[str]:
     """Retrain shipped runs of replication `exp` through `stages` stages (None: all) in a scratch folder and compare
-    their stage and evaluation rows with the shipped ones, value for value. `labels` default to the current run
-    cheapest to retrain, of those shipped from this machine's CPU kind where there are any (only they are checked
-    bit for bit). Returns one line per run (:func:`growlib.shipping.verify_line`: ``OK``, or ``MISMATCH`` naming
-    the first differing value, ``OTHER-CPU`` for a run shipped from another CPU kind; ``STALE`` not retrained)."""
+    their stage and evaluation rows with the shipped ones, value for value. `steps` retrains only a prefix instead:
+    the first `steps` env steps of stage 0 (:func:`prefix_spec`), whose periodic evaluations are compared with the
+    shipped run's up to the prefix's last (a whole Room stage is 500k-2M steps; the learning rate and clip range are
+    constant, so a prefix is the run's beginning bit for bit). `labels` default to the current run cheapest to
+    retrain, of those shipped from this machine's CPU kind where there are any (only they are checked bit for bit).
+    Returns one line per run (:func:`growlib.shipping.verify_line`: ``OK``, or ``MISMATCH`` naming the first
+    differing value, ``OTHER-CPU`` for a run shipped from another CPU kind; ``STALE`` not retrained)."""
     by_label = {m["label"]: m for m in manifests(scale, exp=exp)}
     all_runs = {r.label: r for r in runs(scale, exp=exp)}
 
@@ -264,7 +267,7 @@ def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int
 
     def retrain_steps(label: str) -> int:
         run = all_runs[label]
-        return sum(s.steps for s in run.spec.stages[:upto(run)])
+        return steps if steps is not None else sum(s.steps for s in run.spec.stages[:upto(run)])
 
     current = [label for label, m in by_label.items() if not m["stale"]]
     here = [label for label in current if shipping.same_cpu(by_label[label]["machine"]["cpu"])]
@@ -277,25 +280,50 @@ def verify(scale: str = "full", labels: Sequence[str] | None = None, stages: int
             if m["stale"]:
                 lines.append(f"STALE {label}: shipped run key {m['run_key']} is not this code's {run.spec.key}")
                 continue
-            n = upto(run)
+            spec, n = (prefix_spec(run.spec, steps), 1) if steps is not None else (run.spec, upto(run))
             before = torch.get_num_threads()
             configure_torch(TORCH_THREADS)
             try:
-                result = train(run.spec, tmp, upto=n, progress=False, tensorboard=False)
+                result = train(spec, tmp, upto=n, progress=False, tensorboard=False)
             finally:
                 torch.set_num_threads(before)
-            ok = f"{sum(map(len, result.episodes))} evaluation rows of {n} stage(s) bit-identical (return as %.17g)"
-            lines.append(shipping.verify_line(label, _difference(m, result, n), m["machine"]["cpu"], ok))
+            upto_step = spec.stages[0].steps if steps is not None else None
+            what = f"{n} stage(s)" if upto_step is None else f"the first {upto_step:,} env steps"
+            ok = (f"{len(_episode_frame(result, n, upto_step))} evaluation rows of {what} bit-identical "
+                  "(return as %.17g)")
+            lines.append(shipping.verify_line(label, _difference(m, result, n, upto_step), m["machine"]["cpu"], ok))
     return lines
 
 
-def _difference(manifest: dict[str, Any], result: RunResult, n: int) -> str | None:
-    """The first evaluation value in which `result`, retrained through `n` stages, differs from its shipped run."""
-    shipped = pd.read_csv(Path(manifest["path"]) / "evaluations.csv", float_precision="round_trip")
-    shipped = shipped[shipped["stage"] < n].reset_index(drop=True)
+def prefix_spec(spec: RunSpec, steps: int) -> RunSpec:
+    """`spec` cut to the first `steps` env steps of its stage 0, rounded up to whole rollouts (``n_steps x n_envs``)
+    and at most the stage: its run is the run of `spec` up to there (its final evaluation aside)."""
+    rollout = spec.params.n_steps * spec.params.n_envs
+    if steps < 1:
+        raise ValueError(f"verify steps must be >= 1, got {steps}")
+    whole = min(-(-steps // rollout) * rollout, spec.stages[0].steps)
+    return dataclasses.replace(spec, stages=(dataclasses.replace(spec.stages[0], steps=whole),))
+
+
+def _episode_frame(result: RunResult, n: int, upto_step: int | None = None) -> pd.DataFrame:
+    """The evaluation rows of `result`'s first `n` stages, sorted like a shipped ``evaluations.csv``; with
+    `upto_step`, only stage 0's periodic evaluations up to that env step (a prefix's)."""
     mine = pd.DataFrame([{**dataclasses.asdict(e), "stage": k, "return": e.ret}
-                         for k, eps in enumerate(result.episodes) for e in eps])
-    mine = mine.sort_values(["stage", "kind", "timestep", "episode"]).reset_index(drop=True)
+                         for k, eps in enumerate(result.episodes[:n]) for e in eps])
+    if upto_step is not None:
+        mine = mine[(mine["kind"] == "periodic") & (mine["timestep"] <= upto_step)]
+    return mine.sort_values(["stage", "kind", "timestep", "episode"]).reset_index(drop=True)
+
+
+def _difference(manifest: dict[str, Any], result: RunResult, n: int, upto_step: int | None = None) -> str | None:
+    """The first evaluation value in which `result`, retrained through `n` stages (or a prefix of stage 0 up to env
+    step `upto_step`), differs from its shipped run."""
+    shipped = pd.read_csv(Path(manifest["path"]) / "evaluations.csv", float_precision="round_trip")
+    shipped = shipped[shipped["stage"] < n]
+    if upto_step is not None:
+        shipped = shipped[(shipped["kind"] == "periodic") & (shipped["timestep"] <= upto_step)]
+    shipped = shipped.sort_values(["stage", "kind", "timestep", "episode"]).reset_index(drop=True)
+    mine = _episode_frame(result, n, upto_step)
     cols = ["stage", "kind", "timestep", "episode", "return", "length", "status"]
     if len(mine) != len(shipped):
         return f"{len(mine)} evaluation rows retrained vs {len(shipped)} shipped (stages < {n})"
@@ -320,6 +348,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="train at most this many runs")
     ap.add_argument("--labels", default=None, help="comma-separated runs to train, e.g. a/grown-d8/seed1")
     ap.add_argument("--stages", type=int, default=1, help="verify: stages to retrain (0: all)")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="verify: retrain only the first STEPS env steps of stage 0 and compare their evaluations")
     args = ap.parse_args(argv)
     settings, exp = [s for s in args.settings.split(",") if s], args.exp
     try:
@@ -338,7 +368,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             banked = f" ({row.banked} of {row.stages} stages banked here; a rerun resumes)" if row.banked else ""
             print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
     else:
-        lines = verify(args.scale, None, args.stages or None, exp=exp)
+        lines = verify(args.scale, None, args.stages or None, exp=exp, steps=args.steps)
         print("\n".join(lines) if lines else
               f"[replicate] nothing of {replication(exp).name} shipped at scale={args.scale}: nothing to verify")
         return 0 if shipping.verified(lines) else 1

@@ -31,14 +31,20 @@ NOT_RUN = "not run yet"
 NOT_RECORDED = "not recorded (the shipped runs predate Ant's reward components, issue 29)"
 """What a forward-progress row says whose arms have runs but no reward components (shipped before issue 29)."""
 
-METRICS: dict[str, tuple[str, ...]] = {"ant": ("return", "forward"), "room": ("return",)}
+METRICS: dict[str, tuple[str, ...]] = {"ant": ("return", "forward"), "room": ("return", "success")}
 """Per replication: the per-episode quantities its verdicts are given on. Ant: the return and the forward reward
 (x velocity summed over the episode; the return less the healthy reward, ~1,000 for an Ant that stands still, and
-the control cost), so a verdict on locomotion is not one on standing; MiniHack: the return alone."""
+the control cost), so a verdict on locomotion is not one on standing; MiniHack: the return and ``success``, 1 for
+an episode that reached the goal (its end status, :func:`growlib.envs.end_status`) and 0 otherwise, whose mean over a
+run's held-out episodes is its success rate ("solves", "masters"); its margin is the family's 0.1, ten percentage
+points."""
 
 FALL_WINDOW: dict[str, tuple[int, int]] = {"ant": (250_000, 500_000)}
 """Per replication with a falling agent: the env steps of the early dip of the curves (issue 29), whose episodes
 :func:`falling_table` describes."""
+
+SUCCESS = "success"
+"""The end status of a MiniHack episode that reached the goal, and the name of the metric it gives (:data:`METRICS`)."""
 
 UNHEALTHY = "unhealthy"
 """The end status of an Ant evaluation episode that ended because the Ant fell (its torso left the healthy z
@@ -78,7 +84,10 @@ def final_scores(evals: pd.DataFrame, metric: str = "return") -> pd.DataFrame:
     its last stage (kind ``final``). A run without `metric` (NaN: shipped before it was recorded; no such column:
     none has it) has no row."""
     final = evals[evals["kind"] == "final"]
-    if metric not in final.columns:
+    if metric == SUCCESS:
+        final = final.assign(**{SUCCESS: (final["status"] == SUCCESS).astype(float) if "status" in final.columns
+                                else np.nan})
+    elif metric not in final.columns:
         final = final.assign(**{metric: np.nan})
     last = final.groupby(["setting", "approach", "seed"])["stage"].transform("max")
     final = final[final["stage"] == last]
@@ -189,6 +198,14 @@ def _pair_row(row: dict[str, Any], setting: Setting, grown: str, static: str, sc
         shift = row["thesis_difference"]
         row["thesis_within_hl_exact_ci"] = np.nan if np.isnan(shift) else bool(c["hl_exact_lo"] <= shift
                                                                                 <= c["hl_exact_hi"])
+        # the paper's largest gain as a return difference here (DERIVED: that share of static's mean, where a
+        # ratio to it means something), and whether the difference of the means' CI holds it
+        gain = row["paper_max_gain_pct"] / 100 * abs(s.mean())
+        row["paper_gain_as_difference"] = gain if not row["no_ratio"] else np.nan
+        row["paper_gain_within_mean_diff_ci"] = (np.nan if row["no_ratio"] or np.isnan(gain) or
+                                                 np.isnan(c["mean_diff_bootstrap_t_lo"]) else
+                                                 bool(c["mean_diff_bootstrap_t_lo"] <= gain
+                                                      <= c["mean_diff_bootstrap_t_hi"]))
     return row | {"verdict": verdict}
 
 
@@ -231,6 +248,33 @@ def factorial_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Genera
                     rows.append(row | {"verdict": _missing(evals, setting.name, (x, y), metric)})
                     continue
                 rows.append(row | contrast(xs, ys, margin, n_resamples, child, f"{x} better", f"{y} better"))
+    return pd.DataFrame(rows)
+
+
+def reference_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str = "room",
+                    ) -> pd.DataFrame:
+    """Each reference arm of each setting of replication `exp` (:attr:`~growlib.replications.Setting.references`,
+    e.g. Room's static-d1: "is depth 1 best?") against every other arm of the setting, per metric of
+    :data:`METRICS`, in the columns of :func:`contrast` (x: the reference) with the verdict ``<ref> better``,
+    ``<arm> better``, ``equivalent within +-margin`` or ``inconclusive``; rows whose arms are not shipped say ``not
+    run yet``. Each row draws from its own child of `rng`, spawned in the table's fixed order."""
+    rep, margin, rows = replication(exp), equivalence_margin(exp), []
+    for setting in rep.settings.values():
+        arms = [arm_name(a, d) for a, d in setting.arms if a not in setting.references or a != d]
+        for ref in setting.references:
+            for other in dict.fromkeys(arms):
+                for metric in METRICS.get(exp, ("return",)):
+                    child = rng.spawn(1)[0]
+                    scores = final_scores(evals, metric)
+                    xs, ys = _arm(scores, setting.name, ref), _arm(scores, setting.name, other)
+                    row: dict[str, Any] = {"setting": setting.name, "reference": ref, "contrast": f"{ref} vs {other}",
+                                           "metric": metric, "seeds": f"{len(xs)} vs {len(ys)}",
+                                           "of_seeds": setting.seeds, "margin": margin}
+                    if len(xs) == 0 or len(ys) == 0:
+                        rows.append(row | {"verdict": _missing(evals, setting.name, (ref, other), metric)})
+                        continue
+                    rows.append(row | contrast(xs, ys, margin, n_resamples, child, f"{ref} better",
+                                               f"{other} better"))
     return pd.DataFrame(rows)
 
 

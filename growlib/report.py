@@ -19,7 +19,7 @@ import pandas as pd
 
 from growlib import results
 from growlib.experiments import EXPERIMENTS, Approach, experiment
-from growlib.paths import figures_dir
+from growlib.paths import ROOT, SCALES, figures_dir
 from growlib.store import Store
 
 NOTEBOOKS: dict[str, str] = {
@@ -85,6 +85,11 @@ class Artifact:
         what = "+".join(self.experiments) if self.kind == "hyperparameters" else self.experiment
         focus = f"_{self.approaches[0]}" if self.kind not in ("optimization", "hyperparameters") else ""
         return f"{first}_{self.kind}_{what}{focus}"
+
+    @property
+    def label(self) -> str:
+        """Its thesis ids as one label: ``Fig 5.9 = Fig A.3``, ``Tab A.1 (a)``."""
+        return " = ".join(self.ids) + (f" ({self.part})" if self.part else "")
 
     @property
     def title(self) -> str:
@@ -229,14 +234,14 @@ def available(items: Sequence[Artifact], scale: str, *, store: Store | None = No
 
 def artifact_frame(items: Sequence[Artifact], scale: str) -> pd.DataFrame:
     """A table of artifacts (ids, kind, experiments, approaches, files, note) for a notebook's summary."""
-    return pd.DataFrame([{"ids": " = ".join(a.ids) + (f" ({a.part})" if a.part else ""), "kind": a.kind,
+    return pd.DataFrame([{"ids": a.label, "kind": a.kind,
                           "experiments": ", ".join(a.experiments), "approaches": ", ".join(a.approaches),
                           "files": ", ".join(f.name for f in a.files(scale)), "note": a.note} for a in items])
 
 
 # --- the inventory and its index ------------------------------------------------------------
 
-def _id_key(thesis_id: str) -> tuple[int, str, int, int]:
+def id_key(thesis_id: str) -> tuple[int, str, int, int]:
     """Sort key of a thesis id: figures before tables, chapter 5 before the appendix, then by number."""
     kind, number = thesis_id.split()
     chapter, item = number.split(".")
@@ -247,7 +252,7 @@ def _id_key(thesis_id: str) -> tuple[int, str, int, int]:
 def inventory() -> list[str]:
     """Every thesis id the experiment matrix regenerates (``Experiment.thesis_ids``), sorted
     figures first (chapter 5, then appendix), then tables."""
-    return sorted({i for e in EXPERIMENTS.values() for i in e.thesis_ids}, key=_id_key)
+    return sorted({i for e in EXPERIMENTS.values() for i in e.thesis_ids}, key=id_key)
 
 
 def parse_inventory(markdown: str) -> list[str]:
@@ -267,7 +272,7 @@ def parse_inventory(markdown: str) -> list[str]:
                     raise ValueError(f"cannot parse {item!r} in {line!r}")
                 chapter, lo, hi = m.group(1), int(m.group(2)), int(m.group(3) or m.group(2))
                 ids.update(f"{kind} {chapter}.{k}" for k in range(lo, hi + 1))
-    return sorted(ids, key=_id_key)
+    return sorted(ids, key=id_key)
 
 
 def index_frame(scale: str, *, store: Store | None = None) -> pd.DataFrame:
@@ -322,3 +327,26 @@ def index_markdown(index: pd.DataFrame) -> str:
         lines.append(f"| {r.thesis_id} | {r.experiment} | {r.notebook} | {links} | {present} |")
     notes = [f"- {' = '.join(a.ids)}: {a.note}" for a in ARTIFACTS if a.note]
     return "\n".join([*lines, "", "## How captions were read", "", *notes, ""])
+
+
+def inventory_line(scale: str, *, store: Store | None = None) -> str:
+    """``make figures``'s last line: how many ids of the thesis inventory have all their files at `scale`, which
+    do not (:func:`index_summary`), and where notebook 08's ``INDEX.md`` is (relative to the repository root)."""
+    index = index_frame(scale, store=store)
+    where = figures_dir(scale) / "INDEX.md"
+    shown = where.relative_to(ROOT) if where.is_relative_to(ROOT) else where
+    return (f"figures scale={scale}: {int(index['exists'].sum())} of {len(index)} thesis ids of the inventory found "
+            f"({index_summary(index)}); index: {shown}{'' if where.exists() else ' (not written: run notebook 08)'}")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m growlib.report --scale small``: print :func:`inventory_line`."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m growlib.report", description=inventory_line.__doc__)
+    parser.add_argument("--scale", default="small", choices=SCALES)
+    print(inventory_line(parser.parse_args(argv).scale))
+
+
+if __name__ == "__main__":
+    main()

@@ -139,7 +139,8 @@ def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str,
     store = open_store(scale)
     fn = TrialFunction(approach, profile, str(paths.runs_dir(scale)), device=device)
     records = []
-    for budget in tqdm(range(1, approach.n_stages + 1), desc=f"{exp.name}/{approach.name}", disable=not progress):
+    budgets = range(1, approach.n_stages + 1)
+    for budget in tqdm(budgets, desc=f"{exp.name}/{approach.name}", disable=None if progress else True):
         rec = _recorded_fixed(store, exp, approach, config, budget)
         if rec is None:
             t0 = time.time()

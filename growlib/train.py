@@ -206,10 +206,11 @@ def _stage_count(spec: RunSpec, upto: int | None) -> int:
 
 
 def _progress_bar(spec: RunSpec, done: dict[int, Finished], n: int, progress: bool) -> tqdm:
-    """A progress bar over the env steps of stages 0..n-1, starting at those of the finished ones."""
+    """A progress bar over the env steps of stages 0..n-1, starting at those of the finished ones; drawn only on a
+    terminal (tqdm's ``disable=None``), so that logs get no carriage-return bars."""
     initial = sum(d[0].step_end - d[0].step_start for j, d in done.items() if j < n)
     total = sum(s.steps for s in spec.stages[:n])
-    return tqdm(total=total, initial=min(initial, total), unit="step", disable=not progress, leave=False,
+    return tqdm(total=total, initial=min(initial, total), unit="step", disable=None if progress else True, leave=False,
                 dynamic_ncols=True)
 
 

@@ -18,7 +18,8 @@
 # `results/replicate-ant/<replication_scale>/` and `results/replicate-room/<replication_scale>/` (tracked by git;
 # `make replicate EXP=ant|room` trains what is missing and ships each run as it finishes; every file is checked
 # against its MANIFEST's sha256, and runs whose key is not what this code would run are reported stale and left
-# out). **Writes** to `growlib.paths.figures_dir(scale)`, per replication `<stem>` (`replicate_ant`,
+# out). **Writes** to `growlib.paths.figures_dir(replication_scale)` (`figures/` for the full-length runs, whatever
+# `scale` make runs it at), per replication `<stem>` (`replicate_ant`,
 # `replicate_room`): `<stem>_training_<setting>_<grown>.{png,pdf}` and `<stem>_action_size_<setting>.{png,pdf}`
 # where it has shipped runs (Ant only: MiniHack has no action size), and always (rows not run yet say so):
 # `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
@@ -50,13 +51,14 @@
 # (Fehring, Lindauer, Eimer, arXiv 2506.11706: 72% on Ant, 48% on MiniHack Room; not in the thesis). Each
 # replication draws from its own generator (seed 0), each row from its own child of it.
 #
-# In JupyterLab (`make lab`) this file opens as a notebook; `make` passes `-p scale $(SCALE)` (where the figures
-# go); the replications themselves are always read at `replication_scale` (default `full`, the thesis's lengths).
-# Figures are stamped with `replication_scale`, the scale of the runs they show.
+# In JupyterLab (`make lab`) this file opens as a notebook; `make` passes `-p scale $(SCALE)` (where its executed
+# copy goes: `data/<scale>/executed/`); the replications are always read at `replication_scale` (default `full`, the
+# thesis's lengths), and their figures and tables go to that scale's folder, stamped with it: the full-length runs'
+# to `figures/`, never to a smaller scale's `data/<scale>/figures/`.
 
 # %% tags=["parameters"]
-scale: str = "ci"  # ci | small | full: where the figures go
-replication_scale: str = "full"  # which shipped replications to read (ci: the test-sized ones)
+scale: str = "ci"  # ci | small | full: the scale make runs the notebooks at (the figures go by replication_scale)
+replication_scale: str = "full"  # which shipped replications to read, and whose figures_dir to write (ci: test-sized)
 
 # %%
 import matplotlib.pyplot as plt
@@ -67,7 +69,7 @@ from growlib import plots, replicate, replicate_analysis
 from growlib.experiments import get_profile
 from growlib.paths import figures_dir
 
-n_boot, evals, rngs = get_profile(replication_scale).bootstrap, {}, {}
+out, n_boot, evals, rngs = figures_dir(replication_scale), get_profile(replication_scale).bootstrap, {}, {}
 for key, rep in replicate.REPLICATIONS.items():
     status = replicate.status(replication_scale, exp=key, check=True)
     evals[key], rngs[key] = replicate.shipped_evaluations(replication_scale, key), np.random.default_rng(0)
@@ -90,7 +92,7 @@ for key, rep in replicate.REPLICATIONS.items():
             ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
             ax.set_title(f"{rep.env}, setting {setting.name} ({setting.description}): {grown} vs {static}",
                          fontsize=9)
-            plots.save(ax, figures_dir(scale) / f"{rep.stem}_training_{setting.name}_{grown}", replication_scale)
+            plots.save(ax, out / f"{rep.stem}_training_{setting.name}_{grown}", replication_scale)
 plt.show()
 
 # %% [markdown]
@@ -107,7 +109,7 @@ for key, rep in replicate.REPLICATIONS.items():
                                            if a.startswith("grown")}, ylabel="Mean squared action norm per step")
         ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
         ax.set_title(f"{rep.env}, setting {setting.name}: action size", fontsize=9)
-        plots.save(ax, figures_dir(scale) / f"{rep.stem}_action_size_{setting.name}", replication_scale)
+        plots.save(ax, out / f"{rep.stem}_action_size_{setting.name}", replication_scale)
 plt.show()
 
 # %% [markdown]
@@ -133,7 +135,7 @@ for key, rep in replicate.REPLICATIONS.items():
     for metric in replicate_analysis.METRICS[key]:
         table = replicate_analysis.headline_table(evals[key], n_boot, rngs[key], exp=key, metric=metric)
         stem = f"tab_{rep.stem}" + ("" if metric == "return" else f"_{metric}")
-        plots.table_to_files(table, figures_dir(scale) / stem, caption=f"{rep.description}, final held-out "
+        plots.table_to_files(table, out / stem, caption=f"{rep.description}, final held-out "
                              f"{metric} ({replication_scale} length). {replicate_analysis.METHODS}")
         print(f"{rep.description}: {metric}")
         display(table)
@@ -147,9 +149,25 @@ for key, rep in replicate.REPLICATIONS.items():
 # %%
 for key, rep in replicate.REPLICATIONS.items():
     factorial = replicate_analysis.factorial_table(evals[key], n_boot, rngs[key], exp=key)
-    plots.table_to_files(factorial, figures_dir(scale) / f"tab_{rep.stem}_2x2", caption=f"{rep.description}: "
+    plots.table_to_files(factorial, out / f"tab_{rep.stem}_2x2", caption=f"{rep.description}: "
                          f"schedule x hyperparameters ({replication_scale} length). {replicate_analysis.METHODS}")
     display(factorial)
+
+# %% [markdown]
+# ## Is depth 1 best? The reference arm against every other arm
+# The thesis's Room conclusion (Sec 5.1): a static one-layer extractor performs best. Room's reference arm static-d1
+# (Tab A.3's Baseline 1) against every other arm of its setting, on the return and the success rate (the share of
+# held-out episodes that reach the goal), with the margin above (0.1: a tenth of the goal's reward, ten percentage
+# points of success).
+
+# %%
+for key, rep in replicate.REPLICATIONS.items():
+    if not any(s.references for s in rep.settings.values()):
+        continue
+    reference = replicate_analysis.reference_table(evals[key], n_boot, rngs[key], exp=key)
+    plots.table_to_files(reference, out / f"tab_{rep.stem}_reference", caption=f"{rep.description}: the reference "
+                         f"arm against every other arm ({replication_scale} length). {replicate_analysis.METHODS}")
+    display(reference)
 
 # %% [markdown]
 # ## The return across growth (the thesis: Net2Deeper "almost no drop in performance")
@@ -159,7 +177,7 @@ for key, rep in replicate.REPLICATIONS.items():
 # %%
 for key, rep in replicate.REPLICATIONS.items():
     growth = replicate_analysis.growth_table(evals[key], exp=key)
-    plots.table_to_files(growth, figures_dir(scale) / f"tab_{rep.stem}_growth", caption=f"{rep.description}: return "
+    plots.table_to_files(growth, out / f"tab_{rep.stem}_growth", caption=f"{rep.description}: return "
                          f"across growth, mean over seeds with Student's t 95% CI ({replication_scale} length)")
     display(growth)
 
@@ -174,6 +192,6 @@ for key, rep in replicate.REPLICATIONS.items():
 for key, window in replicate_analysis.FALL_WINDOW.items():
     rep = replicate.REPLICATIONS[key]
     falling = replicate_analysis.falling_table(evals[key], window)
-    plots.table_to_files(falling, figures_dir(scale) / f"tab_{rep.stem}_falling", caption=f"{rep.env}: evaluation "
+    plots.table_to_files(falling, out / f"tab_{rep.stem}_falling", caption=f"{rep.env}: evaluation "
                          f"episodes between {window[0]:,} and {window[1]:,} env steps ({replication_scale} length)")
     display(falling)

@@ -246,6 +246,23 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
 
     ok = replicate.verify("ci", ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
     assert len(ok) == 1 and ok[0].startswith("OK a/grown-d4/seed0:") and "of 4 stage(s) bit-identical" in ok[0], ok
+    # a prefix (CI's check of a Room run): the first 1,000 env steps, rounded up to whole rollouts of 2 x 64
+    assert replicate.prefix_spec(a_runs["a/static-d4/seed0"].spec, 1000).stages[0].steps == 1024
+    [ok] = replicate.verify("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
+    assert ok.startswith("OK a/static-d4/seed0: 6 evaluation rows of the first 1,024 env steps bit-identical"), ok
+    assert replicate.main(["verify", "--exp", "room", "--scale", "ci", "--steps", "1000"]) == 0
+    # on a copy: a value beyond the prefix is not looked at, one inside it is a mismatch
+    shutil.copytree(shipped_room_ci / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    path = replicate.shipped_dir("ci", "room") / "a" / "static-d4" / "seed0" / "evaluations.csv"
+    shipped = pd.read_csv(path, float_precision="round_trip")
+    for timestep, verdict in ((1536, "OK"), (512, "MISMATCH")):
+        df = shipped.copy()
+        i = df.index[(df["kind"] == "periodic") & (df["timestep"] == timestep)][0]
+        df.loc[i, "return"] = np.nextafter(df.loc[i, "return"], np.inf)
+        df.to_csv(path, index=False, float_format="%.17g")
+        [line] = replicate.verify("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
+        assert line.startswith(f"{verdict} a/static-d4/seed0"), (timestep, line)
     assert replicate.nothing_shipped("ci", "ant").startswith("replicate-ant: nothing shipped at scale=ci; `make "
                                                              "replicate EXP=ant REPLICATE_SCALE=ci` trains its 8 runs")
 
@@ -399,8 +416,43 @@ def test_factorial_table_on_known_scores():
     assert rows.loc[("grown-d4 vs static-d4@grown-d4", "forward"), "verdict"] == replicate_analysis.NOT_RECORDED
     assert set(table["setting"]) == {"a"}  # setting b has no control arms
     room = replicate_analysis.factorial_table(evals.iloc[:0], 200, np.random.default_rng(0), exp="room")
-    assert list(room["contrast"]) == ["grown-d4 vs static-d4@grown-d4", "static-d4@grown-d4 vs static-d4"]
+    assert list(room["contrast"].drop_duplicates()) == ["grown-d4 vs static-d4@grown-d4",
+                                                        "static-d4@grown-d4 vs static-d4"]
+    assert list(room["metric"].drop_duplicates()) == ["return", "success"]
     assert set(room["verdict"]) == {"not run yet"} and set(room["margin"]) == {0.1}
+
+
+def test_room_success_rate_reference_arm_and_the_paper_s_gain_on_known_episodes():
+    """Room, 5 seeds x 10 held-out episodes per arm. static-d1 reaches the goal in 10 of 10 episodes on every seed
+    (return 0.9), grown-d4 in 6 + seed // 2 of 10 (return 0.5 + 0.01 seed), static-d4 in 2 (return 0.3 + 0.01 seed);
+    static-d4@grown-d4 and the depth-2 arms are not shipped. Success rates by hand: grown-d4 0.60 .. 0.80 (mean 0.68),
+    static-d4 0.2: a clean sweep (exact p = 2/252); static-d1 1.0 beats every shipped arm; the paper's 48% of
+    static-d4's mean return (0.32), 0.1536, lies outside the difference of the means (0.2, a tight CI)."""
+    arms = {"static-d1": lambda seed: (10, 0.9), "grown-d4": lambda seed: (6 + seed // 2, 0.5 + 0.01 * seed),
+            "static-d4": lambda seed: (2, 0.3 + 0.01 * seed)}
+    evals = pd.DataFrame([{"setting": "a", "approach": a, "seed": seed, "stage": 0, "kind": "final", "timestep": 10,
+                           "episode": ep, "return": f(seed)[1], "length": 20,
+                           "status": "success" if ep < f(seed)[0] else "timeout"}
+                          for a, f in arms.items() for seed in range(5) for ep in range(10)])
+    scores = replicate_analysis.final_scores(evals, "success")
+    assert scores[scores["approach"] == "grown-d4"]["score"].tolist() == pytest.approx([0.6, 0.6, 0.7, 0.7, 0.8])
+    table = replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), exp="room", metric="success")
+    row = table.set_index(["setting", "pair"]).loc[("a", "grown-d4 vs static-d4")]
+    assert (row["grown_mean"], row["static_mean"], row["margin"]) == pytest.approx((0.68, 0.2, 0.1))
+    assert row["verdict"] == "replicated" and row["rank_test_p_exact"] == pytest.approx(2 / 252)
+    assert "paper_gain_within_mean_diff_ci" not in row or pd.isna(row["paper_gain_within_mean_diff_ci"])
+    ret = replicate_analysis.headline_table(evals, 200, np.random.default_rng(0), exp="room").set_index(
+        ["setting", "pair"]).loc[("a", "grown-d4 vs static-d4")]
+    assert ret["mean_diff"] == pytest.approx(0.2) and ret["paper_gain_as_difference"] == pytest.approx(0.48 * 0.32)
+    assert ret["paper_gain_within_mean_diff_ci"] is False  # a constant gap of 0.2: its CI is [0.2, 0.2]
+    ref = replicate_analysis.reference_table(evals, 200, np.random.default_rng(0)).set_index(["contrast", "metric"])
+    assert list(ref.index.get_level_values(0).drop_duplicates()) == [
+        "static-d1 vs grown-d4", "static-d1 vs static-d4", "static-d1 vs grown-d2", "static-d1 vs static-d2",
+        "static-d1 vs static-d4@grown-d4"]
+    assert ref.loc[("static-d1 vs grown-d4", "success"), "verdict"] == "static-d1 better"
+    assert ref.loc[("static-d1 vs static-d4", "return"), "verdict"] == "static-d1 better"
+    assert ref.loc[("static-d1 vs static-d4@grown-d4", "success"), "verdict"] == "not run yet"
+    assert set(ref["setting"]) == {"a"}  # setting b has no reference arm
 
 
 def test_falling_table_on_known_episodes():

@@ -375,7 +375,8 @@ def test_comparison_is_todays_on_a_rich_store(tmp_path):
     """Every row, in order, as before the refactor: the CIs pin the order in which estimates draw from the rng."""
     table = comparison.comparison("small", store=_rich_store(tmp_path / "results.sqlite"))
     assert list(table.columns) == ["headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds",
-                                   "agrees", "criterion", "p_improvement", "rank_test_p", "verdict", "scale"]
+                                   "agrees", "criterion", "p_improvement", "rank_test_p", "verdict", "unit",
+                                   "thesis_ids", "scale"]
     got = list(table[["quantity", "this_study", "ci_lo", "ci_hi", "agrees"]].itertuples(index=False, name=None))
     assert [(q, a) for q, *_, a in got] == [(q, a) for q, *_, a in TODAY_RICH_COMPARISON]
     for row, pinned in zip(got, TODAY_RICH_COMPARISON, strict=True):
@@ -389,3 +390,21 @@ def test_comparison_is_todays_on_a_rich_store(tmp_path):
                                          "P(improvement) contains 0.5)"]
     assert pairs["p_improvement"].tolist() == [0.0, 0.58, 0.0, 0.26]
     assert pairs["rank_test_p"].iloc[0] == pytest.approx(2 / 252)  # 5 against 5, separated: the exact p
+
+
+def test_comparison_rows_name_their_thesis_ids_and_units(tmp_path):
+    """Each row says which thesis figures / tables show its claim and the unit of its estimate."""
+    table = comparison.comparison("small", store=_rich_store(tmp_path / "results.sqlite")).set_index("quantity")
+    ids, units = table["thesis_ids"], table["unit"]
+    assert ids["deeper-ant/grown-d8 cost"] == "Fig 5.14" and units["deeper-ant/grown-d8 cost"] == \
+        comparison.UNITS["cost"]
+    pair = "deeper-ant: cost(grown-d8) - cost(static-d8)"
+    assert ids[pair] == "Fig 5.16; Fig 5.14" and units[pair] == comparison.UNITS["cost_difference"]
+    assert ids["wider-room-random: cost(grown-w1024) - cost(static-w1024)"] == "Fig 5.9; Fig A.3; Fig 5.7"
+    assert ids["deeper-ant: max (cost_s - cost_g) / |cost_s|"] == "Fig 5.14"
+    assert units["deeper-ant: max (cost_s - cost_g) / |cost_s|"] == comparison.UNITS["fraction"]
+    assert ids["deeper-room: off-diagonal Spearman (mean; range in CI columns)"] == "Tab A.1; Tab A.2"
+    assert ids["mean(Net2Wider Room Random) - mean(Net2Deeper Room)"] == "Tab A.1; Tab A.2; Tab A.4a"
+    growth = "deeper-ant/grown-d4: return after growth - before"
+    assert ids[growth] == "Fig 5.15" and units[growth] == comparison.UNITS["return_difference"]
+    assert (ids != "").all() and set(units) <= set(comparison.UNITS.values())
