@@ -20,6 +20,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -131,9 +132,12 @@ def training_process(
     switch_steps: Sequence[int] = (),
     ax: Axes | None = None,
     ylabel: str = "Return (mean over seeds of IQM)",
+    band: str = "bands: 95% percentile bootstrap CI over seeds; n: seeds",
 ) -> Axes:
     """Incumbent training process: mean return with its 95% CI band per approach (Fig 5.3); with
-    another `ylabel`, any per-timestep curve of that shape (e.g. the share of dormant units).
+    another `ylabel`, any per-timestep curve of that shape (e.g. the share of dormant units). Each approach's
+    legend entry carries its number of seeds (``n_seeds``, where the curve has it) and `band` says below the x label
+    what the bands are ("" for nothing).
 
     `curves` maps an approach's label to :func:`growlib.curves.training_curve` output (columns
     ``timestep, mean, lo, hi``). A black vertical line marks each growth, a red dashed one each
@@ -145,7 +149,10 @@ def training_process(
     ax = _axes(ax)
     for (name, df), style in zip(curves.items(), _styles(list(curves)), strict=True):
         _require(df, ["timestep", "mean", "lo", "hi"], "training_process")
-        _band(ax, df, "", style["color"], name, linestyle=style["linestyle"])
+        label = f"{name} (n={int(df['n_seeds'].max())})" if "n_seeds" in df.columns and len(df) else name
+        _band(ax, df, "", style["color"], label, linestyle=style["linestyle"])
+    if curves and band:
+        ax.text(0.0, -0.2, band, transform=ax.transAxes, fontsize=7, color="0.35", va="top")  # below the x label
     growing = {name: list(steps) for name, steps in growth_steps.items() if len(steps)} if isinstance(
         growth_steps, Mapping) else {"": list(growth_steps)}
     if len(growing) > 1:  # several approaches grow at different steps: each one's lines in its own colour
@@ -175,18 +182,25 @@ def return_vs_flops(curves: Mapping[str, pd.DataFrame], ax: Axes | None = None) 
     return ax
 
 
-def correlation_matrix(matrix: pd.DataFrame, ax: Axes | None = None, label: str = "Spearman ρ") -> Axes:
+def correlation_matrix(matrix: pd.DataFrame, ax: Axes | None = None, label: str = "Spearman ρ",
+                       counts: pd.DataFrame | None = None) -> Axes:
     """Annotated heatmap of a budget rank-correlation matrix (Tab A.1 as a figure).
 
     `matrix` is :func:`growlib.stats.budget_correlation` output (square, index and columns the
-    budgets; rename them first for labels such as "1 Layer"). Values are printed with 2 decimals;
+    budgets; rename them first for labels such as "1 Layer"). Values are printed with 2 decimals,
+    with each cell's n below them where `counts` (same shape: :func:`growlib.stats.budget_common_counts`) is given;
     NaN cells are left blank. The colour scale is fixed to [-1, 1] (diverging, colourblind-safe).
     """
     ax = _axes(ax, figsize=(1.1 * len(matrix) + 2.0, 1.0 * len(matrix) + 1.0))
+    values = matrix.astype(float)
+    annot: Any = True
+    if counts is not None:
+        annot = np.array([[f"{v:.2f}\nn={int(n)}" if np.isfinite(v) else "" for v, n in zip(row, nrow, strict=True)]
+                          for row, nrow in zip(values.to_numpy(), counts.to_numpy(), strict=True)])
     sns.heatmap(
-        matrix.astype(float),
-        annot=True,
-        fmt=".2f",
+        values,
+        annot=annot,
+        fmt=".2f" if counts is None else "",
         vmin=-1.0,
         vmax=1.0,
         cmap="vlag",

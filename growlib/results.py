@@ -205,17 +205,39 @@ def budget_correlation(
     """Spearman rank correlation of the costs of configurations seen on both budgets, for every
     pair of budgets of a multi-fidelity approach (Tab A.1; :func:`growlib.stats.budget_correlation`),
     indexed and columned by :func:`budget_labels`. NaN where fewer than `min_common` configurations
-    reached both budgets (as at ci scale, where later rungs hold 1-2 configurations)."""
+    reached both budgets (as at ci scale, where later rungs hold 1-2 configurations), the diagonal too: 1 only for
+    a budget that `min_common` configurations reached (:func:`budget_common_counts` gives each cell's n)."""
+    a, df = _approach_trials(scale, experiment_name, approach, store)
+    matrix = _by_budget(stats.budget_correlation(df, min_common) if len(df) else pd.DataFrame(), a, scale)
+    n = budget_common_counts(scale, experiment_name, approach, store=store)
+    for label in matrix.index:
+        matrix.loc[label, label] = 1.0 if n.loc[label, label] >= min_common else np.nan
+    return matrix
+
+
+def budget_common_counts(scale: str, experiment_name: str, approach: str, *, store: Store | None = None,
+                         ) -> pd.DataFrame:
+    """The n of each cell of :func:`budget_correlation`: configurations whose trials count on both budgets (the
+    diagonal: on that budget), 0 where none, indexed and columned like it."""
+    a, df = _approach_trials(scale, experiment_name, approach, store)
+    n = _by_budget(stats.budget_common_counts(df) if len(df) else pd.DataFrame(), a, scale)
+    return n.fillna(0).astype(int)
+
+
+def _approach_trials(scale: str, experiment_name: str, approach: str, store: Store | None,
+                     ) -> tuple[Approach, pd.DataFrame]:
+    """The approach and its trials."""
     a = experiment(experiment_name).approach(approach)
     df = trials(scale, experiment_name, store=store)
-    df = df[df["approach"] == a.name]
-    labels = budget_labels(a, scale)
-    matrix = stats.budget_correlation(df, min_common) if len(df) else pd.DataFrame()
-    matrix = matrix.reindex(index=range(1, a.n_stages + 1), columns=range(1, a.n_stages + 1))
-    for b in range(1, a.n_stages + 1):
-        matrix.loc[b, b] = 1.0
-    matrix.index = pd.Index(labels, name="budget")
-    matrix.columns = pd.Index(labels, name="budget")
+    return a, df[df["approach"] == a.name]
+
+
+def _by_budget(matrix: pd.DataFrame, a: Approach, scale: str) -> pd.DataFrame:
+    """A budgets x budgets matrix over all of `a`'s budgets (missing ones NaN), labelled by :func:`budget_labels`."""
+    budgets = range(1, a.n_stages + 1)
+    matrix = matrix.reindex(index=budgets, columns=budgets).astype(float)
+    labels = pd.Index(budget_labels(a, scale), name="budget")
+    matrix.index, matrix.columns = labels, labels.copy()
     return matrix
 
 

@@ -306,6 +306,22 @@ def counted(trials: pd.DataFrame) -> np.ndarray:
     return np.array([counts(s, c) for s, c in zip(statuses, trials["cost"].astype(float), strict=True)], dtype=bool)
 
 
+def _costs_by_budget(trials: pd.DataFrame) -> tuple[pd.DataFrame, list[Any]]:
+    """(configs x budgets) mean cost of the trials that count (:func:`counted`), and the sorted budgets."""
+    require_columns(trials, ["config_id", "budget", "cost"], "budget_correlation")
+    ok = trials[counted(trials)]
+    budgets = sorted(trials["budget"].unique())
+    return ok.groupby(["config_id", "budget"])["cost"].mean().unstack("budget").reindex(columns=budgets), budgets
+
+
+def budget_common_counts(trials: pd.DataFrame) -> pd.DataFrame:
+    """The n behind each cell of :func:`budget_correlation`: the configurations whose trials count on both budgets
+    (on the diagonal: on that budget), a symmetric square int DataFrame indexed and columned by budget."""
+    costs, budgets = _costs_by_budget(trials)
+    seen = costs.notna().astype(int)
+    return (seen.T @ seen).reindex(index=budgets, columns=budgets).rename_axis(index="budget", columns="budget")
+
+
 def budget_correlation(trials: pd.DataFrame, min_common: int = 3) -> pd.DataFrame:
     """Spearman rank correlation of cost between every pair of budgets (DeepCAVE's definition).
 
@@ -318,11 +334,7 @@ def budget_correlation(trials: pd.DataFrame, min_common: int = 3) -> pd.DataFram
     diagonal is 1; an entry is NaN where fewer than `min_common` configs are common or a cost
     vector is constant. Values are not rounded (DeepCAVE rounds to 2 decimals for display).
     """
-    require_columns(trials, ["config_id", "budget", "cost"], "budget_correlation")
-    ok = trials[counted(trials)]
-    costs = ok.groupby(["config_id", "budget"])["cost"].mean().unstack("budget")  # (configs, budgets)
-    budgets = sorted(trials["budget"].unique())
-    costs = costs.reindex(columns=budgets)
+    costs, budgets = _costs_by_budget(trials)
     out = pd.DataFrame(
         np.eye(len(budgets)), index=pd.Index(budgets, name="budget"), columns=pd.Index(budgets, name="budget")
     )

@@ -83,14 +83,21 @@ for key, rep in replicate.REPLICATIONS.items():
 # %%
 for key, rep in replicate.REPLICATIONS.items():
     curves = replicate_analysis.curves(evals[key], n_boot, rngs[key])
+    # each figure says its verdict (by the exact rank test and interval: no random draw, the table's below)
+    verdicts = replicate_analysis.headline_table(evals[key], n_boot, np.random.default_rng(0), exp=key)
+    verdicts = verdicts.set_index(["setting", "pair"])
     for setting in rep.settings.values():
         for grown, static in setting.pairs:
             pair = {a: curves[(setting.name, a)] for a in (grown, static) if (setting.name, a) in curves}
             if not pair:
                 continue
+            said = verdicts.loc[(setting.name, f"{grown} vs {static}")]
+            p = f"exact rank test p = {said['rank_test_p_exact']:.3f}, " if "rank_test_p_exact" in said and np.isfinite(
+                said["rank_test_p_exact"]) else ""
             ax = plots.training_process(pair, {grown: replicate.growth_steps(grown, replication_scale, key)})
             ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-            ax.set_title(f"{rep.env}, setting {setting.name} ({setting.description}): {grown} vs {static}",
+            ax.set_title(f"{rep.env}, setting {setting.name} ({setting.description}): {grown} vs {static}\n"
+                         f"final held-out return: {said['verdict'].split(':')[0]} ({p}{said['seeds']} seeds)",
                          fontsize=9)
             plots.save(ax, out / f"{rep.stem}_training_{setting.name}_{grown}", replication_scale)
 plt.show()

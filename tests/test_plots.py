@@ -73,7 +73,7 @@ def test_training_process_lines_bands_and_markers() -> None:
     assert vertical_lines(ax, plots.GROWTH_COLOR) == 3
     assert vertical_lines(ax, plots.SWITCH_COLOR) == 1
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert labels == ["grown 4", "static 4", "growth", "difficulty switch"]
+    assert labels == ["grown 4 (n=5)", "static 4 (n=5)", "growth", "difficulty switch"]  # each curve with its seeds
 
 
 def test_training_process_growth_lines_of_several_approaches_are_told_apart() -> None:
@@ -108,7 +108,9 @@ def test_every_approach_has_one_style_everywhere() -> None:
     other = plots.training_process({"grown-d4": curve(0.2), "static-d2": curve(), "static-d1": curve()})
     first = {line.get_label(): line.get_color() for line in ax.lines}
     second = {line.get_label(): line.get_color() for line in other.lines}
-    assert first["static-d1"] == second["static-d1"] and first["grown-d4"] == second["grown-d4"]  # not by position
+    assert first["static-d1 (n=5)"] == second["static-d1 (n=5)"]  # not by position; each label with its n
+    assert first["grown-d4 (n=5)"] == second["grown-d4 (n=5)"]
+    assert any(t.get_text().startswith("bands: 95% percentile bootstrap CI over seeds") for t in ax.texts)
 
 
 def test_correlation_matrix_annotated() -> None:
@@ -122,6 +124,10 @@ def test_correlation_matrix_annotated() -> None:
     texts = sorted(t.get_text() for t in ax.texts)
     assert texts == sorted(["1.00", "0.67", "0.67", "1.00", "0.91", "0.91", "1.00"])  # NaN cells blank
     assert [t.get_text() for t in ax.get_xticklabels()] == ["1 Layer", "2 Layer", "3 Layer"]
+    n = pd.DataFrame([[5, 4, 0], [4, 4, 3], [0, 3, 3]], index=m.index, columns=m.columns)
+    ax = plots.correlation_matrix(m, counts=n)
+    assert sorted(t.get_text() for t in ax.texts) == sorted(  # each cell's n below its value, NaN cells blank
+        ["1.00\nn=5", "0.67\nn=4", "0.67\nn=4", "1.00\nn=4", "0.91\nn=3", "0.91\nn=3", "1.00\nn=3"])
 
 
 def test_weight_heatmaps_shared_scale() -> None:

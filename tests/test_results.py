@@ -105,8 +105,12 @@ def test_budget_correlation_known_rho(store):
     # ranks on budget 1: B A C, on budget 2: A B C -> rho = 1 - 6 * 2 / (3 * 8) = 0.5
     assert list(m.index) == ["Depth 1", "Depth 2"] and list(m.columns) == ["Depth 1", "Depth 2"]
     np.testing.assert_allclose(m.to_numpy(), [[1.0, 0.5], [0.5, 1.0]])
+    n = results.budget_common_counts(SCALE, EXP, "grown-d2", store=store)
+    assert n.to_numpy().tolist() == [[3, 3], [3, 3]] and list(n.index) == list(m.index)
+    # no drawn value where there is no data: a budget fewer than 3 configurations reached has no diagonal 1 either
     empty = results.budget_correlation(SCALE, EXP, "grown-d4", store=store)
-    assert empty.shape == (4, 4) and np.isnan(empty.iloc[0, 1]) and (np.diag(empty) == 1).all()
+    assert empty.shape == (4, 4) and np.isnan(empty.to_numpy()).all()
+    assert (results.budget_common_counts(SCALE, EXP, "grown-d4", store=store).to_numpy() == 0).all()
 
 
 def test_budget_labels():
