@@ -305,25 +305,27 @@ def prefix_spec(spec: RunSpec, steps: int) -> RunSpec:
     return dataclasses.replace(spec, stages=(dataclasses.replace(spec.stages[0], steps=whole),))
 
 
-def _episode_frame(result: RunResult, n: int, upto_step: int | None = None) -> pd.DataFrame:
-    """The evaluation rows of `result`'s first `n` stages, sorted like a shipped ``evaluations.csv``; with
-    `upto_step`, only stage 0's periodic evaluations up to that env step (a prefix's)."""
-    mine = pd.DataFrame([{**dataclasses.asdict(e), "stage": k, "return": e.ret}
-                         for k, eps in enumerate(result.episodes[:n]) for e in eps])
+def _evaluation_rows(df: pd.DataFrame, n: int, upto_step: int | None = None) -> pd.DataFrame:
+    """The evaluation rows of `df` of stages 0..n-1, sorted like a shipped ``evaluations.csv``; with `upto_step`, only
+    stage 0's periodic evaluations up to that env step (a prefix's)."""
+    df = df[df["stage"] < n]
     if upto_step is not None:
-        mine = mine[(mine["kind"] == "periodic") & (mine["timestep"] <= upto_step)]
-    return mine.sort_values(["stage", "kind", "timestep", "episode"]).reset_index(drop=True)
+        df = df[(df["kind"] == "periodic") & (df["timestep"] <= upto_step)]
+    return df.sort_values(["stage", "kind", "timestep", "episode"]).reset_index(drop=True)
+
+
+def _episode_frame(result: RunResult, n: int, upto_step: int | None = None) -> pd.DataFrame:
+    """:func:`_evaluation_rows` of `result`'s episodes."""
+    mine = pd.DataFrame([{**dataclasses.asdict(e), "stage": k, "return": e.ret}
+                         for k, eps in enumerate(result.episodes) for e in eps])
+    return _evaluation_rows(mine, n, upto_step)
 
 
 def _difference(manifest: dict[str, Any], result: RunResult, n: int, upto_step: int | None = None) -> str | None:
     """The first evaluation value in which `result`, retrained through `n` stages (or a prefix of stage 0 up to env
     step `upto_step`), differs from its shipped run."""
     shipped = pd.read_csv(Path(manifest["path"]) / "evaluations.csv", float_precision="round_trip")
-    shipped = shipped[shipped["stage"] < n]
-    if upto_step is not None:
-        shipped = shipped[(shipped["kind"] == "periodic") & (shipped["timestep"] <= upto_step)]
-    shipped = shipped.sort_values(["stage", "kind", "timestep", "episode"]).reset_index(drop=True)
-    mine = _episode_frame(result, n, upto_step)
+    shipped, mine = _evaluation_rows(shipped, n, upto_step), _episode_frame(result, n, upto_step)
     cols = ["stage", "kind", "timestep", "episode", "return", "length", "status"]
     if len(mine) != len(shipped):
         return f"{len(mine)} evaluation rows retrained vs {len(shipped)} shipped (stages < {n})"

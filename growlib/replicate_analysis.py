@@ -238,17 +238,24 @@ def factorial_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Genera
     for setting in rep.settings.values():
         for effect, fixed, x, y in factorial_contrasts(setting):
             for metric in METRICS.get(exp, ("return",)):
-                child = rng.spawn(1)[0]
-                scores = final_scores(evals, metric)
-                xs, ys = _arm(scores, setting.name, x), _arm(scores, setting.name, y)
-                row: dict[str, Any] = {"setting": setting.name, "effect": effect, "held_fixed": fixed,
-                                       "contrast": f"{x} vs {y}", "metric": metric, "seeds": f"{len(xs)} vs {len(ys)}",
-                                       "of_seeds": setting.seeds, "margin": margin}
-                if len(xs) == 0 or len(ys) == 0:
-                    rows.append(row | {"verdict": _missing(evals, setting.name, (x, y), metric)})
-                    continue
-                rows.append(row | contrast(xs, ys, margin, n_resamples, child, f"{x} better", f"{y} better"))
+                ids = {"setting": setting.name, "effect": effect, "held_fixed": fixed}
+                rows.append(_arm_contrast_row(ids, evals, setting, x, y, metric, margin, n_resamples,
+                                              rng.spawn(1)[0]))
     return pd.DataFrame(rows)
+
+
+def _arm_contrast_row(ids: dict[str, Any], evals: pd.DataFrame, setting: Setting, x: str, y: str, metric: str,
+                      margin: float, n_resamples: int, rng: np.random.Generator) -> dict[str, Any]:
+    """One row of a table of arm-against-arm contrasts (:func:`factorial_table`, :func:`reference_table`): its
+    identifying columns `ids`, then the contrast, the seeds and the margin, and :func:`contrast`'s columns with the
+    verdict ``<x> better`` / ``<y> better`` / ...; ``not run yet`` or ``not recorded`` where an arm has no scores."""
+    scores = final_scores(evals, metric)
+    xs, ys = _arm(scores, setting.name, x), _arm(scores, setting.name, y)
+    row = ids | {"contrast": f"{x} vs {y}", "metric": metric, "seeds": f"{len(xs)} vs {len(ys)}",
+                 "of_seeds": setting.seeds, "margin": margin}
+    if len(xs) == 0 or len(ys) == 0:
+        return row | {"verdict": _missing(evals, setting.name, (x, y), metric)}
+    return row | contrast(xs, ys, margin, n_resamples, rng, f"{x} better", f"{y} better")
 
 
 def reference_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str = "room",
@@ -264,17 +271,8 @@ def reference_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Genera
         for ref in setting.references:
             for other in dict.fromkeys(arms):
                 for metric in METRICS.get(exp, ("return",)):
-                    child = rng.spawn(1)[0]
-                    scores = final_scores(evals, metric)
-                    xs, ys = _arm(scores, setting.name, ref), _arm(scores, setting.name, other)
-                    row: dict[str, Any] = {"setting": setting.name, "reference": ref, "contrast": f"{ref} vs {other}",
-                                           "metric": metric, "seeds": f"{len(xs)} vs {len(ys)}",
-                                           "of_seeds": setting.seeds, "margin": margin}
-                    if len(xs) == 0 or len(ys) == 0:
-                        rows.append(row | {"verdict": _missing(evals, setting.name, (ref, other), metric)})
-                        continue
-                    rows.append(row | contrast(xs, ys, margin, n_resamples, child, f"{ref} better",
-                                               f"{other} better"))
+                    rows.append(_arm_contrast_row({"setting": setting.name, "reference": ref}, evals, setting, ref,
+                                                  other, metric, margin, n_resamples, rng.spawn(1)[0]))
     return pd.DataFrame(rows)
 
 

@@ -209,7 +209,7 @@ def budget_correlation(
     a budget that `min_common` configurations reached (:func:`budget_common_counts` gives each cell's n)."""
     a, df = _approach_trials(scale, experiment_name, approach, store)
     matrix = _by_budget(stats.budget_correlation(df, min_common) if len(df) else pd.DataFrame(), a, scale)
-    n = budget_common_counts(scale, experiment_name, approach, store=store)
+    n = _common_counts(df, a, scale)
     for label in matrix.index:
         matrix.loc[label, label] = 1.0 if n.loc[label, label] >= min_common else np.nan
     return matrix
@@ -220,8 +220,12 @@ def budget_common_counts(scale: str, experiment_name: str, approach: str, *, sto
     """The n of each cell of :func:`budget_correlation`: configurations whose trials count on both budgets (the
     diagonal: on that budget), 0 where none, indexed and columned like it."""
     a, df = _approach_trials(scale, experiment_name, approach, store)
-    n = _by_budget(stats.budget_common_counts(df) if len(df) else pd.DataFrame(), a, scale)
-    return n.fillna(0).astype(int)
+    return _common_counts(df, a, scale)
+
+
+def _common_counts(df: pd.DataFrame, a: Approach, scale: str) -> pd.DataFrame:
+    """:func:`growlib.stats.budget_common_counts` of `a`'s trials `df`, over all its budgets (0 where none)."""
+    return _by_budget(stats.budget_common_counts(df) if len(df) else pd.DataFrame(), a, scale).fillna(0).astype(int)
 
 
 def _approach_trials(scale: str, experiment_name: str, approach: str, store: Store | None,
