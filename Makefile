@@ -145,19 +145,20 @@ notebook: $(STAMP)  ## rerun one notebook on the runs already under data/<scale>
 reproduce: $(STAMP) $(EXECUTED) $(RESULTS)  ## run every notebook in order at SCALE (default small), ending in FIGURES/index.csv
 	@echo "figures and tables of scale=$(SCALE): $$($(PY) -c 'from growlib.paths import figures_dir; print(figures_dir("$(SCALE)"))')"
 
-# --- shipped results (issue 14): results/<scale>/<experiment>/<approach>/, one finished HPO each (growlib/archive.py).
+# --- shipped results (issue 14): results/<scale>/<experiment>/<approach>/, one finished HPO each (growlib/ship.py writes and
+# verifies, growlib/archive.py reads).
 # The HPO first merges what is shipped into data/<scale>/ (its SMAC journals replay; nothing shipped is retrained).
-SHIPPED_IMPORT = $(if $(wildcard results/$(SCALE)/*/*/MANIFEST.json),$(PY) -m growlib.archive import --scale $(SCALE))
+SHIPPED_IMPORT = $(if $(wildcard results/$(SCALE)/*/*/MANIFEST.json),$(PY) -m growlib.ship import --scale $(SCALE))
 ANALYSIS_NBS := $(filter-out 00_% 01_% 02_%,$(NOTEBOOKS))
 
 ship: $(STAMP)  ## ship every finished HPO of SCALE's working store to results/<scale>/ (then commit it)
-	$(PY) -m growlib.archive ship --scale $(SCALE)
+	$(PY) -m growlib.ship ship --scale $(SCALE)
 
 # No progress bar (TQDM_DISABLE=1 turns off papermill's "Executing" bar, which off a terminal writes \r-joined copies
 # into a log); it ends with one line: the thesis ids found of the inventory and where INDEX.md is (growlib.report).
 figures: $(STAMP)  ## every figure and table of SCALE from results/<scale>/ alone, no training (notebooks 03-10)
-	$(PY) -m growlib.archive stale --scale $(SCALE)
-	$(PY) -m growlib.archive import --scale $(SCALE)
+	$(PY) -m growlib.ship stale --scale $(SCALE)
+	$(PY) -m growlib.ship import --scale $(SCALE)
 	@for nb in $(ANALYSIS_NBS); do TQDM_DISABLE=1 $(MAKE) --no-print-directory notebook NB=$$nb SCALE=$(SCALE) \
 		ARGS_CHECKED=1 || exit 1; done
 	@$(PY) -m growlib.report --scale $(SCALE)
@@ -176,7 +177,7 @@ endif
 	$(PY) -m growlib.site build --dpi $(REPORT_DPI)
 
 verify: $(STAMP)  ## retrain N shipped trials of SCALE (N=3, drawn with a fixed seed; N=all; CHEAPEST=1) and compare
-	$(PY) -m growlib.archive verify --scale $(SCALE) --n $(or $(N),3) $(if $(CHEAPEST),--cheapest)
+	$(PY) -m growlib.ship verify --scale $(SCALE) --n $(or $(N),3) $(if $(CHEAPEST),--cheapest)
 
 # --- the thesis's headlines replicated with its own incumbents, no HPO (growlib/replicate.py): EXP=ant (Tab A.9,
 # the default) or EXP=room (Room Random 10x10, Tab A.3). Runs are the unit of work and of shipping: each finished
@@ -208,7 +209,7 @@ replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|roo
 	$(PY) -m growlib.replicate list --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS)
 
 verify-replicate: $(STAMP)  ## retrain the shipped run of EXP=ant|room cheapest to retrain (this CPU kind's first), its first STAGES stage(s) or only its first STEPS env steps, and compare bit for bit
-	$(PY) -m growlib.replicate verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1) \
+	$(PY) -m growlib.ship verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1) \
 	  $(if $(STEPS),--steps $(STEPS))
 
 benchmark: $(STAMP)  ## throughput benchmarks: one PPO config vs machine limits, then the real HPO trial loop (BASELINE=rev, QUICK=1)

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from growlib import curves, stats
+from growlib import curves, stats, verdicts
 from growlib.experiments import Approach, Experiment, experiment, experiments, get_profile
 from growlib.results import incumbent_trial, tuned
 from growlib.store import Store, open_store
@@ -233,8 +233,8 @@ def _improvement_rows(versus: pd.DataFrame, exp: str, depth: int, names: list[st
         r = versus.loc[(exp, grown, other)]
         rows.append({"experiment": exp, "depth": depth, "question": question, "measure": f"P({grown} > {other})",
                      "value": r.p_improvement, "lo": r.p_improvement_lo, "hi": r.p_improvement_hi,
-                     "answer": stats.verdict(r.p_improvement_lo, r.p_improvement_hi, r.rank_test_p,
-                                                   int(r["seeds"]), better, worse)})
+                     "answer": verdicts.verdict(r.p_improvement_lo, r.p_improvement_hi, r.rank_test_p,
+                                                int(r["seeds"]), better, worse)})
     return rows
 
 
@@ -246,7 +246,7 @@ def _dormancy_rows(scale: str, exp: str, depth: int, grown: str, static: str, st
         return []
     g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]
     fewer = "grown has fewer" if g.hi < s.lo else "grown has more" if g.lo > s.hi else "no clear difference"
-    fewer = fewer if min(g.n_seeds, s.n_seeds) >= 2 else f"{fewer} ({stats.ONE_SEED})"
+    fewer = fewer if min(g.n_seeds, s.n_seeds) >= 2 else f"{fewer} ({verdicts.ONE_SEED})"
     return [{"experiment": exp, "depth": depth, "question": "dormant units at the end (tau 0.1)",
              "measure": f"{grown} [{static}: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]",
              "value": g["mean"], "lo": g.lo, "hi": g.hi, "answer": fewer}]

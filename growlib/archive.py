@@ -1,24 +1,26 @@
-"""Finished HPOs shipped in the repository: ``results/<scale>/<experiment>/<approach>/`` (tracked by git).
+"""Shipped results, read back: the finished HPOs and the replication runs under ``results/`` (tracked by git).
 
-One HPO (one approach of one experiment) is shipped whole or not at all: ``store.sqlite`` (its trials and every
-row of its runs: stages, evaluations, dormancy), ``smac/`` (SMAC's run folder with growlib's journal, which
-DeepCAVE reads; fixed-configuration ablations have none), ``weights.npz`` (the final extractor weights of the
-incumbent's runs, ``seed<k>_layer<i>``: what the heatmaps need, no checkpoint, no optimizer state) and the
-MANIFEST (:mod:`growlib.shipping`). :func:`export` writes one from the scale's working store, :func:`import_all`
-merges every shipped HPO into it (the notebooks then read them as if they had run here), :func:`stale` names the
-shipped HPOs whose run keys are not what this code would run, and :func:`verify` retrains shipped trials in a
-scratch folder and compares them value for value.
+This is the lower layer of shipping (:mod:`growlib.ship` writes and verifies): it finds every shipped folder and
+reads its MANIFEST (:mod:`growlib.shipping`), reads a shipped store only by
+:func:`growlib.store.read_only_frame` (immutable: nothing is written beside a checksummed file), merges shipped
+HPOs into the working store (:func:`import_all`: the notebooks then read them as if they had run here) and says
+which shipped results are stale: their run keys are not what this code would run.
+
+- An HPO (one approach of one experiment) is shipped whole, ``results/<scale>/<experiment>/<approach>/``:
+  ``store.sqlite`` (its trials and every row of its runs: stages, evaluations, dormancy), ``smac/`` (SMAC's run
+  folder with growlib's journal, which DeepCAVE reads; fixed-configuration ablations have none), ``weights.npz``
+  (the final extractor weights of the incumbent's runs, ``seed<k>_layer<i>``) and the MANIFEST.
+- A replication run, ``results/<replication>/<scale>/<setting>/<arm>/seed<k>/``: ``evaluations.csv``,
+  ``stages.csv``, ``weights.npz`` (``layer<i>``) and the MANIFEST (:func:`run_manifests`, :func:`run_status`,
+  :func:`shipped_evaluations`).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sqlite3
-import sys
-import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,14 +28,14 @@ import numpy as np
 import pandas as pd
 
 from growlib import paths, shipping
-from growlib.checkpoints import extractor_weights, final_checkpoint
+from growlib.checkpoints import read_sidecars
 from growlib.experiments import experiment, get_profile
-from growlib.hpo_store import finished_hpo, hpo_trials, incumbent_row, stop_unpromoted
+from growlib.hpo_store import finished_hpo, hpo_trials, stop_unpromoted
 from growlib.plans import run_spec
+from growlib.replications import replication, runs
+from growlib.schema import EPISODE_COMPONENTS
 from growlib.specs import COMPUTATION_VERSION
-from growlib.store import Store, open_store
-from growlib.train import load_result
-from growlib.trials import TrialFunction
+from growlib.store import Store, open_store, read_only_frame
 
 
 def hpo_dir(scale: str, experiment_name: str, approach: str) -> Path:
@@ -71,7 +73,7 @@ def copy_hpo(source: Store, target: Path, experiment: str, approach: str, run_ke
 def merge_store(target: Store, source: Path) -> int:
     """Add every row of the store at `source` (a shipped HPO's) to `target` in one transaction, keeping rows it
     already has; returns the number of trial rows added."""
-    with target.attached(source) as con:
+    with target.attached(source, read_only=True) as con:
         before = con.execute("SELECT COUNT(*) FROM main.trials").fetchone()[0]
         for table in (*RUN_TABLES, "trials"):
             cols = _shared_columns(con, table)
@@ -80,7 +82,7 @@ def merge_store(target: Store, source: Path) -> int:
     return int(added)
 
 
-def _finished(scale: str, experiment_name: str, approach: str, store: Store) -> bool:
+def finished(scale: str, experiment_name: str, approach: str, store: Store) -> bool:
     """Whether an HPO of `scale` finished in `store` (:func:`growlib.hpo_store.finished_hpo`)."""
     return finished_hpo(store, experiment_name, experiment(experiment_name).approach(approach),
                         get_profile(scale)) is not None
@@ -97,57 +99,14 @@ def as_shipped(scale: str, experiment_name: str, approach: str, store: Store | N
         return False
     store = store if store is not None else open_store(scale)
     mine = hpo_trials(store, experiment_name, approach)[_TRIAL_IDENTITY].reset_index(drop=True)
-    # immutable: a shipped file is checksummed, and a reader must not leave -wal / -shm files beside it
-    con = sqlite3.connect(f"{path.resolve().as_uri()}?immutable=1", uri=True)
-    try:
-        theirs = pd.read_sql_query("SELECT * FROM trials WHERE experiment = ? AND approach = ? ORDER BY trial", con,
-                                   params=(experiment_name, approach))[_TRIAL_IDENTITY]
-    finally:
-        con.close()
+    theirs = read_only_frame(path, "SELECT * FROM trials WHERE experiment = ? AND approach = ? ORDER BY trial",
+                             (experiment_name, approach))[_TRIAL_IDENTITY]
     return mine.equals(theirs)
 
 
-def export(scale: str, experiment_name: str, approach: str, store: Store | None = None) -> Path:
-    """Ship one complete HPO of the scale's working store (raises if it is not complete: an unfinished HPO is
-    never shipped as if it were)."""
-    store = store if store is not None else open_store(scale)
-    if not _finished(scale, experiment_name, approach, store):
-        raise ValueError(f"{experiment_name}/{approach} at scale={scale} has not finished: not shipped")
-    trials = hpo_trials(store, experiment_name, approach)
-    keys = sorted({k for ks in trials["run_keys"] for k in json.loads(ks)})
-    best = incumbent_row(trials, experiment(experiment_name).approach(approach).top_budget)
-    if best is None:
-        raise ValueError(f"{experiment_name}/{approach} at scale={scale} has no incumbent: not shipped")
-
-    def fill(tmp: Path) -> dict[str, Any]:
-        copy_hpo(store, tmp / "store.sqlite", experiment_name, approach, keys)
-        smac = paths.smac_dir(scale) / experiment_name / approach
-        if smac.is_dir():
-            shutil.copytree(smac, tmp / "smac")
-        np.savez_compressed(tmp / "weights.npz", **_incumbent_weights(store, json.loads(best["run_keys"])))
-        return {"scale": scale, "experiment": experiment_name, "approach": approach, "commit": shipping.commit(),
-                "machine": shipping.machine(), "shipped": shipping.now(), "computation_version": COMPUTATION_VERSION,
-                "trials": len(trials), "wall_s": float(trials["wall_s"].sum()),
-                "env_steps": int(trials["env_steps"].sum()), "incumbent_cost": float(best["cost"]),
-                "run_keys": len(keys)}
-
-    return shipping.write_folder(hpo_dir(scale, experiment_name, approach), fill)
-
-
-def _incumbent_weights(store: Store, run_keys: Sequence[str]) -> dict[str, np.ndarray]:
-    runs = store.frame("runs", run_keys)
-    out = {}
-    for key, seed in zip(runs["run_key"], runs["seed"], strict=True):
-        last = final_checkpoint(store.runs_root, store.stages(key).values())
-        if last is None:
-            raise ValueError(f"run {key} has no checkpoint: its weights cannot be shipped")
-        for i, w in enumerate(extractor_weights(last)):
-            out[f"seed{int(seed)}_layer{i}"] = w
-    return out
-
-
 _HPO_FIELDS = ("scale", "experiment", "approach", "commit", "computation_version", "machine")
-"""What every shipped HPO's MANIFEST holds beside its files (:func:`export`), and what its readers use."""
+"""What every shipped HPO's MANIFEST holds beside its files (:func:`growlib.ship.export_hpo`), and what its readers
+use."""
 
 
 def _hpo_manifest(folder: Path, check: bool) -> dict[str, Any]:
@@ -176,7 +135,7 @@ def import_all(scale: str) -> list[str]:
     store, out = open_store(scale), []
     for m in manifests:
         merge_store(store, Path(m["path"]) / "store.sqlite")
-        if _finished(scale, m["experiment"], m["approach"], store):
+        if finished(scale, m["experiment"], m["approach"], store):
             stop_unpromoted(store, m["experiment"], m["approach"])
         smac, target = Path(m["path"]) / "smac", paths.smac_dir(scale) / m["experiment"] / m["approach"]
         if smac.is_dir() and not target.exists():
@@ -198,12 +157,9 @@ def shipped_weights(scale: str, experiment_name: str, approach: str, seed: int =
 def _is_stale(m: dict[str, Any]) -> bool:
     """Whether a shipped HPO's run keys differ from what this code would run for its configurations."""
     a, profile = experiment(m["experiment"]).approach(m["approach"]), get_profile(m["scale"])
-    con = sqlite3.connect(Path(m["path"]) / "store.sqlite")
-    try:
-        rows = con.execute("SELECT config, run_keys FROM trials WHERE experiment = ? AND approach = ?",
-                           (m["experiment"], m["approach"])).fetchall()
-    finally:
-        con.close()
+    rows = read_only_frame(Path(m["path"]) / "store.sqlite", "SELECT config, run_keys FROM trials WHERE "
+                           "experiment = ? AND approach = ?", (m["experiment"], m["approach"])).itertuples(index=False)
+    rows = [(r.config, r.run_keys) for r in rows]
     want = {k for cfg, _ in rows for k in _keys(a, json.loads(cfg), profile)}
     return want != {k for _, ks in rows for k in json.loads(ks)}
 
@@ -220,136 +176,80 @@ def _keys(approach: Any, config: dict[str, Any], profile: Any) -> list[str]:
     return [run_spec(approach, config, s, profile).key for s in range(profile.seeds)]
 
 
-# --------------------------------------------------------------------------------------------- verifying
-
-
-def _shipped_trials(scale: str) -> pd.DataFrame:
-    """Every trial of the current (not stale) shipped HPOs, with its HPO's MANIFEST path and CPU."""
-    frames = []
-    for m in shipped(scale):
-        if _is_stale(m):  # what this code would not run cannot be compared with what it runs
-            continue
-        con = sqlite3.connect(Path(m["path"]) / "store.sqlite")
-        try:
-            df = pd.read_sql_query("SELECT * FROM trials", con)
-        finally:
-            con.close()
-        frames.append(df.assign(path=m["path"], cpu=m["machine"]["cpu"]))
+def shipped_trials(scale: str) -> pd.DataFrame:
+    """Every trial of the current (not stale) shipped HPOs of `scale`, with its HPO's MANIFEST ``path`` and
+    ``cpu``."""
+    frames = [read_only_frame(Path(m["path"]) / "store.sqlite", "SELECT * FROM trials").assign(
+        path=m["path"], cpu=m["machine"]["cpu"]) for m in shipped(scale) if not _is_stale(m)]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
-def _retrain_cost(row: pd.Series, profile: Any) -> int:
-    a = experiment(row["experiment"]).approach(row["approach"])
-    upto = int(row["budget"]) if a.multi_fidelity else a.n_stages
-    return profile.boundaries(a.stage_steps)[upto - 1] * profile.seeds
+def shipped_hpo_evaluations(path: str | Path, run_key: str) -> pd.DataFrame:
+    """The evaluation rows of run `run_key` in the shipped HPO at `path` (a MANIFEST's ``path``)."""
+    return read_only_frame(Path(path) / "store.sqlite", "SELECT * FROM evaluations WHERE run_key = ?", (run_key,))
 
 
-def choose(scale: str, n: int | None, seed: int = 0, cheapest: bool = False) -> pd.DataFrame:
-    """The shipped trials :func:`verify` retrains: `n` drawn with `seed` (None: all), or the `n` cheapest to
-    retrain (a multi-fidelity trial at budget b retrains its runs' first b stages); drawn from the trials shipped
-    from this machine's CPU kind where there are any, since only those are checked bit for bit
-    (:func:`growlib.shipping.verify_line`)."""
-    df = _shipped_trials(scale)
-    if df.empty or n is None:
-        return df
-    here = df["cpu"].map(shipping.same_cpu)
-    df = df[here].reset_index(drop=True) if here.any() else df
-    profile = get_profile(scale)
-    if cheapest:
-        df = df.assign(cost_steps=[_retrain_cost(r, profile) for _, r in df.iterrows()])
-        return df.sort_values(["cost_steps", "experiment", "approach", "trial"], kind="stable").head(n)
-    rng = np.random.default_rng(seed)
-    return df.iloc[np.sort(rng.choice(len(df), size=min(n, len(df)), replace=False))]
+# --------------------------------------------------------------------------------------------- replication runs
 
 
-def verify(scale: str, n: int | None = 3, seed: int = 0, cheapest: bool = False,
-           scratch: str | Path | None = None) -> list[str]:
-    """Retrain shipped trials (:func:`choose`) in a scratch folder and compare cost, per-seed costs and every
-    evaluation row with the shipped ones, bit for bit; one line per trial (:func:`growlib.shipping.verify_line`):
-    ``OK``, or ``MISMATCH`` naming the first difference (``OTHER-CPU`` for a trial shipped from another CPU kind)."""
-    profile, lines = get_profile(scale), []
-    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
-        for _, row in choose(scale, n, seed, cheapest).iterrows():
-            what = f"{row['experiment']}/{row['approach']} trial {row['trial']} (budget {row['budget']})"
-            a = experiment(row["experiment"]).approach(row["approach"])
-            fn = TrialFunction(a, profile, tmp)
-            result = fn(json.loads(row["config"]), int(row["budget"]), 0)
-            lines.append(shipping.verify_line(what, _difference(row, fn, result), row["cpu"],
-                                              "cost, per-seed costs and evaluation returns bit-identical"))
-    return lines
+def shipped_dir(scale: str = "full", exp: str = "ant") -> Path:
+    """Where replication `exp`'s finished runs are shipped: ``results/<name>/<scale>``."""
+    return paths.ROOT / "results" / replication(exp).name / paths.check_scale(scale)
 
 
-def _same(a: float, b: float) -> bool:
-    return a == b or (np.isnan(a) and np.isnan(b))
+def run_manifests(scale: str = "full", check: bool = False, exp: str = "ant") -> list[dict[str, Any]]:
+    """The MANIFEST of every shipped run of replication `exp` (`check`: its files verified), with ``label`` and a
+    ``stale`` flag: its run key is not what this code would run."""
+    keys = {r.label: r.spec.key for r in runs(scale, exp=exp)}
+    out = []
+    for path in sorted(shipped_dir(scale, exp).glob(f"*/*/seed*/{shipping.MANIFEST}")):
+        m = shipping.read_manifest(path.parent, check)
+        label = f"{m['setting']}/{m.get('arm', m['approach'])}/seed{m['seed']}"
+        out.append({**m, "label": label, "stale": keys.get(label) != m["run_key"]})
+    return out
 
 
-def _difference(row: pd.Series, fn: Any, result: Any) -> str | None:
-    """The first value in which retrained `result` (of trial function `fn`) differs from shipped trial `row`."""
-    shipped_costs = json.loads(row["seed_costs"])
-    for name, mine, theirs in [("cost", result.cost, row["cost"])] + [
-            (f"seed {i} cost", c, s) for i, (c, s) in enumerate(zip(result.seed_costs, shipped_costs, strict=True))]:
-        if row["status"] != "crashed" and not _same(float(mine), float(theirs)):
-            return f"{name} {mine!r} retrained, {theirs!r} shipped"
-    con = sqlite3.connect(Path(row["path"]) / "store.sqlite")
-    try:
-        shipped_evals = pd.read_sql_query("SELECT * FROM evaluations", con)
-    finally:
-        con.close()
-    for spec, upto in fn.runs(json.loads(row["config"]), int(row["budget"])):
-        mine = load_result(spec, fn.runs_root, upto)
-        theirs = shipped_evals[(shipped_evals["run_key"] == spec.key) & (shipped_evals["stage"] < upto)]
-        theirs = theirs.sort_values(["stage", "kind", "timestep", "episode"])["return"].to_numpy(float)
-        eps = [e for k, stage in enumerate(mine.episodes) for e in sorted(stage, key=lambda e: (e.kind, e.timestep,
-                                                                                                e.episode))]
-        ours = np.array([e.ret for e in eps], float)
-        if len(ours) != len(theirs):
-            return f"run {spec.key} has {len(ours)} evaluation rows retrained, {len(theirs)} shipped"
-        for i, (x, y) in enumerate(zip(ours, theirs, strict=True)):
-            if not _same(x, y):
-                return f"run {spec.key} evaluation row {i} return {x!r} retrained, {y!r} shipped"
-    return None
+def run_status(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant", check: bool = False,
+               ) -> pd.DataFrame:
+    """One row per run of replication `exp` at `scale`, in campaign order: ``label``, ``run_key``, ``state``
+    (``shipped``, ``stale``: shipped with another key, or ``missing``), ``stages`` (its stage count), ``banked`` (the
+    stages of a run not shipped that are finished in this machine's runs folder, which a rerun resumes after; 0 for a
+    shipped run), and the shipped run's ``commit`` and ``wall_s`` (`check`: every shipped file verified against
+    its MANIFEST)."""
+    shipped_runs = {m["label"]: m for m in run_manifests(scale, check, exp)}
+    runs_root = paths.runs_dir(scale)
+    rows = []
+    for r in runs(scale, settings, exp):
+        m = shipped_runs.get(r.label)
+        state = "missing" if m is None else "stale" if m["stale"] else "shipped"
+        banked = 0 if state == "shipped" else len(read_sidecars(runs_root, r.spec.key, len(r.spec.stages)))
+        rows.append({"label": r.label, "run_key": r.spec.key, "state": state, "stages": len(r.spec.stages),
+                     "banked": banked, "commit": None if m is None else m["commit"],
+                     "wall_s": np.nan if m is None else m["wall_s"]})
+    return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "banked", "commit", "wall_s"])
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m growlib.archive ship|import|stale|verify --scale S``."""
-    ap = argparse.ArgumentParser(prog="python -m growlib.archive", description=__doc__.splitlines()[0])
-    ap.add_argument("action", choices=["ship", "import", "stale", "verify"])
-    ap.add_argument("--scale", default="small")
-    ap.add_argument("--n", default="3", help="verify: trials to retrain, or 'all'")
-    ap.add_argument("--seed", type=int, default=0, help="verify: which trials are drawn")
-    ap.add_argument("--cheapest", action="store_true", help="verify: the cheapest trials to retrain, not random")
-    args = ap.parse_args(argv)
-    try:
-        return _main(args)
-    except shipping.ManifestError as e:  # a damaged shipped folder: one line, before anything is imported
-        print(f"[ship] error: {e}", file=sys.stderr)
-        return 2
+def nothing_shipped(scale: str = "full", exp: str = "ant") -> str:
+    """The line that says replication `exp` has nothing shipped at `scale`, and what training it takes."""
+    todo = runs(scale, exp=exp)
+    steps = sum(s.steps for r in todo for s in r.spec.stages)
+    make = f"make replicate EXP={exp}" + ("" if scale == "full" else f" REPLICATE_SCALE={scale}")
+    return (f"{replication(exp).name}: nothing shipped at scale={scale}; `{make}` trains its {len(todo)} runs "
+            f"({steps:,} env steps of training" + (", a cluster job here" if scale == "full" else "") + ")")
 
 
-def _main(args: Any) -> int:
-    """The action of :func:`main`'s parsed `args`."""
-    if args.action == "ship":
-        store = open_store(args.scale)
-        trials = store.frame("trials")
-        for exp, approach in sorted(set(zip(trials["experiment"], trials["approach"], strict=True))):
-            if not _finished(args.scale, exp, approach, store):
-                print(f"[ship] {exp}/{approach}: not finished, not shipped")
-            elif as_shipped(args.scale, exp, approach, store):
-                print(f"[ship] {exp}/{approach}: shipped already, its trials unchanged")
-            else:
-                print(f"[ship] {exp}/{approach} -> {export(args.scale, exp, approach, store)}")
-        return 0
-    if args.action == "import":
-        names = import_all(args.scale)
-        print(f"[ship] imported {len(names)} shipped HPO(s) of scale={args.scale} into {paths.db_path(args.scale)}")
-        return 0
-    lines = stale(args.scale)
-    if args.action == "verify":
-        lines += verify(args.scale, None if args.n == "all" else int(args.n), args.seed, args.cheapest)
-    print("\n".join(lines) if lines else f"[ship] nothing shipped at scale={args.scale}" if not shipped(args.scale)
-          else f"[ship] every shipped HPO of scale={args.scale} is current")
-    return 0 if shipping.verified([line for line in lines if not line.startswith("STALE")]) else 1
+def shipped_evaluations(scale: str = "full", exp: str = "ant") -> pd.DataFrame:
+    """The evaluation rows of every current (not stale), checksum-verified shipped run of replication `exp`, with
+    ``setting``, ``approach`` and ``seed`` columns."""
+    frames = []
+    for m in run_manifests(scale, check=True, exp=exp):
+        if m["stale"]:
+            continue
+        df = pd.read_csv(Path(m["path"]) / "evaluations.csv", float_precision="round_trip")
+        frames.append(df.assign(setting=m["setting"], approach=m.get("arm", m["approach"]), seed=m["seed"]))
+    cols = ["setting", "approach", "seed", "stage", "kind", "timestep", "episode", "return", "length", "status",
+            "action_size", *EPISODE_COMPONENTS]
+    # runs shipped before the reward components were recorded lack their columns: NaN there
+    return pd.concat(frames, ignore_index=True).reindex(columns=cols) if frames else pd.DataFrame(columns=cols)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -85,6 +85,15 @@ def extractor_weights(checkpoint: str | Path) -> list[np.ndarray]:
     return [layer.weight.detach().cpu().numpy().copy() for layer in extractor_mlp(model).layers]
 
 
+def final_weights(runs_root: Path, stages: Iterable[StageRecord], run_key: str) -> list[np.ndarray]:
+    """The extractor weight matrices of run `run_key`'s last checkpoint (:func:`final_checkpoint`,
+    :func:`extractor_weights`): what a shipped result keeps of a run's network; raises if it has none."""
+    last = final_checkpoint(runs_root, stages)
+    if last is None:
+        raise ValueError(f"run {run_key} has no checkpoint: its weights cannot be shipped")
+    return extractor_weights(last)
+
+
 def save_checkpoint(model: PPO, venv: VecEnv, path: Path) -> Path:
     """Write `model` and `venv`'s normalization statistics to `path` atomically (a hidden temporary zip beside
     it, renamed); returns `path`."""

@@ -1,100 +1,32 @@
 """The comparison with the thesis's headline results: one row per claim, this study's estimate beside it.
 
-:data:`THESIS_REFERENCE` holds the thesis's headline numbers, typed in from PROTOCOL.md's
-"Headline results" (which reads them off the thesis's figures and tables). They are REFERENCE
-values to compare against in :func:`comparison`, never results of this study.
+The thesis's headline numbers and claims, and the equivalence margins they are judged by, are
+:mod:`growlib.thesis`'s (:data:`growlib.thesis.THESIS_REFERENCE`): REFERENCE values to compare against in
+:func:`comparison`, never results of this study.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import NamedTuple, TypedDict
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
-from growlib import results, stats
+from growlib import results, stats, verdicts
 from growlib.experiments import EXPERIMENTS, experiments, get_profile
 from growlib.report import ANT, ARTIFACTS, CUR, DR
 from growlib.store import Store
-
-
-class ThesisReference(TypedDict):
-    """The thesis's headline numbers: incumbent costs by approach (``ant_cost``, ``room_random_cost``), the
-    largest relative gain of grown over static of the same size by experiment family (``max_gain``) and the
-    range of budget rank correlations by family or experiment (``correlation_range``)."""
-
-    ant_cost: dict[str, float]
-    room_random_cost: dict[str, float]
-    max_gain: dict[str, float]
-    correlation_range: dict[str, tuple[float, float]]
-
-
-THESIS_REFERENCE: ThesisReference = {
-    # PROTOCOL.md, "Headline results to compare against (thesis; cost = -return, lower is better)":
-    # "Ant, 100M interactions: grown depth 8 about -1875, grown depth 4 about -1450; static 2/4/8
-    #  about -1150/-1105/-1090."  DERIVED: read off the optimisation-process plot, thesis Fig 5.14 (the final HPO
-    #  incumbents' costs, approximate); the thesis prints no such numbers and reports no significance test, so any
-    #  percentage computed from them (+72% at depth 8, +31.2% at depth 4) is a derived, approximate figure
-    "ant_cost": {"grown-d8": -1875.0, "grown-d4": -1450.0, "static-d2": -1150.0, "static-d4": -1105.0,
-                 "static-d8": -1090.0},
-    # "Room Random 10x10: static depth 1 solves it (-1.0); grown 4 about -0.66, grown 2 about -0.52;
-    #  static 2 about +0.22, static 4 about +0.33."  (read off thesis Fig 5.1)
-    "room_random_cost": {"static-d1": -1.0, "grown-d4": -0.66, "grown-d2": -0.52, "static-d2": 0.22,
-                         "static-d4": 0.33},
-    # Not the thesis's: the companion paper (Fehring, Lindauer, Eimer, "Growing with Experience", arXiv 2506.11706,
-    # 2025) says grown beats static of the same size by up to 72% on Ant and 48% on MiniHack Room.
-    "max_gain": {"deeper-ant": 0.72, "deeper-room": 0.48},
-    # "Budget correlations (Net2Deeper) 0.58-0.94; Net2Wider much lower on Room Random (0.10-0.49)."
-    #  (thesis Tab A.1, A.2 and A.4a)
-    "correlation_range": {"deeper-room": (0.58, 0.94), "wider-room-random": (0.10, 0.49)},
-}
-"""The thesis's headline numbers (REFERENCE values, quoted from PROTOCOL.md; never results): costs read off its
-figures (derived, approximate) and the companion paper's largest gains (``max_gain``, arXiv 2506.11706)."""
-
-MAX_GAIN_SOURCE = "companion paper, arXiv 2506.11706"
-"""Where :data:`THESIS_REFERENCE`'s ``max_gain`` is printed (not in the thesis)."""
-
-EQUIVALENCE_MARGINS: dict[str, float] = {
-    # Ant's return over a 1,000-step episode: an Ant that stands still earns ~1,000 (healthy reward 1 per step);
-    # a tenth of that is the smallest difference read as an effect on locomotion. In forward reward (x velocity
-    # summed over the episode's 0.05 s steps, 20 x the metres travelled) 100 is 5 m in 50 s.
-    "deeper-ant": 100.0,
-    # MiniHack Room's return lies in [-1, 1] (reaching the goal: +1); a tenth of the goal's reward.
-    "deeper-room": 0.1,
-    "wider-room": 0.1,
-    "curriculum": 0.1,
-}
-"""Family -> the equivalence margin (return units) of every "no drop" / "no difference" / "equivalent"
-judgement and the floor below which no ratio is taken (:func:`growlib.stats.relative_change`), fixed with its
-reason before any number was seen (issue 29)."""
-
-GROWN_DOES_NOT_WIN: dict[tuple[str, str], str] = {
-    ("deeper-room-monster", "grown-d4"): "Fig 5.2: growth to 4 does not win",
-}
-"""(experiment, grown approach) that the thesis finds no better than static of the same size, and where."""
-
-CURRICULUM_BEST = "static-d1-mid"
-"""The curriculum approach the thesis finds best at the end of its HPO (Sec 5.2: the depth one baseline, "if
-configured to transition between difficulties after 1 Million timesteps, beats all other approaches"; its other
-claim there, "all network growth approaches outperform their respective max depth baselines", is a same-size row)."""
-
-WIDER_DOES_NOT_WIN = "Ch. 6: Net2Wider agents 'cannot beat their respective baselines'"
-"""The thesis's claim on every Net2Wider approach against the static one of its final size."""
-
-GROWTH_CLAIMS: dict[str, tuple[str, bool]] = {
-    # Ch. 6: "when using Net2DeeperNet, knowledge is largely preserved, and there is almost no drop in
-    # performance ... with Net2WiderNet, we observed a substantial performance drop following network
-    # transformations"
-    "deeper-room": ("Net2Deeper keeps performance across growth", True),
-    "deeper-ant": ("Net2Deeper keeps performance across growth", True),
-    "wider-room": ("Net2Wider drops after growth", False),
-}
-"""Family -> (the thesis's claim on the return across growth, whether it is "no drop" (True) or "a drop")."""
-
-CORRELATION_TABLES: dict[str, tuple[str, ...]] = {"deeper-room": ("Tab A.1", "Tab A.2"),
-                                                  "wider-room-random": ("Tab A.4a",)}
-"""The thesis tables (an id, or an id and its part) each ``correlation_range`` is read off."""
+from growlib.thesis import (
+    CORRELATION_TABLES,
+    CURRICULUM_BEST,
+    EQUIVALENCE_MARGINS,
+    GROWN_DOES_NOT_WIN,
+    GROWTH_CLAIMS,
+    MAX_GAIN_SOURCE,
+    THESIS_REFERENCE,
+    WIDER_DOES_NOT_WIN,
+)
 
 _COLUMNS = ("headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds", "agrees", "criterion",
             "p_improvement", "rank_test_p", "verdict", "unit", "thesis_ids", "scale")
@@ -140,7 +72,7 @@ class _Row(NamedTuple):
     rank_test_p: float = np.nan
     """Grown against static: the rank test's p across seeds (NaN for other rows)."""
     verdict: str = ""
-    """Grown against static: what the study claims by :func:`growlib.stats.verdict` (empty for other rows)."""
+    """Grown against static: what the study claims by :func:`growlib.verdicts.verdict` (empty for other rows)."""
     unit: str = ""
     """The unit of the estimate and its CI (a value of :data:`UNITS`)."""
     thesis_ids: str = ""
@@ -193,7 +125,7 @@ def _ordered(first: stats.Estimate, second: stats.Estimate, thesis_first: bool, 
     """``yes``/``no``: the point estimates order as in the thesis; qualified when not significant."""
     verdict = "yes" if (first.point < second.point) == thesis_first else "no"
     if seeds == 1:
-        return f"{verdict} ({stats.ONE_SEED})"
+        return f"{verdict} ({verdicts.ONE_SEED})"
     overlap = first.lo <= second.hi and second.lo <= first.hi
     return verdict + (" (CIs overlap)" if overlap else "")
 
@@ -222,7 +154,7 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
     """Whether each grown approach beats the static one of its final size (the families of ``max_gain``, and
     Net2Wider's, which the thesis finds does not): the difference of the incumbents' mean costs with its
     bootstrap CI over seeds, P(improvement) and the rank test, and the study's verdict by the rule of
-    :func:`growlib.stats.verdict`. `rng` draws these CIs (not the estimates' rng, whose order pins their CIs).
+    :func:`growlib.verdicts.verdict`. `rng` draws these CIs (not the estimates' rng, whose order pins their CIs).
     The curriculum's pairs switch to 15x15 at the same step (Sec 5.2: "all network growth approaches outperform
     their respective max depth baselines")."""
     headline, rows, n = "Grown beats static of the same size", [], get_profile(est.scale).bootstrap
@@ -241,11 +173,11 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
         poi = stats.probability_of_improvement(-cg, -cs, n, rng=rng)
         rank_p = stats.rank_test_p(-cg, -cs)
         ordered = "yes" if (diff.point < 0) == (exception is None) else "no"
-        qualifier = f" ({stats.ONE_SEED})" if seeds == 1 else " (CI contains 0)" if diff.lo <= 0 <= diff.hi else ""
+        qualifier = f" ({verdicts.ONE_SEED})" if seeds == 1 else " (CI contains 0)" if diff.lo <= 0 <= diff.hi else ""
         rows.extend(_tagged([_Row(headline, quantity, claim, diff.point, diff.lo, diff.hi, ordered + qualifier,
                                   "same ordering of the incumbents' mean costs; CI of the difference over seeds",
-                                  poi.point, rank_p, stats.verdict(poi.lo, poi.hi, rank_p, min(len(cg), len(cs)),
-                                                                   f"{grown} better", f"{static} better"))],
+                                  poi.point, rank_p, verdicts.verdict(poi.lo, poi.hi, rank_p, min(len(cg), len(cs)),
+                                                                      f"{grown} better", f"{static} better"))],
                             "cost_difference", ids))
     return rows
 
@@ -280,16 +212,16 @@ def growth_estimate(evals: pd.DataFrame) -> tuple[stats.Estimate | None, int]:
 
 def growth_judgement(change: stats.Estimate, keeps: bool, seeds: int, margin: float) -> tuple[str, str]:
     """(agrees, criterion) of the return across growth (mean over `seeds` seeds of
-    :func:`growlib.stats.growth_change` with its t 95% CI) against a :data:`GROWTH_CLAIMS` claim, with the
-    equivalence `margin` of its family (:data:`EQUIVALENCE_MARGINS`, fixed before the numbers). Three outcomes
-    (:func:`growlib.stats.margin_judgement`): no drop beyond the margin (the CI's lower end above ``-margin``), a
-    drop beyond it (the CI's upper end below ``-margin``), or inconclusive (the CI straddles ``-margin``). "No
-    drop" (`keeps`) agrees (``yes``) on the first, disagrees (``no``) on the second; "a drop" the other way round;
-    inconclusive is neither. One seed's CI is the seed itself: it is not judged, as in
-    :func:`growlib.stats.verdict`."""
+    :func:`growlib.stats.growth_change` with its t 95% CI) against a :data:`growlib.thesis.GROWTH_CLAIMS` claim, with
+    the equivalence `margin` of its family (:data:`growlib.thesis.EQUIVALENCE_MARGINS`, fixed before the numbers).
+    Three outcomes (:func:`growlib.verdicts.margin_judgement`): no drop beyond the margin (the CI's lower end above
+    ``-margin``), a drop beyond it (the CI's upper end below ``-margin``), or inconclusive (the CI straddles
+    ``-margin``). "No drop" (`keeps`) agrees (``yes``) on the first, disagrees (``no``) on the second; "a drop" the
+    other way round; inconclusive is neither. One seed's CI is the seed itself: it is not judged, as in
+    :func:`growlib.verdicts.verdict`."""
     if seeds < 2:
-        return stats.ONE_SEED, ""
-    outcome = stats.margin_judgement(change, margin)
+        return verdicts.ONE_SEED, ""
+    outcome = verdicts.margin_judgement(change, margin)
     criterion = (f"margin {margin:g} (fixed before the numbers): the t 95% CI over seeds of the first evaluation after "
                  f"growth minus the last before lies above -{margin:g} (no drop), below it (a drop), or straddles it "
                  "(inconclusive)")
@@ -315,11 +247,11 @@ def _best_row(est: _Estimates, exp: str, best: str, approaches: Iterable[str], h
 
 def _gain_rows(est: _Estimates) -> list[_Row]:
     """The largest relative gain of grown over static of the same size per family, beside the companion paper's
-    (:data:`MAX_GAIN_SOURCE`; the thesis prints none). A pair's gain ``(cost_s - cost_g) / |cost_s|`` is taken only
-    where it means something (:func:`growlib.stats.relative_change` with the family's
-    :data:`EQUIVALENCE_MARGINS` as the floor): a static cost within the margin of 0 (Monster static-d4's ~1e-16)
-    or of the other sign from grown's makes any ratio meaningless, so such a pair is left out of the maximum and
-    its absolute difference ``cost_s - cost_g`` is given in the criterion, with why."""
+    (:data:`growlib.thesis.MAX_GAIN_SOURCE`; the thesis prints none). A pair's gain ``(cost_s - cost_g) / |cost_s|``
+    is taken only where it means something (:func:`growlib.verdicts.relative_change` with the family's
+    :data:`growlib.thesis.EQUIVALENCE_MARGINS` as the floor): a static cost within the margin of 0 (Monster
+    static-d4's ~1e-16) or of the other sign from grown's makes any ratio meaningless, so such a pair is left out of
+    the maximum and its absolute difference ``cost_s - cost_g`` is given in the criterion, with why."""
     rows = []
     for family, value in THESIS_REFERENCE["max_gain"].items():
         gains, absolute = [], []
@@ -327,9 +259,9 @@ def _gain_rows(est: _Estimates) -> list[_Row]:
             g, s = est(exp, grown), est(exp, static)
             if g is None or s is None:
                 continue
-            change = stats.relative_change(g.point, s.point, EQUIVALENCE_MARGINS[family])  # (g - s) / |s| in %
+            change = verdicts.relative_change(g.point, s.point, EQUIVALENCE_MARGINS[family])  # (g - s) / |s| in %
             if np.isnan(change):
-                why = stats.no_ratio_reason(g.point, s.point, EQUIVALENCE_MARGINS[family])
+                why = verdicts.no_ratio_reason(g.point, s.point, EQUIVALENCE_MARGINS[family])
                 absolute.append(f"{exp} {grown} vs {static}: cost_s - cost_g = {s.point - g.point:+.4g} ({why})")
             else:
                 gains.append(-change / 100.0)  # a lower cost is a gain
@@ -403,7 +335,7 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
     not applicable), ``n_seeds``, ``agrees`` (``yes`` / ``no`` / ``sign only`` / ``n/a``, possibly
     qualified), ``criterion`` (how agreement is judged), ``p_improvement``, ``rank_test_p`` and
     ``verdict`` (grown against static of the same size only: P(grown better), the rank test across
-    seeds and what the study claims by :func:`growlib.stats.verdict`, notebook 09's rule), ``unit``
+    seeds and what the study claims by :func:`growlib.verdicts.verdict`, notebook 09's rule), ``unit``
     (of ``this_study`` and its CI: :data:`UNITS`), ``thesis_ids`` (the thesis figures and tables that show
     the claim) and ``scale``. Costs are the incumbents' (best configuration on the highest budget; -mean final
     return). A cost agrees when its CI contains the thesis value (with one seed the CI has zero
@@ -413,7 +345,7 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
     paper's (``sign only`` when grown wins by another margin; no ratio where the static cost is within
     the family's margin of 0 or of the other sign); correlations when this study's range of
     off-diagonal entries overlaps the thesis's; the return across growth against the family's
-    equivalence margin m (:data:`EQUIVALENCE_MARGINS`): the t 95% CI of (first evaluation after growth
+    equivalence margin m (:data:`growlib.thesis.EQUIVALENCE_MARGINS`): the t 95% CI of (first evaluation after growth
     - last before) above -m is no drop, below -m a drop, straddling -m inconclusive.
     """
     seeds, ref = get_profile(scale).seeds, THESIS_REFERENCE
@@ -469,4 +401,4 @@ def summary_line(table: pd.DataFrame) -> str:
     return (f"scale={table['scale'].iloc[0]}: {counts.get('yes', 0)} of {len(table)} comparisons agree with the "
             f"thesis, {counts.get('sign only', 0)} in sign only, {counts.get('no', 0)} disagree, "
             + (f"{undecided} inconclusive (within neither side of a margin), " if undecided else "")
-            + f"{counts.get('n/a', 0) + counts.get(stats.ONE_SEED, 0)} cannot be judged.")
+            + f"{counts.get('n/a', 0) + counts.get(verdicts.ONE_SEED, 0)} cannot be judged.")

@@ -16,7 +16,8 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from growlib.stats import ALPHA, ONE_SEED, Estimate, check_confidence
+from growlib.stats import Estimate, check_confidence
+from growlib.verdicts import ALPHA, ONE_SEED
 
 
 def iqm_description(n: int) -> str:
@@ -126,14 +127,14 @@ def difference_verdict(rank_p: float, shift: ShiftEstimate, seeds: int, margin: 
                        worse: str) -> str:
     """The study's rule for x against y at few seeds, with an equivalence margin fixed before the numbers:
 
-    - `better` / `worse` when the exact rank test gives ``rank_p`` < :data:`growlib.stats.ALPHA` (the exact
+    - `better` / `worse` when the exact rank test gives ``rank_p`` < :data:`growlib.verdicts.ALPHA` (the exact
       Hodges-Lehmann interval at 95% then excludes 0), by the sign of the shift;
     - ``equivalent within +-margin`` when that interval lies inside ``(-margin, +margin)`` (two one-sided tests,
       each at 2.5%);
     - otherwise ``inconclusive``, with why (at 3 vs 3 the test cannot reach p < 0.05 and the interval is
       unbounded, however large the effect).
 
-    `seeds` is the fewer seeds of the two; one seed is not judged (:data:`growlib.stats.ONE_SEED`).
+    `seeds` is the fewer seeds of the two; one seed is not judged (:data:`growlib.verdicts.ONE_SEED`).
     """
     if seeds < 2:
         return ONE_SEED

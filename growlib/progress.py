@@ -21,6 +21,8 @@ MEASURED_STEPS_PER_S: dict[str, float] = {"ci": 340.0, "small": 546.0, "full": 5
 2026-12-16 at computation version 2: ci 145,408 env steps in ~7 min of notebook 02 on a fresh clone;
 small ``benchmarks/hpo_profile.py --quick`` (546.5 env steps/s; full scale: no measurement, small's
 rate). Used for the first estimate only, when this scale's store has no finished stage yet."""
+MEASURED_SOURCE = "measured here on 2026-12-16, 2 workers"
+"""Where :data:`MEASURED_STEPS_PER_S` comes from, as the first estimate's line names it."""
 
 
 def _duration(seconds: float) -> str:

@@ -1,7 +1,7 @@
 """A replication's numbers (:mod:`growlib.replicate`): training and action-size curves, the headline table with its
-verdict per pair beside the thesis's numbers (:data:`growlib.comparison.THESIS_REFERENCE`), the 2 x 2 of schedule x
+verdict per pair beside the thesis's numbers (:data:`growlib.thesis.THESIS_REFERENCE`), the 2 x 2 of schedule x
 hyperparameters of its control arms, the return across growth and the falling Ant, from the shipped evaluation rows
-(:func:`growlib.replicate.shipped_evaluations`).
+(:func:`growlib.archive.shipped_evaluations`).
 
 Statistics at 3-5 seeds per arm (issue 29): the mean over seeds is the primary estimate, with Student's t 95%
 interval; the IQM beside it, named for what it is at that n (of 3 values the plain mean, of 5 the mean of the
@@ -9,7 +9,7 @@ middle 3). A difference between two arms: the difference of the means with a stu
 and the Hodges-Lehmann shift with its exact Mann-Whitney interval; the exact rank test's p; P(improvement) as the
 share of seed pairs, a point value (its bootstrap interval is degenerate at this n). Verdicts: a difference when
 the exact rank test gives p < 0.05, equivalence when the exact interval lies inside the family's margin
-(:data:`growlib.comparison.EQUIVALENCE_MARGINS`, fixed before the numbers), inconclusive otherwise. No ratio whose
+(:data:`growlib.thesis.EQUIVALENCE_MARGINS`, fixed before the numbers), inconclusive otherwise. No ratio whose
 denominator is within the margin of 0 or of the other sign."""
 
 from __future__ import annotations
@@ -19,11 +19,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from growlib import fewseeds, stats
-from growlib.comparison import EQUIVALENCE_MARGINS, GROWTH_CLAIMS, THESIS_REFERENCE, growth_estimate, growth_judgement
+from growlib import fewseeds, stats, verdicts
+from growlib.comparison import growth_estimate, growth_judgement
 from growlib.curves import mean_ci_over_seeds, training_curve
 from growlib.experiments import experiment
 from growlib.replications import Setting, arm_name, replication
+from growlib.thesis import EQUIVALENCE_MARGINS, GROWTH_CLAIMS, THESIS_REFERENCE
 
 NOT_RUN = "not run yet"
 """What a row says whose arms have no finished shipped run on one side."""
@@ -113,7 +114,7 @@ def contrast(x: np.ndarray, y: np.ndarray, margin: float, n_resamples: int, rng:
     a studentized-bootstrap 95% CI (drawn from `rng`; needs 2 seeds a side), the Hodges-Lehmann shift with its
     exact Mann-Whitney interval, the exact rank test's p, the share of seed pairs x wins, and the verdict by
     :func:`growlib.fewseeds.difference_verdict` with `margin`: `better`, `worse`, ``equivalent within +-margin`` or
-    ``inconclusive: ...`` (one seed: :data:`growlib.stats.ONE_SEED`)."""
+    ``inconclusive: ...`` (one seed: :data:`growlib.verdicts.ONE_SEED`)."""
     row: dict[str, Any] = {}
     for side, v in (("x", x), ("y", y)):
         m = stats.mean_t_ci(v)
@@ -137,7 +138,7 @@ def _missing(evals: pd.DataFrame, setting: str, arms: tuple[str, ...], metric: s
 
 
 def equivalence_margin(exp: str) -> float:
-    """The equivalence margin of replication `exp`'s family (:data:`growlib.comparison.EQUIVALENCE_MARGINS`)."""
+    """The equivalence margin of replication `exp`'s family (:data:`growlib.thesis.EQUIVALENCE_MARGINS`)."""
     return EQUIVALENCE_MARGINS[experiment(replication(exp).experiment).family]
 
 
@@ -147,7 +148,7 @@ def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generat
     columns of :func:`contrast` (``x``: grown, ``y``: static), the equivalence margin, the relative change of the
     means in % (NaN, with why in ``no_ratio``, where the static mean is within the margin of 0 or of the other
     sign), and on the return the thesis's numbers, DERIVED from its final costs as read off its figures (`thesis`;
-    None: the replication's in :data:`~growlib.comparison.THESIS_REFERENCE`; approximate): its difference of returns
+    None: the replication's in :data:`~growlib.thesis.THESIS_REFERENCE`; approximate): its difference of returns
     (``thesis_difference``, cost_s - cost_g), its improvement in % (``thesis_improvement_pct``; NaN with why in
     ``thesis_no_ratio`` where static's cost is within the margin of 0 or of the other sign from grown's: Room's
     +0.33 against -0.66) and whether the exact Hodges-Lehmann interval holds that difference
@@ -170,9 +171,9 @@ def headline_table(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generat
             if metric == "return":  # the thesis's costs are -returns: its return difference is cost_s - cost_g
                 known = grown in thesis and static in thesis
                 row |= {"thesis_difference": thesis[static] - thesis[grown] if known else np.nan,
-                        "thesis_improvement_pct": stats.relative_change(-thesis[grown], -thesis[static], margin)
+                        "thesis_improvement_pct": verdicts.relative_change(-thesis[grown], -thesis[static], margin)
                         if known else np.nan,
-                        "thesis_no_ratio": stats.no_ratio_reason(-thesis[grown], -thesis[static], margin)
+                        "thesis_no_ratio": verdicts.no_ratio_reason(-thesis[grown], -thesis[static], margin)
                         if known else "", "paper_max_gain_pct": paper_pct}
             rows.append(_pair_row(row, setting, grown, static, scores, evals, margin, n_resamples, child))
     return pd.DataFrame(rows)
@@ -192,8 +193,8 @@ def _pair_row(row: dict[str, Any], setting: Setting, grown: str, static: str, sc
     verdict = ("replicated" if said == "grown" else "not replicated: static better" if said == "static" else
                f"not replicated: {said}" if said.startswith("equivalent") else
                said if said.startswith("inconclusive") else f"inconclusive: {said}")
-    row |= c | {"improvement_pct_of_means": stats.relative_change(g.mean(), s.mean(), margin),
-                "no_ratio": stats.no_ratio_reason(g.mean(), s.mean(), margin)}
+    row |= c | {"improvement_pct_of_means": verdicts.relative_change(g.mean(), s.mean(), margin),
+                "no_ratio": verdicts.no_ratio_reason(g.mean(), s.mean(), margin)}
     if "thesis_difference" in row:
         shift = row["thesis_difference"]
         row["thesis_within_hl_exact_ci"] = np.nan if np.isnan(shift) else bool(c["hl_exact_lo"] <= shift
@@ -281,7 +282,7 @@ def growth_table(evals: pd.DataFrame, exp: str = "ant") -> pd.DataFrame:
     evaluation after each growth minus the last before it, :func:`growlib.stats.growth_change`, mean over its
     growths per seed), the mean over seeds with Student's t 95% CI (``change_t_lo``, ``change_t_hi``), the family's
     equivalence margin and whether it agrees with the thesis's claim for the family
-    (:data:`growlib.comparison.GROWTH_CLAIMS`: Net2Deeper "almost no drop") by
+    (:data:`growlib.thesis.GROWTH_CLAIMS`: Net2Deeper "almost no drop") by
     :func:`growlib.comparison.growth_judgement`: no drop beyond the margin, a drop beyond it, or inconclusive."""
     rep = replication(exp)
     family = experiment(rep.experiment).family

@@ -18,8 +18,9 @@ normalisation on, no contact cost and the 27-dim observation as everywhere in gr
 normalisation), and ``b``, the thesis's text (SB3's defaults; Ant with VecNormalize: growlib's protocol), on the
 deepest pair only.
 
-Runs are the unit of work and of shipping (:func:`runs`); :mod:`growlib.replicate` trains, ships and verifies
-them. Every function takes the replication by its key (``exp``, default ``ant``).
+Runs are the unit of work and of shipping (:func:`runs`); :mod:`growlib.replicate` trains them, :mod:`growlib.ship`
+ships and verifies them, :mod:`growlib.archive` reads them back. Every function takes the replication by its key
+(``exp``, default ``ant``).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from growlib.experiments import experiment, get_profile
-from growlib.plans import run_spec
+from growlib.plans import run_spec, timeline
 from growlib.specs import RunSpec
 
 
@@ -89,7 +90,7 @@ class Replication:
     description: str
     """What it replicates, in a line (its table's caption)."""
     thesis_costs: Literal["ant_cost", "room_random_cost"]
-    """The key of :data:`growlib.comparison.THESIS_REFERENCE` holding the thesis's final cost per approach."""
+    """The key of :data:`growlib.thesis.THESIS_REFERENCE` holding the thesis's final cost per approach."""
     chars_input: str = "dense"
     """MiniHack's input layer of every run (:attr:`growlib.specs.RunSpec.chars_input`; Ant has none: ``dense``)."""
 
@@ -221,3 +222,10 @@ def runs(scale: str = "full", settings: Iterable[str] | None = None, exp: str = 
                                                chars_input=rep.chars_input)
                     out.append(ReplicationRun(exp, name, approach, seed, spec, "" if donor == approach else donor))
     return out
+
+
+def growth_steps(approach: str, scale: str = "full", exp: str = "ant") -> tuple[int, ...]:
+    """The env steps at which `approach` (or an arm of it, :func:`arm_name`) of replication `exp` grows at `scale`
+    (vertical lines in the curves)."""
+    name = arm_parts(approach)[0]
+    return timeline(experiment(replication(exp).experiment).approach(name), get_profile(scale))["growth"]

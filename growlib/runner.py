@@ -28,7 +28,7 @@ from growlib.locks import hpo_lock, lock_path
 from growlib.params import search_space
 from growlib.perf import check_device
 from growlib.plans import hpo_settings
-from growlib.progress import MEASURED_STEPS_PER_S, MatrixProgress, store_rate
+from growlib.progress import MEASURED_SOURCE, MEASURED_STEPS_PER_S, MatrixProgress, store_rate
 from growlib.store import Store, TrialRow, open_store
 from growlib.train import RunFailed, load_result, record, record_failure
 from growlib.trials import TrialFunction
@@ -236,7 +236,7 @@ def _announce(exps: list[Experiment], jobs: list[tuple[Experiment, Approach]],
     measured = store_rate(list(zip(stages["step_end"] - stages["step_start"], stages["wall_s"], strict=True)),
                           n_workers) if len(stages) else None
     rate, source = (measured, "this store's finished stages") if measured else (
-        MEASURED_STEPS_PER_S[scale], "measured here on 2026-12-16, 2 workers")
+        MEASURED_STEPS_PER_S[scale], MEASURED_SOURCE)
     covered = f"{len(finished)} of them finished already (shipped or cached): replayed, not trained" if finished \
         else "nothing finished yet"
     what = f"{len(exps)} experiment(s), {len(jobs)} HPO(s) + {len(fixed)} fixed-configuration run(s)"

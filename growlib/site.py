@@ -21,34 +21,30 @@ and named. A batch older than a MANIFEST.json it reads is refused (a result ship
 - ``SOURCES.json``: the sha256 of every ``results/**/MANIFEST.json`` it was built from; :func:`stale_sources`
   names those that changed since (``tests/test_report_current.py``).
 
-Captions: an artifact of the thesis inventory (:data:`growlib.report.ARTIFACTS`) is captioned by its ids, title
-and note; any other figure by the title :func:`growlib.plots.save` stored in it, a table by the caption
-:func:`growlib.plots.table_to_files` wrote into its LaTeX file.
+Each figure and table is captioned by :mod:`growlib.captions` (an artifact of the thesis inventory by its ids, title
+and note; any other file by the title or caption its plot function stored in it); the pages are written, and their
+links read back, by :mod:`growlib.pages`.
 """
 
 from __future__ import annotations
 
 import argparse
-import base64
 import hashlib
 import html
-import io
 import json
-import re
 import shutil
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from html.parser import HTMLParser
 from pathlib import Path
 
 import nbformat
 import pandas as pd
-from PIL import Image, PngImagePlugin
+from PIL import Image
 
-from growlib import comparison, report
+from growlib import comparison, pages, report
+from growlib.captions import caption, png_title
 from growlib.paths import ROOT, data_dir, figures_dir, report_dir, shipped_dir
-from growlib.replications import REPLICATIONS
 from growlib.shipping import MANIFEST
 
 DPI = 100
@@ -187,49 +183,6 @@ def check_batch(batch: Batch) -> dict[str, tuple[float, float]]:
     return windows
 
 
-# --- what each file shows -------------------------------------------------------------------------------------
-
-_ARTIFACTS_BY_STEM = {a.stem: a for a in report.ARTIFACTS}
-
-
-def _replication_ids(stem: str) -> str:
-    """The thesis ids a replication figure draws again (the training figure of its grown approach, the action-size
-    figure), from the artifacts of its replication's experiment; empty for any other file."""
-    for rep in REPLICATIONS.values():
-        if not stem.startswith(rep.stem + "_"):
-            continue
-        rest = stem.removeprefix(rep.stem + "_")
-        kind = "action_size" if rest.startswith("action_size") else "training" if rest.startswith("training") else ""
-        return " = ".join(dict.fromkeys(
-            a.label for a in report.ARTIFACTS if a.kind == kind and a.experiment == rep.experiment
-            and (kind == "action_size" or rest.endswith("_" + a.approaches[0]))))
-    return ""
-
-
-def _png_title(path: Path) -> str:
-    """The title :func:`growlib.plots.save` stored in a PNG (empty if none)."""
-    with Image.open(path) as im:
-        return str(getattr(im, "text", {}).get("Title", ""))
-
-
-def _tex_caption(csv: Path) -> str:
-    r"""The ``\caption{...}`` that :func:`growlib.plots.table_to_files` wrote beside a CSV (empty if none), LaTeX
-    escapes undone."""
-    tex = csv.with_suffix(".tex")
-    m = re.search(r"\\caption\{(.*?)\}\s*$", tex.read_text(), re.M | re.S) if tex.exists() else None
-    return re.sub(r"\\([%&_#$])", r"\1", m.group(1)).replace("\\textasciitilde ", "~") if m else ""
-
-
-def _caption(path: Path) -> tuple[str, str]:
-    """(thesis ids, caption) of a built figure or table."""
-    a = _ARTIFACTS_BY_STEM.get(path.stem)
-    if a is not None:
-        what = " ".join(a.title.split("\n", 1)[-1].split())
-        return a.label, f"{report.KIND_TITLES[a.kind]}: {what}." + (f" Note: {a.note}." if a.note else "")
-    told = _png_title(path) if path.suffix == ".png" else _tex_caption(path)
-    return _replication_ids(path.stem), told or path.stem.replace("_", " ")
-
-
 def entries(folder: Path, batch: str, windows: dict[str, tuple[float, float]]) -> tuple[list[Entry], list[Path]]:
     """The figures (PNG) and tables (CSV) in `folder` that the notebooks of batch `batch` wrote (by the papermill
     `windows` of :func:`check_batch`), sorted by thesis id (those of none after, by notebook), and the files left out:
@@ -245,9 +198,9 @@ def entries(folder: Path, batch: str, windows: dict[str, tuple[float, float]]) -
         if writer is None:
             left_out.append(path)
             continue
-        ids, caption = _caption(path)
+        ids, text = caption(path)
         kind = "figure" if path.suffix == ".png" else "table"
-        found.append(Entry(path.stem, kind, batch, writer, ids, caption, path))
+        found.append(Entry(path.stem, kind, batch, writer, ids, text, path))
     first_id = {e: e.thesis_ids.split(" = ")[0].split(" (")[0] for e in found}
     found.sort(key=lambda e: (0, report.id_key(first_id[e]), e.stem) if first_id[e] else
                (1, (0, "", 0, 0), e.notebook + e.stem))
@@ -256,28 +209,11 @@ def entries(folder: Path, batch: str, windows: dict[str, tuple[float, float]]) -
 
 # --- writing -------------------------------------------------------------------------------------------------
 
-def compact_png(data: bytes, scale: float = 1.0, title: str = "") -> bytes:
-    """A PNG `scale` times its size (Lanczos), flattened on white and reduced to 256 colours, with `title` kept as
-    its ``Title`` text (what :func:`growlib.plots.save` stores)."""
-    with Image.open(io.BytesIO(data)) as im:
-        rgba = im.convert("RGBA")
-    flat = Image.alpha_composite(Image.new("RGBA", rgba.size, "white"), rgba).convert("RGB")
-    if scale != 1.0:
-        flat = flat.resize((max(1, round(flat.width * scale)), max(1, round(flat.height * scale))),
-                           Image.Resampling.LANCZOS)
-    info = PngImagePlugin.PngInfo()
-    if title:
-        info.add_text("Title", title)
-    out = io.BytesIO()
-    flat.quantize(256, method=Image.Quantize.MEDIANCUT).save(out, "PNG", optimize=True, pnginfo=info)
-    return out.getvalue()
-
-
 def _copy_figure(src: Path, dst: Path, dpi: int) -> None:
-    """`src` downscaled from the resolution it was saved at to `dpi` (:func:`compact_png`)."""
+    """`src` downscaled from the resolution it was saved at to `dpi` (:func:`growlib.pages.compact_png`)."""
     with Image.open(src) as im:
         saved = float(im.info.get("dpi", (dpi, dpi))[0]) or dpi
-    dst.write_bytes(compact_png(src.read_bytes(), min(1.0, dpi / saved), _png_title(src)))
+    dst.write_bytes(pages.compact_png(src.read_bytes(), min(1.0, dpi / saved), png_title(src)))
 
 
 def comparison_table(path: Path) -> pd.DataFrame:
@@ -300,63 +236,6 @@ def _estimate(row: pd.Series) -> str:
         return point
     return f"{point} [{comparison.format_value(row['ci_lo'], row['unit'])}, " \
            f"{comparison.format_value(row['ci_hi'], row['unit'])}]"
-
-
-def _compact_outputs(nb: nbformat.NotebookNode) -> None:
-    """Every PNG output of `nb` through :func:`compact_png` (same size, 256 colours), in place."""
-    for cell in nb.cells:
-        for out in cell.get("outputs", []):
-            png = out.get("data", {}).get("image/png")
-            if png:
-                out["data"]["image/png"] = base64.b64encode(compact_png(base64.b64decode(png))).decode()
-
-
-_PAGE_CSS = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:1em auto;padding:0 1em;color:#222}
-table{border-collapse:collapse;font-size:12px;margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 5px;
-vertical-align:top;text-align:left}th{background:#f3f3f3}.gallery{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
-figure{flex:1 1 540px;max-width:640px;margin:0}img{max-width:100%;height:auto}
-figcaption{font-size:13px;color:#333}.yes{background:#dff0d8}.no{background:#f2dede}.inconclusive{background:#eee}
-pre,code{font-size:12px}pre{background:#f7f7f7;padding:.4em;overflow-x:auto}.table-wrap{overflow-x:auto}"""
-
-
-def _page(title: str, body: str, css: str = _PAGE_CSS) -> str:
-    """A plain HTML page: no script, no external resource."""
-    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
-            f'<link rel="icon" href="data:,"><style>{css}</style></head>\n<body>\n{body}\n</body></html>\n')
-
-
-def _notebook_html(executed: Path, back: str) -> str:
-    """An executed notebook as a plain page (nbconvert's ``basic`` template: no script, no CDN), images compacted."""
-    from nbconvert import HTMLExporter
-
-    nb = nbformat.read(executed, 4)
-    _compact_outputs(nb)
-    body, _ = HTMLExporter(template_name="basic").from_notebook_node(nb)
-    css = _PAGE_CSS + ".jp-InputPrompt,.jp-OutputPrompt{display:none}.jp-InputArea{border-left:3px solid #9ab}"
-    return _page(executed.stem, f'<p><a href="{back}">back to the report</a></p>\n{body}', css)
-
-
-def _cell(value: object) -> str:
-    """A table cell's text: floats to 4 significant digits, ``--`` for a missing value."""
-    if isinstance(value, float):
-        return "--" if value != value else f"{value:.4g}"
-    return str(value)
-
-
-def _html_table(df: pd.DataFrame, marked: str | None = None) -> str:
-    """`df` as an HTML table; the cells of column `marked` carry their value as a CSS class (coloured)."""
-    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
-    rows = []
-    for row in df.itertuples(index=False):
-        cells = [(f'<td class="{html.escape(str(v))}">' if c == marked else "<td>") + html.escape(_cell(v)) + "</td>"
-                 for c, v in zip(df.columns, row, strict=True)]
-        rows.append(f"<tr>{''.join(cells)}</tr>")
-    return f'<div class="table-wrap"><table><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table></div>'
-
-
-def _md_cell(value: object) -> str:
-    """A Markdown table cell."""
-    return str(value).replace("|", "\\|").replace("\n", " ")
 
 
 def _comparison_view(table: pd.DataFrame) -> pd.DataFrame:
@@ -409,17 +288,17 @@ def _index_html(site: Site) -> str:
                   for e in shown if e.kind == "figure"]
         parts.append("</div>")
         parts += [f'<section id="{e.stem}"><p>{_html_caption(e)} <a href="{e.path}">CSV</a></p>'
-                  f"{_html_table(pd.read_csv(e.source))}</section>" for e in shown if e.kind == "table"]
+                  f"{pages.html_table(pd.read_csv(e.source))}</section>" for e in shown if e.kind == "table"]
     parts.append('<h2 id="comparison">The comparison with the thesis (small study, notebook 08)</h2>'
                  f"<p>{', '.join(f'{counts.get(v, 0)} {v}' for v in comparison.AGREEMENT)} of "
                  f"{len(site.comparison)}: <i>agrees</i> is yes / no as judged, inconclusive otherwise (within "
                  "neither side of a margin, a gain of the right sign only, or not judged); the judgement with its "
                  "qualifier beside it. Units per row: costs are -return (lower is better).</p>")
-    parts.append(_html_table(_comparison_view(site.comparison), marked="agrees"))
+    parts.append(pages.html_table(_comparison_view(site.comparison), marked="agrees"))
     parts.append('<h2 id="notebooks">The executed notebooks</h2><ul>')
     parts += [f'<li><a href="{p}">{html.escape(p)}</a></li>' for b in BATCHES for p in site.notebooks[b.name]]
     parts.append("</ul>")
-    return _page("growlib report", "\n".join(parts))
+    return pages.html_page("growlib report", "\n".join(parts))
 
 
 def _readme(site: Site) -> str:
@@ -443,7 +322,7 @@ def _readme(site: Site) -> str:
               "[comparison.csv](comparison.csv). *agrees*: yes / no as judged, inconclusive otherwise; costs are "
               "-return (lower is better).", "", "| " + " | ".join(view.columns) + " |",
               "|" + "---|" * len(view.columns)]
-    lines += ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in view.itertuples(index=False)]
+    lines += ["| " + " | ".join(pages.md_cell(v) for v in row) + " |" for row in view.itertuples(index=False)]
     lines += ["", '<a id="notebooks"></a>', "", "## The executed notebooks", ""]
     lines += [f"- [{p}]({p})" for b in BATCHES for p in site.notebooks[b.name]]
     return "\n".join(lines) + "\n"
@@ -474,7 +353,7 @@ def build(out: Path | None = None, dpi: int = DPI, batches: Sequence[Batch] = BA
         for executed in batch.executed:
             page = Path("notebooks") / batch.scale / f"{executed.stem}.html"
             (out / page).parent.mkdir(parents=True, exist_ok=True)
-            (out / page).write_text(_notebook_html(executed, "../../index.html"))
+            (out / page).write_text(pages.notebook_html(executed, "../../index.html"))
             notebooks[batch.name].append(page.as_posix())
     table.to_csv(out / "comparison.csv", index=False)
     site = Site(gathered, table, notebooks, sources)
@@ -488,38 +367,6 @@ def build(out: Path | None = None, dpi: int = DPI, batches: Sequence[Batch] = BA
     print(f"report: {n_fig} figures, {sum(len(es) for es in gathered.values()) - n_fig} tables, "
           f"{sum(map(len, notebooks.values()))} notebooks, {len(sources)} MANIFESTs -> {out} ({size / 2**20:.1f} MiB)")
     return site
-
-
-# --- checking a built report ----------------------------------------------------------------------------------
-
-class _Links(HTMLParser):
-    """The ``href`` and ``src`` values of a page."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.found: list[str] = []
-
-    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
-        self.found += [v for k, v in attrs if k in ("href", "src") and v]
-
-
-_MD_LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
-
-
-def links(path: Path) -> list[str]:
-    """Every link and image a page references: ``href``/``src`` of an HTML page, ``[..](..)`` / ``![..](..)`` of a
-    Markdown one (HTML anchors in it too)."""
-    text = path.read_text()
-    parser = _Links()
-    parser.feed(text)
-    return [*parser.found, *(_MD_LINK.findall(text) if path.suffix == ".md" else [])]
-
-
-def missing_links(path: Path) -> list[str]:
-    """The local links of `path` (:func:`links`; not ``http(s):``, ``mailto:``, ``data:`` or a bare ``#anchor``)
-    whose file does not exist beside it."""
-    local = [u.split("#", 1)[0] for u in links(path) if not re.match(r"^(https?:|mailto:|data:|#)", u)]
-    return [u for u in dict.fromkeys(local) if u and not (path.parent / u).exists()]
 
 
 def main(argv: Iterable[str] | None = None) -> int:
@@ -537,7 +384,7 @@ def main(argv: Iterable[str] | None = None) -> int:
         return 0
     problems = stale_sources(read_sources(), manifest_hashes())
     problems += [f"{page}: {u} does not exist" for page in ("index.html", "README.md")
-                 for u in missing_links(report_dir() / page)]
+                 for u in pages.missing_links(report_dir() / page)]
     print("\n".join(problems) or "report/ is current")
     return 1 if problems else 0
 

@@ -1,5 +1,6 @@
 """Statistics of the study: IQM, bootstrap CIs, probability of improvement, the rank test, budget rank
-correlations, the change across growth and the verdict rules.
+correlations, dormancy and the change across growth. The rules that turn them into a finding (the significance
+level, the verdict, the judgement against an equivalence margin) are :mod:`growlib.verdicts`'s.
 
 Every function takes arrays or a tidy :class:`pandas.DataFrame` (one row per observation, the columns named
 in its docstring); none reads a database. Every random draw comes from an explicit
@@ -19,7 +20,7 @@ Conventions:
   seeds make them invalid (issue 29: at 3-5 seeds a percentile bootstrap under-covers): there the
   mean with Student's t interval (:func:`mean_t_ci`), the rank test with its exact distribution
   (:func:`rank_test_p` with ``exact=True``), P(improvement) as a point value (:func:`share_of_pairs`), a
-  judgement against an equivalence margin (:func:`margin_judgement`) and :mod:`growlib.fewseeds`.
+  judgement against an equivalence margin (:func:`growlib.verdicts.margin_judgement`) and :mod:`growlib.fewseeds`.
 - ``rliable.library`` (its ``StratifiedBootstrap``) cannot be imported with the pinned pandas 3
   (``arch`` 7.2 fails on ``pandas.util._decorators.deprecate_kwarg``), and it draws from a global
   ``RandomState``; the stratified bootstrap is therefore implemented here, with rliable's
@@ -221,9 +222,9 @@ def rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike, exact: bool = False) -> floa
     - ``exact=False`` (the small study's comparison and ablation tables, notebooks 08 and 09, whose 2-seed costs
       tie): scipy's ``method="auto"``, the exact null distribution of U for untied samples with fewer than 8 runs
       on a side, else the normal approximation with tie correction;
-    - ``exact=True`` (the replication's verdicts, notebook 10, :data:`ALPHA`): the exact distribution of U
-      (``method="exact"``); with ties, the exact permutation distribution over all ``C(nx + ny, nx)`` splits
-      (``scipy.stats.PermutationMethod(n_resamples=inf)``, which accounts for them).
+    - ``exact=True`` (the replication's verdicts, notebook 10, :data:`growlib.verdicts.ALPHA`): the exact
+      distribution of U (``method="exact"``); with ties, the exact permutation distribution over all
+      ``C(nx + ny, nx)`` splits (``scipy.stats.PermutationMethod(n_resamples=inf)``, which accounts for them).
     """
     xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
     if len(xa) < 2 or len(ya) < 2:
@@ -233,10 +234,6 @@ def rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike, exact: bool = False) -> floa
         tied = np.unique(np.concatenate([xa, ya])).size < xa.size + ya.size
         method = scipy.stats.PermutationMethod(n_resamples=np.inf) if tied else "exact"
     return float(scipy.stats.mannwhitneyu(xa, ya, alternative="two-sided", method=method).pvalue)
-
-
-ALPHA = 0.05
-"""The study's significance level: a difference is claimed when the two-sided rank test gives p < ALPHA."""
 
 
 # --------------------------------------------------------------------------------- few seeds (n = 3-5 per arm)
@@ -268,36 +265,6 @@ def share_of_pairs(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
     seeds a bootstrap interval of it is degenerate ([1, 1] after a clean sweep); the exact rank test is its
     companion."""
     return float(_poi(_as_runs_by_tasks(x, "x"), _as_runs_by_tasks(y, "y")).mean())
-
-
-def relative_change(x_mean: float, y_mean: float, floor: float) -> float:
-    """``100 * (x_mean - y_mean) / |y_mean|`` in %, or NaN where that ratio means nothing: the denominator is
-    within `floor` of 0 (a cost of ~1e-16 turns any difference into millions of %) or the two have other signs (a
-    cost going from +0.3 to -0.8 is no percentage of either). Report the absolute difference there."""
-    if not abs(y_mean) > floor or np.sign(x_mean) * np.sign(y_mean) < 0:
-        return np.nan
-    return 100.0 * (x_mean - y_mean) / abs(y_mean)
-
-
-def no_ratio_reason(x_mean: float, y_mean: float, floor: float) -> str:
-    """Why :func:`relative_change` gives no ratio for these means ("" where it gives one)."""
-    if not abs(y_mean) > floor:
-        return f"no ratio: the denominator {y_mean:.3g} is within the margin {floor:g} of 0"
-    if np.sign(x_mean) * np.sign(y_mean) < 0:
-        return f"no ratio: {x_mean:.3g} and {y_mean:.3g} have other signs"
-    return ""
-
-
-def margin_judgement(change: Estimate, margin: float) -> str:
-    """Where a CI of a change lies against an equivalence margin fixed before the numbers: ``no drop beyond
-    the margin`` (its lower end above ``-margin``: a drop larger than the margin is ruled out), ``a drop beyond
-    the margin`` (its upper end below ``-margin``) or ``inconclusive`` (the CI straddles ``-margin``). A NaN
-    interval (one seed) is ``inconclusive``."""
-    if change.lo > -margin:
-        return "no drop beyond the margin"
-    if change.hi < -margin:
-        return "a drop beyond the margin"
-    return "inconclusive"
 
 
 def counted(trials: pd.DataFrame) -> np.ndarray:
@@ -366,25 +333,6 @@ def dormant_fraction(activations: npt.ArrayLike, tau: float) -> float:
     if layer_mean == 0:
         return 1.0
     return float(np.mean(per_unit / layer_mean <= tau))
-
-
-ONE_SEED = "1 seed: no CI"
-"""What every judged row says in place of a judgement when it rests on one seed, whose CI is the seed itself."""
-
-
-def verdict(p_lo: float, p_hi: float, rank_p: float, seeds: int, better: str, worse: str) -> str:
-    """THE rule by which the study claims a difference between two approaches: only when the bootstrap CI
-    [`p_lo`, `p_hi`] of P(improvement) excludes 0.5 and the rank test across seeds agrees (`rank_p` < 0.05);
-    with 2 seeds the bootstrap CI collapses to [1, 1] on a clean sweep, which the exact test (p = 1/3) does not
-    support. Returns `better`, `worse`, or why neither is claimed (`seeds`: the fewer seeds of the two)."""
-    if seeds < 2:
-        return ONE_SEED
-    if p_lo <= 0.5 <= p_hi:
-        return "no clear difference (the 95% CI of P(improvement) contains 0.5)"
-    side = better if p_lo > 0.5 else worse
-    if rank_p < ALPHA:
-        return side
-    return f"{side} on every seed pair, but not significant ({seeds} seeds: rank test p = {rank_p:.2f})"
 
 
 def _two_sample_ci(x: npt.ArrayLike, y: npt.ArrayLike, f: Callable[[np.ndarray, np.ndarray], np.ndarray],

@@ -27,6 +27,21 @@ from growlib import paths
 from growlib.schema import EPISODE_COMPONENTS, SCHEMA, add_missing_columns, check_schema
 
 
+def read_only_uri(path: str | Path) -> str:
+    """The SQLite URI that opens the database at `path` read-only and immutable: how every shipped store is read
+    (a shipped file is checksummed; a reader must not leave ``-wal`` / ``-shm`` files beside it or change it)."""
+    return f"{Path(path).resolve().as_uri()}?mode=ro&immutable=1"
+
+
+def read_only_frame(path: str | Path, sql: str, params: Sequence[Any] = ()) -> pd.DataFrame:
+    """The rows of `sql` over the database at `path`, opened by :func:`read_only_uri`."""
+    con = sqlite3.connect(read_only_uri(path), uri=True)
+    try:
+        return pd.read_sql_query(sql, con, params=tuple(params))
+    finally:
+        con.close()
+
+
 @dataclass(frozen=True)
 class EpisodeRecord:
     """One evaluation episode."""
@@ -174,7 +189,7 @@ class Store:
         """
         deadline = time.monotonic() + _BUSY_TIMEOUT_S
         while True:
-            con = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S)
+            con = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S, uri=True)  # uri: ATTACH takes read_only_uri
             try:
                 if con.execute("PRAGMA journal_mode").fetchone()[0] == "wal":
                     return
@@ -201,7 +216,7 @@ class Store:
 
     @contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:
-        con = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S)
+        con = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S, uri=True)  # uri: ATTACH takes read_only_uri
         try:
             con.execute("PRAGMA foreign_keys=ON")
             yield con
@@ -213,11 +228,12 @@ class Store:
             con.close()
 
     @contextmanager
-    def attached(self, other: str | Path) -> Iterator[sqlite3.Connection]:
+    def attached(self, other: str | Path, read_only: bool = False) -> Iterator[sqlite3.Connection]:
         """One atomic write into this store that reads the store at `other`, attached as schema ``src``
-        (SQLite attaches only outside a transaction: attach first, then begin)."""
+        (SQLite attaches only outside a transaction: attach first, then begin); `read_only`: attached as
+        :func:`read_only_uri` (a shipped store)."""
         with self._connect() as con:
-            con.execute("ATTACH DATABASE ? AS src", (str(other),))
+            con.execute("ATTACH DATABASE ? AS src", (read_only_uri(other) if read_only else str(other),))
             con.execute("BEGIN IMMEDIATE")
             yield con
 

@@ -44,7 +44,7 @@ index
 
 # %% [markdown]
 # ## The thesis's headline results beside this study's
-# The thesis column holds REFERENCE values (`growlib.comparison.THESIS_REFERENCE`, quoted from PROTOCOL.md):
+# The thesis column holds REFERENCE values (`growlib.thesis.THESIS_REFERENCE`, quoted from PROTOCOL.md):
 # costs read off the thesis's figures (derived, approximate; the thesis reports no significance test) and the
 # largest gains of 72% (Ant) and 48% (Room), which are the companion paper's (arXiv 2506.11706), not the thesis's;
 # no ratio is taken where static's cost is within the family's margin of 0 or of the other sign from grown's (the
@@ -52,10 +52,10 @@ index
 # Below full scale the runs are far shorter than the thesis's 100M interactions per seed, so most costs
 # cannot agree; the orderings are the meaningful check there, and with one seed (ci) CIs have zero width.
 # Grown against static of the same size also gets P(improvement), the rank test across seeds and the
-# study's verdict by notebook 09's rule (`growlib.stats.verdict`); the return across growth is the first
+# study's verdict by notebook 09's rule (`growlib.verdicts.verdict`); the return across growth is the first
 # evaluation after each growth minus the last before it, per seed (the thesis: Net2Deeper "almost no drop",
 # Net2Wider "a substantial performance drop"), its Student's t 95% CI over seeds judged against the family's
-# equivalence margin (`growlib.comparison.EQUIVALENCE_MARGINS`, fixed before the numbers: Ant 100, MiniHack 0.1):
+# equivalence margin (`growlib.thesis.EQUIVALENCE_MARGINS`, fixed before the numbers: Ant 100, MiniHack 0.1):
 # no drop beyond it, a drop beyond it, or inconclusive.
 
 # %%

@@ -14,7 +14,7 @@
 # %% [markdown]
 # # 10 · The headlines replicated with the thesis's own incumbents (Ant: Fig 5.15–5.17, Tab A.9; Room: Tab A.3)
 #
-# **Reads:** the shipped runs of every replication (`growlib.replicate.REPLICATIONS`),
+# **Reads:** the shipped runs of every replication (`growlib.replications.REPLICATIONS`),
 # `results/replicate-ant/<replication_scale>/` and `results/replicate-room/<replication_scale>/` (tracked by git;
 # `make replicate EXP=ant|room` trains what is missing and ships each run as it finishes; every file is checked
 # against its MANIFEST's sha256, and runs whose key is not what this code would run are reported stale and left
@@ -65,23 +65,23 @@ import matplotlib.pyplot as plt
 import numpy as np
 from IPython.display import display
 
-from growlib import plots, replicate, replicate_analysis
+from growlib import archive, plots, replicate_analysis, replications
 from growlib.experiments import get_profile
 from growlib.paths import figures_dir
 
 out, n_boot, evals, rngs = figures_dir(replication_scale), get_profile(replication_scale).bootstrap, {}, {}
-for key, rep in replicate.REPLICATIONS.items():
-    status = replicate.status(replication_scale, exp=key, check=True)
-    evals[key], rngs[key] = replicate.shipped_evaluations(replication_scale, key), np.random.default_rng(0)
+for key, rep in replications.REPLICATIONS.items():
+    status = archive.run_status(replication_scale, exp=key, check=True)
+    evals[key], rngs[key] = archive.shipped_evaluations(replication_scale, key), np.random.default_rng(0)
     if (status.state == "missing").all():
-        print(replicate.nothing_shipped(replication_scale, key))
+        print(archive.nothing_shipped(replication_scale, key))
         continue
     print(f"{rep.name}: {(status.state == 'shipped').sum()} of {len(status)} runs shipped, "
           f"{(status.state == 'stale').sum()} stale")
     display(status)
 
 # %%
-for key, rep in replicate.REPLICATIONS.items():
+for key, rep in replications.REPLICATIONS.items():
     curves = replicate_analysis.curves(evals[key], n_boot, rngs[key])
     # each figure says its verdict (by the exact rank test and interval: no random draw, the table's below)
     verdicts = replicate_analysis.headline_table(evals[key], n_boot, np.random.default_rng(0), exp=key)
@@ -94,7 +94,7 @@ for key, rep in replicate.REPLICATIONS.items():
             said = verdicts.loc[(setting.name, f"{grown} vs {static}")]
             p = f"exact rank test p = {said['rank_test_p_exact']:.3f}, " if "rank_test_p_exact" in said and np.isfinite(
                 said["rank_test_p_exact"]) else ""
-            ax = plots.training_process(pair, {grown: replicate.growth_steps(grown, replication_scale, key)})
+            ax = plots.training_process(pair, {grown: replications.growth_steps(grown, replication_scale, key)})
             ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
             ax.set_title(f"{rep.env}, setting {setting.name} ({setting.description}): {grown} vs {static}\n"
                          f"final held-out return: {said['verdict'].split(':')[0]} ({p}{said['seeds']} seeds)",
@@ -106,13 +106,13 @@ plt.show()
 # ## Action size (Fig 5.17's quantity, Ant): mean squared action norm per step, per approach
 
 # %%
-for key, rep in replicate.REPLICATIONS.items():
+for key, rep in replications.REPLICATIONS.items():
     sizes = replicate_analysis.action_size_curves(evals[key], n_boot, rngs[key])
     for setting in rep.settings.values():
         mine = {a: df for (s, a), df in sizes.items() if s == setting.name}
         if not mine:
             continue
-        ax = plots.training_process(mine, {a: replicate.growth_steps(a, replication_scale, key) for a in mine
+        ax = plots.training_process(mine, {a: replications.growth_steps(a, replication_scale, key) for a in mine
                                            if a.startswith("grown")}, ylabel="Mean squared action norm per step")
         ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
         ax.set_title(f"{rep.env}, setting {setting.name}: action size", fontsize=9)
@@ -122,12 +122,12 @@ plt.show()
 # %% [markdown]
 # ## Equivalence margins, fixed before the numbers
 # Every "no difference", "equivalent" and "no drop" below is judged against its family's margin
-# (`growlib.comparison.EQUIVALENCE_MARGINS`, with its reason in the source): Ant 100 (a tenth of the ~1,000 an Ant
+# (`growlib.thesis.EQUIVALENCE_MARGINS`, with its reason in the source): Ant 100 (a tenth of the ~1,000 an Ant
 # earns standing still through a 1,000-step episode; in forward reward 5 m in 50 s), MiniHack Room 0.1 (a tenth of
 # the goal's reward). The same margin is the floor below which no ratio is taken.
 
 # %%
-print("equivalence margins:", {key: replicate_analysis.equivalence_margin(key) for key in replicate.REPLICATIONS})
+print("equivalence margins:", {key: replicate_analysis.equivalence_margin(key) for key in replications.REPLICATIONS})
 print("methods:", replicate_analysis.METHODS)
 
 # %% [markdown]
@@ -138,7 +138,7 @@ print("methods:", replicate_analysis.METHODS)
 # static-d4's incumbent: growth and hyperparameters together.
 
 # %%
-for key, rep in replicate.REPLICATIONS.items():
+for key, rep in replications.REPLICATIONS.items():
     for metric in replicate_analysis.METRICS[key]:
         table = replicate_analysis.headline_table(evals[key], n_boot, rngs[key], exp=key, metric=metric)
         stem = f"tab_{rep.stem}" + ("" if metric == "return" else f"_{metric}")
@@ -154,7 +154,7 @@ for key, rep in replicate.REPLICATIONS.items():
 # (static-d4@grown-d4 vs static-d4; grown-d4 vs grown-d4@static-d4), each on the return and forward progress.
 
 # %%
-for key, rep in replicate.REPLICATIONS.items():
+for key, rep in replications.REPLICATIONS.items():
     factorial = replicate_analysis.factorial_table(evals[key], n_boot, rngs[key], exp=key)
     plots.table_to_files(factorial, out / f"tab_{rep.stem}_2x2", caption=f"{rep.description}: "
                          f"schedule x hyperparameters ({replication_scale} length). {replicate_analysis.METHODS}")
@@ -168,7 +168,7 @@ for key, rep in replicate.REPLICATIONS.items():
 # points of success).
 
 # %%
-for key, rep in replicate.REPLICATIONS.items():
+for key, rep in replications.REPLICATIONS.items():
     if not any(s.references for s in rep.settings.values()):
         continue
     reference = replicate_analysis.reference_table(evals[key], n_boot, rngs[key], exp=key)
@@ -182,7 +182,7 @@ for key, rep in replicate.REPLICATIONS.items():
 # CI, judged against the margin above: no drop beyond it, a drop beyond it, or inconclusive.
 
 # %%
-for key, rep in replicate.REPLICATIONS.items():
+for key, rep in replications.REPLICATIONS.items():
     growth = replicate_analysis.growth_table(evals[key], exp=key)
     plots.table_to_files(growth, out / f"tab_{rep.stem}_growth", caption=f"{rep.description}: return "
                          f"across growth, mean over seeds with Student's t 95% CI ({replication_scale} length)")
@@ -197,7 +197,7 @@ for key, rep in replicate.REPLICATIONS.items():
 
 # %%
 for key, window in replicate_analysis.FALL_WINDOW.items():
-    rep = replicate.REPLICATIONS[key]
+    rep = replications.REPLICATIONS[key]
     falling = replicate_analysis.falling_table(evals[key], window)
     plots.table_to_files(falling, out / f"tab_{rep.stem}_falling", caption=f"{rep.env}: evaluation "
                          f"episodes between {window[0]:,} and {window[1]:,} env steps ({replication_scale} length)")

@@ -1,5 +1,6 @@
-"""Shipped HPOs (growlib.archive) on a real ci HPO: export, import into a fresh clone's store, figures' inputs
-read back identical, staleness by run key, and verification by retraining."""
+"""Shipped HPOs (growlib.ship writes and verifies them, growlib.archive reads them) on a real ci HPO: export, import
+into a fresh clone's store, figures' inputs read back identical, staleness by run key, and verification by
+retraining."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from growlib import archive, paths, results, runner, shipping, specs
+from growlib import archive, paths, results, runner, ship, shipping, specs
 from growlib.experiments import experiment, get_profile
 from growlib.hpo_store import finished_hpo
 from growlib.store import TrialRow, open_store
@@ -26,7 +27,7 @@ def hpo_root(tmp_path_factory):
     mp.setattr(paths, "ROOT", root)
     try:
         runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), "ci", progress=False)
-        archive.export("ci", EXP, APPROACH)
+        ship.export_hpo("ci", EXP, APPROACH)
     finally:
         mp.undo()
     return root
@@ -77,7 +78,7 @@ def test_an_unfinished_hpo_is_never_shipped(hpo_root, tmp_path, monkeypatch):
     con.close()
     assert finished_hpo(open_store("ci"), EXP, experiment(EXP).approach(APPROACH), get_profile("ci")) is None
     with pytest.raises(ValueError, match="has not finished: not shipped"):
-        archive.export("ci", EXP, APPROACH)
+        ship.export_hpo("ci", EXP, APPROACH)
     assert not (tmp_path / "results").exists()
 
 
@@ -101,7 +102,7 @@ def _move_a_shipped_cost() -> int:
     does not reproduce); returns the trial."""
     folder = archive.hpo_dir("ci", EXP, APPROACH)
     con = sqlite3.connect(folder / "store.sqlite")
-    trial = int(archive.choose("ci", 1, cheapest=True)["trial"].iloc[0])
+    trial = int(ship.choose("ci", 1, cheapest=True)["trial"].iloc[0])
     [cost] = con.execute("SELECT cost FROM trials WHERE trial = ?", (trial,)).fetchone()
     con.execute("UPDATE trials SET cost = ? WHERE trial = ?", (cost + 1e-9, trial))
     con.commit()
@@ -115,10 +116,10 @@ def _move_a_shipped_cost() -> int:
 def test_verify_retrains_and_names_the_first_difference(hpo_root, tmp_path, monkeypatch):
     shutil.copytree(hpo_root / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    [line] = archive.verify("ci", 1, cheapest=True, scratch=tmp_path)
+    [line] = ship.verify_hpos("ci", 1, cheapest=True, scratch=tmp_path)
     assert line.startswith(f"OK {EXP}/{APPROACH} trial") and "bit-identical" in line, line
     trial = _move_a_shipped_cost()
-    lines = archive.verify("ci", None, scratch=tmp_path)
+    lines = ship.verify_hpos("ci", None, scratch=tmp_path)
     assert any(x.startswith(f"MISMATCH {EXP}/{APPROACH} trial {trial} (budget 1): cost") for x in lines), lines
     # a changed file without its manifest: refused before anything is read
     (archive.hpo_dir("ci", EXP, APPROACH) / "weights.npz").write_bytes(b"not weights")
@@ -133,11 +134,11 @@ def test_a_difference_from_what_another_cpu_kind_shipped_is_named_not_failed(hpo
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     trial = _move_a_shipped_cost()
     args = ["verify", "--scale", "ci", "--n", "1", "--cheapest"]
-    assert archive.main(args) == 1
+    assert ship.main(args) == 1
     monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "Another CPU", "python": "3.11.7"})
-    [line] = archive.verify("ci", 1, cheapest=True, scratch=tmp_path)
+    [line] = ship.verify_hpos("ci", 1, cheapest=True, scratch=tmp_path)
     assert line.startswith(f"{shipping.OTHER_CPU} {EXP}/{APPROACH} trial {trial} (budget 1): cost"), line
-    assert "this one is 'Another CPU'" in line and archive.main(args) == 0
+    assert "this one is 'Another CPU'" in line and ship.main(args) == 0
     assert not shipping.verified(["OK a", "MISMATCH b"]) and shipping.verified([line, "OK a"])
 
 
@@ -147,7 +148,7 @@ def test_a_result_changing_commit_makes_shipped_hpos_stale_not_wrong(hpo_root, t
     monkeypatch.setattr(specs, "COMPUTATION_VERSION", specs.COMPUTATION_VERSION + 1)
     [line] = archive.stale("ci")
     assert line.startswith(f"STALE {EXP}/{APPROACH} (scale=ci): shipped by ") and "computation version" in line
-    assert archive.verify("ci", None, scratch=tmp_path) == []  # a stale HPO is reported, never "verified"
+    assert ship.verify_hpos("ci", None, scratch=tmp_path) == []  # a stale HPO is reported, never "verified"
 
 
 def test_reproduce_on_shipped_results_trains_nothing(hpo_root, tmp_path, monkeypatch):
@@ -185,7 +186,7 @@ def test_make_ship_after_an_import_leaves_the_imported_hpo_alone(hpo_root, tmp_p
     archive.import_all("ci")
     before = {p: p.read_bytes() for p in (tmp_path / "results").rglob("*") if p.is_file()}
     assert archive.as_shipped("ci", EXP, APPROACH)
-    assert archive.main(["ship", "--scale", "ci"]) == 0
+    assert ship.main(["ship", "--scale", "ci"]) == 0
     assert f"[ship] {EXP}/{APPROACH}: shipped already, its trials unchanged" in capsys.readouterr().out
     assert {p: p.read_bytes() for p in (tmp_path / "results").rglob("*") if p.is_file()} == before
     archive.shipped("ci", check=True)  # every checksum still holds

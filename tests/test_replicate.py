@@ -14,14 +14,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from growlib import paths, replicate, replicate_analysis, replications
+from growlib import archive, paths, replicate, replicate_analysis, replications, ship, shipping
 from growlib.experiments import experiment, get_profile
 from growlib.store import open_store
 from growlib.train import train
 
 REPO = Path(__file__).resolve().parent.parent
 THESIS = {"grown-d8": -1875.0, "static-d8": -1090.0}
-"""Final costs as the thesis reports them (growlib.comparison.THESIS_REFERENCE's Ant numbers)."""
+"""Final costs as the thesis reports them (growlib.thesis.THESIS_REFERENCE's Ant numbers)."""
 
 
 def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
@@ -73,7 +73,7 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
     assert [r.label for r in full if r.setting == "b"][:2] == ["b/grown-d4/seed0", "b/static-d4/seed0"]
     ant = {r.spec.key for r in replications.runs("full")}
     assert len({r.spec.key for r in full}) == len(full) and not ant & {r.spec.key for r in full}
-    assert replicate.shipped_dir("full", "room") == paths.ROOT / "results" / "replicate-room" / "full"
+    assert archive.shipped_dir("full", "room") == paths.ROOT / "results" / "replicate-room" / "full"
 
 
 def test_a_control_arm_is_its_approach_trained_with_the_donor_s_values():
@@ -87,7 +87,7 @@ def test_a_control_arm_is_its_approach_trained_with_the_donor_s_values():
     other = full["a/grown-d4@static-d4/seed0"]
     assert other.spec.stages == grown.spec.stages and other.spec.params == static.spec.params
     assert len({ctrl.spec.key, static.spec.key, grown.spec.key, other.spec.key}) == 4
-    assert replicate.growth_steps("grown-d4@static-d4") == replicate.growth_steps("grown-d4")
+    assert replications.growth_steps("grown-d4@static-d4") == replications.growth_steps("grown-d4")
 
 
 def test_ant_full_scale_keys_are_unchanged():
@@ -97,7 +97,7 @@ def test_ant_full_scale_keys_are_unchanged():
     assert keys["a/static-d8/seed0"] == "bfe1852cf5ee8bb0"
     assert keys["b/static-d8/seed2"] == "48942f5c07eed59a"
     assert replications.runs("full") == replications.runs("full", exp="ant")
-    assert replicate.shipped_dir("full") == paths.ROOT / "results" / "replicate-ant" / "full"
+    assert archive.shipped_dir("full") == paths.ROOT / "results" / "replicate-ant" / "full"
 
 
 def test_unknown_replication_is_one_clear_error(capsys):
@@ -140,7 +140,7 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
     assert [r.label for r in replicate.missing("ci", ["a"])] == ["a/static-d4@grown-d4/seed0",
                                                                  "a/grown-d4@static-d4/seed0",
                                                                  "a/grown-d4/seed0", "a/static-d4/seed0"]
-    ms = {m["label"]: m for m in replicate.manifests("ci", check=True)}
+    ms = {m["label"]: m for m in archive.run_manifests("ci", check=True)}
     assert set(ms) == {"a/grown-d8/seed0", "a/static-d8/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d8/seed0"]
     assert m["env_steps"] == 2048 and m["computation_version"] >= 2 and m["machine"]["cores"] >= 1
@@ -150,26 +150,26 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
     assert len(weights.files) == 8  # grown to depth 8
     assert set(open_store("ci").frame("runs")["status"]) == {"finished"}
 
-    evals = replicate.shipped_evaluations("ci")
+    evals = archive.shipped_evaluations("ci")
     assert set(evals["approach"]) == {"grown-d8", "static-d8"}
     table = replicate_analysis.headline_table(evals, 50, np.random.default_rng(0), THESIS)
     row = table.set_index(["setting", "pair"]).loc[("a", "grown-d8 vs static-d8")].to_dict()
     assert row["verdict"].startswith("inconclusive: 1 seed")
     assert row["thesis_improvement_pct"] == pytest.approx(72.0, abs=0.1)
 
-    ok = replicate.verify("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
+    ok = ship.verify_runs("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
     assert len(ok) == 1 and ok[0].startswith("OK a/grown-d8/seed0:") and "bit-identical" in ok[0], ok
     # on a copy: a shipped value changed by one ulp is a mismatch naming the row; a changed file fails its checksum
     shutil.copytree(shipped_ci / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    path = replicate.shipped_dir("ci") / "a" / "grown-d8" / "seed0" / "evaluations.csv"
+    path = archive.shipped_dir("ci") / "a" / "grown-d8" / "seed0" / "evaluations.csv"
     df = pd.read_csv(path, float_precision="round_trip")
     df.loc[0, "return"] = np.nextafter(df.loc[0, "return"], np.inf)
     df.to_csv(path, index=False, float_format="%.17g")
-    line = replicate.verify("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)[0]
+    line = ship.verify_runs("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)[0]
     assert line.startswith("MISMATCH a/grown-d8/seed0: evaluation row 0 return"), line
     with pytest.raises(ValueError, match="does not match its MANIFEST"):
-        replicate.manifests("ci", check=True)
+        archive.run_manifests("ci", check=True)
     manifest = json.loads((path.parent / "MANIFEST.json").read_text())
     assert manifest["run_key"] == replications.runs("ci", ["a"])[0].spec.key
 
@@ -180,34 +180,35 @@ def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, mo
     line, not a failure (`make verify-replicate`'s exit status 0)."""
     shutil.copytree(shipped_ci / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    folder = replicate.shipped_dir("ci") / "a" / "grown-d8" / "seed0"
+    folder = archive.shipped_dir("ci") / "a" / "grown-d8" / "seed0"
     manifest = json.loads((folder / "MANIFEST.json").read_text())
     (folder / "MANIFEST.json").write_text(json.dumps({**manifest, "machine": {**manifest["machine"],
                                                                                "cpu": "Another CPU"}}))
-    [line] = replicate.verify("ci", None, stages=1, scratch=tmp_path)
+    [line] = ship.verify_runs("ci", None, stages=1, scratch=tmp_path)
     assert line.startswith("OK a/static-d8/seed0:"), line  # grown-d8 is cheaper, but from another CPU kind
     df = pd.read_csv(folder / "evaluations.csv", float_precision="round_trip")
     df.loc[0, "return"] = np.nextafter(df.loc[0, "return"], np.inf)
     df.to_csv(folder / "evaluations.csv", index=False, float_format="%.17g")
-    [line] = replicate.verify("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
+    [line] = ship.verify_runs("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
     assert line.startswith("OTHER-CPU a/grown-d8/seed0: evaluation row 0 return"), line
-    assert "shipped from a 'Another CPU' CPU" in line and replicate.shipping.verified([line])
-    monkeypatch.setattr(replicate.shipping, "machine", lambda: {"cores": 2, "cpu": "A third CPU", "python": "3"})
-    assert replicate.main(["verify", "--scale", "ci"]) == 0  # retrains grown-d8: cheapest, none from this CPU
+    assert "shipped from a 'Another CPU' CPU" in line and shipping.verified([line])
+    monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "A third CPU", "python": "3"})
+    # retrains grown-d8: cheapest, none from this CPU
+    assert ship.main(["verify", "--exp", "ant", "--scale", "ci"]) == 0
 
 
 def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
     assert [r.label for r in replicate.missing("ci", ["a"], "room")] == [
         "a/static-d1/seed0", "a/static-d4@grown-d4/seed0", "a/grown-d2/seed0", "a/static-d2/seed0"]
-    ms = {m["label"]: m for m in replicate.manifests("ci", check=True, exp="room")}
+    ms = {m["label"]: m for m in archive.run_manifests("ci", check=True, exp="room")}
     assert set(ms) == {"a/grown-d4/seed0", "a/static-d4/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d4/seed0"]
     assert m["name"] == "replicate-room" and m["env_steps"] == 2048
     assert Path(m["path"]) == shipped_room_ci / "results" / "replicate-room" / "ci" / "a" / "grown-d4" / "seed0"
     assert m["spec"]["params"]["normalize_advantage"] is False
     assert len(np.load(Path(m["path"]) / "weights.npz").files) == 4  # grown to depth 4
-    assert replicate.manifests("ci") == []  # Ant's replication sees none of Room's runs
+    assert archive.run_manifests("ci") == []  # Ant's replication sees none of Room's runs
 
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
     listed = [line.split() for line in capsys.readouterr().out.splitlines()]
@@ -218,7 +219,7 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     a_runs = {r.label: r for r in replications.runs("ci", ["a"], "room")}
     partial, fresh = a_runs["a/grown-d2/seed0"], a_runs["a/static-d2/seed0"]
     train(partial.spec, paths.runs_dir("ci"), upto=1, progress=False, tensorboard=False)
-    row = replicate.status("ci", ["a"], "room").set_index("label").loc[partial.label]
+    row = archive.run_status("ci", ["a"], "room").set_index("label").loc[partial.label]
     assert (row["state"], row["banked"], row["stages"]) == ("missing", 1, len(partial.spec.stages)), row
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(partial.label))
@@ -233,7 +234,7 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert prov[0] == {"commit": "earlier attempt"} and prov[1]["commit"] != "earlier attempt", prov
     assert set(prov[1]) == {"commit", "machine", "started"}
 
-    evals = replicate.shipped_evaluations("ci", "room")
+    evals = archive.shipped_evaluations("ci", "room")
     assert set(evals["approach"]) == {"grown-d4", "static-d4"} and evals["action_size"].isna().all()
     table = replicate_analysis.headline_table(evals, 50, np.random.default_rng(0), exp="room")
     assert list(table["pair"]) == ["grown-d4 vs static-d4", "grown-d2 vs static-d2", "grown-d4 vs static-d4"]
@@ -244,26 +245,26 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert np.isnan(row["thesis_improvement_pct"]) and row["thesis_difference"] == pytest.approx(0.99)
     assert set(table["verdict"].iloc[1:]) == {"not run yet"}
 
-    ok = replicate.verify("ci", ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
+    ok = ship.verify_runs("ci", ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
     assert len(ok) == 1 and ok[0].startswith("OK a/grown-d4/seed0:") and "of 4 stage(s) bit-identical" in ok[0], ok
     # a prefix (CI's check of a Room run): the first 1,000 env steps, rounded up to whole rollouts of 2 x 64
-    assert replicate.prefix_spec(a_runs["a/static-d4/seed0"].spec, 1000).stages[0].steps == 1024
-    [ok] = replicate.verify("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
+    assert ship.prefix_spec(a_runs["a/static-d4/seed0"].spec, 1000).stages[0].steps == 1024
+    [ok] = ship.verify_runs("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
     assert ok.startswith("OK a/static-d4/seed0: 6 evaluation rows of the first 1,024 env steps bit-identical"), ok
-    assert replicate.main(["verify", "--exp", "room", "--scale", "ci", "--steps", "1000"]) == 0
+    assert ship.main(["verify", "--exp", "room", "--scale", "ci", "--steps", "1000"]) == 0
     # on a copy: a value beyond the prefix is not looked at, one inside it is a mismatch
     shutil.copytree(shipped_room_ci / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    path = replicate.shipped_dir("ci", "room") / "a" / "static-d4" / "seed0" / "evaluations.csv"
+    path = archive.shipped_dir("ci", "room") / "a" / "static-d4" / "seed0" / "evaluations.csv"
     shipped = pd.read_csv(path, float_precision="round_trip")
     for timestep, verdict in ((1536, "OK"), (512, "MISMATCH")):
         df = shipped.copy()
         i = df.index[(df["kind"] == "periodic") & (df["timestep"] == timestep)][0]
         df.loc[i, "return"] = np.nextafter(df.loc[i, "return"], np.inf)
         df.to_csv(path, index=False, float_format="%.17g")
-        [line] = replicate.verify("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
+        [line] = ship.verify_runs("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
         assert line.startswith(f"{verdict} a/static-d4/seed0"), (timestep, line)
-    assert replicate.nothing_shipped("ci", "ant").startswith("replicate-ant: nothing shipped at scale=ci; `make "
+    assert archive.nothing_shipped("ci", "ant").startswith("replicate-ant: nothing shipped at scale=ci; `make "
                                                              "replicate EXP=ant REPLICATE_SCALE=ci` trains its 8 runs")
 
 

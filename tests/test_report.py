@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from growlib import comparison, report
+from growlib import comparison, report, thesis
 from growlib.experiments import EXPERIMENTS, FAMILIES, experiment
 from growlib.paths import ROOT
 from growlib.store import Store, TrialRow
@@ -209,7 +209,7 @@ def test_comparison_judges_the_return_across_growth(tmp_path):
 
 
 def test_reference_values_are_the_protocols():
-    ref = comparison.THESIS_REFERENCE
+    ref = thesis.THESIS_REFERENCE
     assert ref["ant_cost"] == {"grown-d8": -1875.0, "grown-d4": -1450.0, "static-d2": -1150.0, "static-d4": -1105.0,
                                "static-d8": -1090.0}
     assert ref["room_random_cost"]["static-d1"] == -1.0 and ref["correlation_range"]["deeper-room"] == (0.58, 0.94)
@@ -296,17 +296,17 @@ def test_training_figures_follow_the_thesis_rule():
 
 
 def test_reference_names_exist_in_the_matrix():
-    ref = comparison.THESIS_REFERENCE
+    ref = thesis.THESIS_REFERENCE
     for exp, key in (("deeper-ant", "ant_cost"), ("deeper-room-random", "room_random_cost")):
         roles = {experiment(exp).approach(name).role for name in ref[key]}  # raises on a misspelt name
         assert roles == {"grown", "static"}
     assert set(ref["max_gain"]) <= set(FAMILIES)
     assert set(ref["correlation_range"]) <= set(FAMILIES) | set(EXPERIMENTS)
-    assert set(comparison.CORRELATION_TABLES) == set(ref["correlation_range"])
+    assert set(thesis.CORRELATION_TABLES) == set(ref["correlation_range"])
     labels = {(i, i + a.part) for a in report.ARTIFACTS if a.kind == "correlation" for i in a.ids}
-    for tables in comparison.CORRELATION_TABLES.values():
+    for tables in thesis.CORRELATION_TABLES.values():
         assert all(any(t in label for label in labels) for t in tables), tables
-    for exp, grown in comparison.GROWN_DOES_NOT_WIN:
+    for exp, grown in thesis.GROWN_DOES_NOT_WIN:
         assert experiment(exp).approach(grown).role == "grown" and experiment(exp).family in ref["max_gain"]
 
 

@@ -11,7 +11,7 @@ import shutil
 import pandas as pd
 import pytest
 
-from growlib import comparison, report, site
+from growlib import comparison, pages, report, site
 from growlib.paths import report_dir
 
 REPORT = report_dir()
@@ -37,20 +37,20 @@ def test_a_changed_or_new_result_makes_the_report_stale(tmp_path):
 
 @pytest.mark.parametrize("page", PAGES)
 def test_every_link_and_image_of_the_entry_pages_exists(page):
-    assert site.links(REPORT / page), f"{page} links nothing"
-    assert site.missing_links(REPORT / page) == []
+    assert pages.links(REPORT / page), f"{page} links nothing"
+    assert pages.missing_links(REPORT / page) == []
 
 
 def test_a_broken_link_is_caught(tmp_path):
     """The check above can fail: the pages copied without the files they link."""
     for page in PAGES:
         shutil.copy(REPORT / page, tmp_path / page)
-        assert f"figures/{report.ARTIFACTS[0].stem}.png" in site.missing_links(tmp_path / page)
+        assert f"figures/{report.ARTIFACTS[0].stem}.png" in pages.missing_links(tmp_path / page)
 
 
 @pytest.mark.parametrize("page", PAGES)
 def test_every_figure_table_and_notebook_of_the_report_is_on_the_entry_pages(page):
-    shown = set(site.links(REPORT / page))
+    shown = set(pages.links(REPORT / page))
     files = [p.relative_to(REPORT).as_posix() for folder in ("figures", "tables", "notebooks")
              for p in (REPORT / folder).rglob("*") if p.is_file()]
     assert files and set(files) <= shown, sorted(set(files) - shown)
@@ -59,14 +59,14 @@ def test_every_figure_table_and_notebook_of_the_report_is_on_the_entry_pages(pag
 def test_the_report_holds_every_figure_and_table_of_the_thesis_inventory():
     """Each artifact of the inventory (all 49 thesis ids) as a PNG or a CSV (the heatmap of a correlation table too),
     captioned with its thesis id on both pages."""
-    pages = {p: (REPORT / p).read_text() for p in PAGES}
+    texts = {p: (REPORT / p).read_text() for p in PAGES}
     for a in report.ARTIFACTS:
         suffixes = report.SUFFIXES[a.kind]
         wanted = ([f"figures/{a.stem}.png"] if ".png" in suffixes else []) + \
             ([f"tables/{a.stem}.csv"] if ".csv" in suffixes else [])
         for path in wanted:
             assert (REPORT / path).is_file(), path
-        for text in pages.values():
+        for text in texts.values():
             assert a.ids[0] in text
 
 
@@ -82,9 +82,9 @@ def test_the_comparison_has_thesis_ids_units_and_a_three_valued_agrees():
 
 
 def test_the_pages_run_no_script_and_load_nothing_from_outside():
-    pages = [REPORT / "index.html", *sorted((REPORT / "notebooks").rglob("*.html"))]
-    assert len(pages) > 1
-    for page in pages:
+    html_pages = [REPORT / "index.html", *sorted((REPORT / "notebooks").rglob("*.html"))]
+    assert len(html_pages) > 1
+    for page in html_pages:
         text = page.read_text()
         assert "<script" not in text, page
-        assert not [u for u in site.links(page) if u.startswith(("http:", "https:", "//")) and f'src="{u}"' in text]
+        assert not [u for u in pages.links(page) if u.startswith(("http:", "https:", "//")) and f'src="{u}"' in text]

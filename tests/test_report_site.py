@@ -1,6 +1,6 @@
-"""growlib.site on known inputs: which built files a batch's notebooks wrote (by their papermill run), captions from
-the inventory, a PNG's title and a table's LaTeX caption, downscaled figures, the comparison's three-valued agrees,
-stale sources and broken links."""
+"""growlib.site (with growlib.captions and growlib.pages) on known inputs: which built files a batch's notebooks wrote
+(by their papermill run), captions from the inventory, a PNG's title and a table's LaTeX caption, downscaled figures,
+the comparison's three-valued agrees, stale sources and broken links."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import nbformat  # noqa: E402
 import pandas as pd  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from growlib import comparison, plots, report, site  # noqa: E402
+from growlib import comparison, pages, plots, report, site  # noqa: E402
 
 
 def _executed(path: Path, start: str, end: str, scale: str = "small") -> Path:
@@ -90,7 +90,7 @@ def test_compact_png_downscales_and_keeps_the_title():
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=200)
     plt.close(fig)
-    small = site.compact_png(buf.getvalue(), 0.5, "Fig 5.1: a title")
+    small = pages.compact_png(buf.getvalue(), 0.5, "Fig 5.1: a title")
     with Image.open(io.BytesIO(small)) as im:
         assert im.size == (400, 300) and im.mode == "P" and im.text["Title"] == "Fig 5.1: a title"
     assert len(small) < len(buf.getvalue())
@@ -120,7 +120,7 @@ def test_links_of_html_and_markdown_and_the_missing_ones(tmp_path):
     (tmp_path / "index.html").write_text('<a href="#x">x</a><img src="figures/a.png"><img src="figures/b.png">'
                                          '<a href="https://arxiv.org/abs/2506.11706">paper</a>')
     (tmp_path / "README.md").write_text("![a](figures/a.png) [t](tables/t.csv#top) <a id=\"x\"></a> [in](#x)\n")
-    assert site.links(tmp_path / "index.html") == ["#x", "figures/a.png", "figures/b.png",
+    assert pages.links(tmp_path / "index.html") == ["#x", "figures/a.png", "figures/b.png",
                                                    "https://arxiv.org/abs/2506.11706"]
-    assert site.missing_links(tmp_path / "index.html") == ["figures/b.png"]
-    assert site.missing_links(tmp_path / "README.md") == ["tables/t.csv"]
+    assert pages.missing_links(tmp_path / "index.html") == ["figures/b.png"]
+    assert pages.missing_links(tmp_path / "README.md") == ["tables/t.csv"]

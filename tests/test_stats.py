@@ -1,5 +1,5 @@
-"""Known-answer tests of growlib.stats: IQM, bootstrap CIs, probability of improvement, and the
-tidy tables behind the figures (training curve, incumbent trajectory, budget correlation)."""
+"""Known-answer tests of growlib.stats (and growlib.verdicts, growlib.fewseeds): IQM, bootstrap CIs, probability of
+improvement, and the tidy tables behind the figures (training curve, incumbent trajectory, budget correlation)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rliable import metrics as rly_metrics
 
-from growlib import curves, fewseeds, stats
+from growlib import curves, fewseeds, stats, verdicts
 
 
 def gen(seed: int = 0) -> np.random.Generator:
@@ -427,13 +427,13 @@ def test_studentized_difference_ci_covers_at_five_seeds() -> None:
 
 
 def test_relative_change_takes_no_ratio_near_zero_or_across_signs() -> None:
-    assert stats.relative_change(2.0, 1.0, 0.1) == 100.0
-    assert stats.relative_change(-1500.0, -1000.0, 100.0) == -50.0
-    assert np.isnan(stats.relative_change(0.5, 1e-16, 0.1))  # Monster static-d4's ~1e-16
-    assert np.isnan(stats.relative_change(-0.8, 0.3, 0.1))  # other signs
-    assert stats.no_ratio_reason(0.5, 1e-16, 0.1) == "no ratio: the denominator 1e-16 is within the margin 0.1 of 0"
-    assert stats.no_ratio_reason(-0.8, 0.3, 0.1) == "no ratio: -0.8 and 0.3 have other signs"
-    assert stats.no_ratio_reason(2.0, 1.0, 0.1) == ""
+    assert verdicts.relative_change(2.0, 1.0, 0.1) == 100.0
+    assert verdicts.relative_change(-1500.0, -1000.0, 100.0) == -50.0
+    assert np.isnan(verdicts.relative_change(0.5, 1e-16, 0.1))  # Monster static-d4's ~1e-16
+    assert np.isnan(verdicts.relative_change(-0.8, 0.3, 0.1))  # other signs
+    assert verdicts.no_ratio_reason(0.5, 1e-16, 0.1) == "no ratio: the denominator 1e-16 is within the margin 0.1 of 0"
+    assert verdicts.no_ratio_reason(-0.8, 0.3, 0.1) == "no ratio: -0.8 and 0.3 have other signs"
+    assert verdicts.no_ratio_reason(2.0, 1.0, 0.1) == ""
 
 
 def test_difference_verdict_three_outcomes() -> None:
@@ -444,11 +444,11 @@ def test_difference_verdict_three_outcomes() -> None:
         "equivalent within +-100"
     said = fewseeds.difference_verdict(0.1, shift(787.8, -np.inf, np.inf, 1.0), 3, 100.0, "x", "y")
     assert said.startswith("inconclusive: neither a difference (rank test p = 0.10)"), said
-    assert fewseeds.difference_verdict(1.0, shift(5.0, -np.inf, np.inf, 1.0), 1, 100.0, "x", "y") == stats.ONE_SEED
+    assert fewseeds.difference_verdict(1.0, shift(5.0, -np.inf, np.inf, 1.0), 1, 100.0, "x", "y") == verdicts.ONE_SEED
 
 
 def test_margin_judgement_three_outcomes() -> None:
-    assert stats.margin_judgement(stats.Estimate(10.0, -40.0, 60.0), 100.0) == "no drop beyond the margin"
-    assert stats.margin_judgement(stats.Estimate(-310.0, -335.0, -285.0), 100.0) == "a drop beyond the margin"
-    assert stats.margin_judgement(stats.Estimate(10.0, -244.0, 264.0), 100.0) == "inconclusive"
-    assert stats.margin_judgement(stats.Estimate(10.0, np.nan, np.nan), 100.0) == "inconclusive"
+    assert verdicts.margin_judgement(stats.Estimate(10.0, -40.0, 60.0), 100.0) == "no drop beyond the margin"
+    assert verdicts.margin_judgement(stats.Estimate(-310.0, -335.0, -285.0), 100.0) == "a drop beyond the margin"
+    assert verdicts.margin_judgement(stats.Estimate(10.0, -244.0, 264.0), 100.0) == "inconclusive"
+    assert verdicts.margin_judgement(stats.Estimate(10.0, np.nan, np.nan), 100.0) == "inconclusive"

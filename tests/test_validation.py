@@ -252,12 +252,12 @@ _GOOD = json.dumps({"scale": "ci", "experiment": "deeper-ant", "approach": "grow
 
 
 def _cli(*argv: str) -> None:
-    """``python -m growlib.archive ARGV``: it must exit 2 with one line on stderr, raised here as the error."""
-    from growlib import archive
+    """``python -m growlib.ship ARGV``: it must exit 2 with one line on stderr, raised here as the error."""
+    from growlib import ship
 
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        rc = archive.main(list(argv))
+        rc = ship.main(list(argv))
     assert rc == 2, (rc, err.getvalue())
     raise ValueError(err.getvalue().removesuffix("\n"))
 
