@@ -303,9 +303,10 @@ def compare_hpo(device: torch.device, rep: Report) -> None:
     from growlib import plans, trials
     from growlib.hpo import run_hpo
     from growlib.params import search_space
+    from growlib.study import Study
 
     exp = ex.experiment("deeper-room-random")
-    approach, profile = exp.approach("grown-d2"), ex.get_profile("ci")
+    approach, profile = exp.approach("grown-d2"), Study.of("ci").profile
     out = {}
     with tempfile.TemporaryDirectory(prefix="gpu_check_") as tmp:
         for name in dict.fromkeys((device.type, "cpu")):  # the CPU run once when --device cpu

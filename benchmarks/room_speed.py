@@ -15,9 +15,10 @@ itself on 1 by ~2e-3 after static-d4's first update).
 
 Printed: per configuration and layer the rollout and update seconds (and the update's clipping and Adam steps in it)
 and training env steps/s (rollout + update), the evaluation's seconds; the projected core-hours of the Room
-replication's runs at full scale (``growlib.replications.runs('full', exp='room')``: each stage's env steps at its
-configuration's rate -- grown-d2's depths, and the grown-d4 depths 2 and 3, interpolated linearly in seconds per step
-between depth 1 and 4 and scaled by epochs -- plus its evaluations), and as the last line ``speedup X.XXx``: the
+replication's runs at full scale (``growlib.replications.runs(Study.of('full').profile, exp='room')``: each
+stage's env steps at its configuration's rate -- grown-d2's depths, and the grown-d4 depths 2 and 3, interpolated
+linearly in seconds per step between depth 1 and 4 and scaled by epochs -- plus its evaluations), and as the last
+line ``speedup X.XXx``: the
 geometric mean over the five configurations of sparse over dense training env steps/s.
 
 ``--quick``: rollouts of 5 x 256 steps (the same configurations; per-step costs are those of 5 x 2048 since rollout
@@ -51,6 +52,7 @@ from growlib.chars import CHARS_INPUTS  # noqa: E402
 from growlib.nets import Arch, build_ppo  # noqa: E402
 from growlib.params import PPOParams  # noqa: E402
 from growlib.replications import REPLICATIONS, runs  # noqa: E402
+from growlib.study import Study  # noqa: E402
 from growlib.train import stage_seed  # noqa: E402
 
 ROOM = "Room-Random-10x10"
@@ -179,7 +181,7 @@ def projected_core_hours(t: dict[tuple[str, int], Timing]) -> float:
     eval_s = sum(m.eval_s for m in t.values()) / sum(m.eval_steps for m in t.values())  # s per evaluation env step
     per_eval = sum(m.eval_steps for m in t.values()) / len(t)
     total = 0.0
-    for run in runs("full", exp="room"):
+    for run in runs(Study.of("full").profile, exp="room"):
         spec = run.spec
         for k, (stage, arch) in enumerate(zip(spec.stages, spec.archs, strict=True)):
             total += stage.steps * seconds_per_step(t, run.donor or run.approach, arch.depth, spec.params.n_epochs)
@@ -211,7 +213,7 @@ def main() -> None:
                   f"{t.rate:>8.0f} {t.eval_s:>7.2f}  {diff:>12}", flush=True)
         ratios.append(timings["sparse"][(approach, depth)].rate / timings["dense"][(approach, depth)].rate)
         print(f"{'':<18} sparse / dense: {ratios[-1]:.2f}x", flush=True)
-    n_runs = len(runs("full", exp="room"))
+    n_runs = len(runs(Study.of("full").profile, exp="room"))
     for layer in CHARS_INPUTS:
         print(f"projected core-hours of the Room replication ({n_runs} runs, full scale), {layer}: "
               f"{projected_core_hours(timings[layer]):.0f}")

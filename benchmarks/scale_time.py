@@ -27,6 +27,7 @@ from growlib import experiments as ex  # noqa: E402
 from growlib import plans  # noqa: E402
 from growlib.perf import configure_torch  # noqa: E402
 from growlib.specs import EvalSpec, RunSpec, StageSpec  # noqa: E402
+from growlib.study import Study  # noqa: E402
 from growlib.train import train  # noqa: E402
 
 CONFIG = {"learning_rate": 3e-4, "ent_coef": 0.01, "n_epochs": 10, "batch_size": 64}  # the SB3 defaults
@@ -65,7 +66,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--speedup", type=float, default=1.6, help="throughput of the workers over one")
     args = parser.parse_args()
-    profile = ex.get_profile(args.scale)
+    profile = Study.of(args.scale).profile
     configure_torch(1)
     per_family: dict[str, float] = defaultdict(float)
     rows = []

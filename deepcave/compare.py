@@ -1,7 +1,7 @@
 """Compare DeepCAVE's budget correlations (``deepcave/check.py``'s JSON) with growlib's.
 
 Runs in the MAIN venv. For every (experiment, approach) of the scale's results store, growlib's numbers
-are ``growlib.stats.budget_correlation`` on ``growlib.results.trials(scale)`` (what the notebooks use,
+are ``growlib.stats.budget_correlation`` on ``growlib.results.trials(study)`` (what the notebooks use,
 default ``min_common=3``); DeepCAVE's are its Budget Correlation plugin on the SMAC run folder
 ``data/<scale>/smac/<experiment>/<approach>/<seed>/``, where <experiment> is the one that ran the HPO: an approach
 that shares another experiment's HPO (``Approach.hpo_of``, the wider room experiments' depth-1 baseline) is compared
@@ -39,6 +39,7 @@ from growlib.experiments import experiment
 from growlib.experiments import tuned_in as tuned_in_experiment
 from growlib.results import trials as load_trials
 from growlib.stats import budget_correlation
+from growlib.study import Study
 
 TOL = 0.005 + 1e-9
 """DeepCAVE rounds each correlation to 2 decimals."""
@@ -165,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     deepcave = json.loads(args.deepcave.read_text())
-    trials = load_trials(args.scale)
+    trials = load_trials(Study.of(args.scale))
     pairs, summary, problems = compare(trials, deepcave)
     out = args.out or args.deepcave.with_name("comparison.csv")
     pairs.to_csv(out, index=False)

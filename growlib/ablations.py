@@ -1,5 +1,5 @@
 """Beyond the thesis: how much of the gain is growth and how much the schedule, dormant units,
-and the compute growing saves — tidy frames from a scale's store for notebook 09.
+and the compute growing saves — tidy frames from a study's store for notebook 09.
 
 The approaches compared at equal final size (:func:`ablation_set`, from the matrix's roles: see
 :meth:`growlib.experiments.Experiment.ablations` and :meth:`~growlib.experiments.Experiment.same_size_static`):
@@ -19,42 +19,37 @@ import numpy as np
 import pandas as pd
 
 from growlib import curves, stats, verdicts
-from growlib.experiments import Approach, Experiment, experiment, experiments, get_profile
+from growlib.experiments import Approach, Experiment, experiment, experiments
 from growlib.results import incumbent_trial, tuned
-from growlib.store import Store, open_store
+from growlib.study import Study
 
 
-def _store(scale: str, store: Store | None) -> Store:
-    """`store`, or the scale's results store if None."""
-    return store if store is not None else open_store(scale)
-
-
-def _incumbent_keys(scale: str, experiment_name: str, approach: str, store: Store) -> list[str]:
+def _incumbent_keys(study: Study, experiment_name: str, approach: str) -> list[str]:
     """Run keys of the incumbent trial's runs (one per PPO seed)."""
-    return list(incumbent_trial(scale, experiment_name, approach, store=store)["run_keys"])
+    return list(incumbent_trial(study, experiment_name, approach)["run_keys"])
 
 
-def _present(scale: str, experiment_name: str, approaches: Sequence[str], store: Store) -> list[str]:
-    """The approaches of `approaches` that have trials in the store."""
-    names = set(store.frame("trials").query("experiment == @experiment_name")["approach"])
+def _present(study: Study, experiment_name: str, approaches: Sequence[str]) -> list[str]:
+    """The approaches of `approaches` that have trials in the study's store."""
+    names = set(study.store.frame("trials").query("experiment == @experiment_name")["approach"])
     return [experiment(experiment_name).approach(a).name for a in approaches if a in names]
 
 
 def dormancy_curves(
-    scale: str, experiment_name: str, approaches: Sequence[str], tau: float = 0.1, *, store: Store | None = None,
+    study: Study, experiment_name: str, approaches: Sequence[str], tau: float = 0.1, *,
     rng: np.random.Generator | None = None,
 ) -> dict[str, pd.DataFrame]:
     """Share of tau-dormant extractor units of each approach's incumbent over training: per seed and
     evaluation the mean over layers, then the mean over seeds with a 95% bootstrap CI (columns
     ``timestep, mean, lo, hi, n_seeds``)."""
-    st, rng = _store(scale, store), rng if rng is not None else np.random.default_rng(0)
+    st, rng = study.store, rng if rng is not None else np.random.default_rng(0)
     dormant = st.frame("dormant")
     dormant = dormant[np.isclose(dormant["tau"], tau)]
     out = {}
-    for a in _present(scale, experiment_name, approaches, st):
-        mine = dormant[dormant["run_key"].isin(_incumbent_keys(scale, experiment_name, a, st))]
+    for a in _present(study, experiment_name, approaches):
+        mine = dormant[dormant["run_key"].isin(_incumbent_keys(study, experiment_name, a))]
         per_seed = mine.groupby(["seed", "timestep"], as_index=False)["fraction"].mean()
-        out[a] = curves.mean_ci_over_seeds(per_seed, ["timestep"], "fraction", get_profile(scale).bootstrap, 0.95, rng)
+        out[a] = curves.mean_ci_over_seeds(per_seed, ["timestep"], "fraction", study.profile.bootstrap, 0.95, rng)
     return out
 
 
@@ -71,19 +66,19 @@ def cumulative_flops(stages: pd.DataFrame, timesteps: pd.Series) -> np.ndarray:
 
 
 def flops_curves(
-    scale: str, experiment_name: str, approaches: Sequence[str], *, store: Store | None = None,
+    study: Study, experiment_name: str, approaches: Sequence[str], *,
     rng: np.random.Generator | None = None,
 ) -> dict[str, pd.DataFrame]:
     """Return against cumulative training FLOPs for each approach's incumbent: per seed and
     evaluation the IQM of the episodes, placed at that run's FLOPs so far; then the mean over seeds
     with a 95% bootstrap CI (columns ``flops, mean, lo, hi, n_seeds``)."""
-    st, rng = _store(scale, store), rng if rng is not None else np.random.default_rng(0)
+    st, rng = study.store, rng if rng is not None else np.random.default_rng(0)
     evals = st.frame("evaluations").query("kind == 'periodic'")
     stages = st.frame("stages")
     out = {}
-    for a in _present(scale, experiment_name, approaches, st):
+    for a in _present(study, experiment_name, approaches):
         rows = []
-        for key in _incumbent_keys(scale, experiment_name, a, st):
+        for key in _incumbent_keys(study, experiment_name, a):
             e = evals[evals["run_key"] == key]
             per_eval = e.groupby(["seed", "timestep"], as_index=False)["return"].agg(stats.iqm)
             per_eval["flops"] = cumulative_flops(stages[stages["run_key"] == key], per_eval["timestep"])
@@ -91,22 +86,22 @@ def flops_curves(
         df = pd.concat(rows)
         # seeds share the architecture schedule, so their FLOPs at one timestep agree
         df["flops"] = df.groupby("timestep")["flops"].transform("mean")
-        out[a] = curves.mean_ci_over_seeds(df, ["flops"], "return", get_profile(scale).bootstrap, 0.95, rng)
+        out[a] = curves.mean_ci_over_seeds(df, ["flops"], "return", study.profile.bootstrap, 0.95, rng)
     return out
 
 
 def compute_table(
-    scale: str, experiment_name: str, approaches: Sequence[str], *, store: Store | None = None,
+    study: Study, experiment_name: str, approaches: Sequence[str],
 ) -> pd.DataFrame:
     """Compute accounting per approach: counted training FLOPs and wall time of one incumbent run
     (mean over seeds), and of the whole HPO (every stage of every run of its trials, each counted
     once), with the env steps behind them."""
-    st = _store(scale, store)
+    st = study.store
     trials = st.frame("trials").query("experiment == @experiment_name")
     stages = st.frame("stages")
     rows = []
-    for a in _present(scale, experiment_name, approaches, st):
-        keys = _incumbent_keys(scale, experiment_name, a, st)
+    for a in _present(study, experiment_name, approaches):
+        keys = _incumbent_keys(study, experiment_name, a)
         inc = stages[stages["run_key"].isin(keys)].groupby("run_key")[["train_flops", "wall_s"]].sum()
         all_keys = {k for ks in trials.query("approach == @a")["run_keys"] for k in json.loads(ks)}
         hpo = stages[stages["run_key"].isin(all_keys)]
@@ -119,10 +114,10 @@ def compute_table(
     return pd.DataFrame(rows)
 
 
-def final_returns(scale: str, experiment_name: str, approach: str, *, store: Store | None = None) -> np.ndarray:
+def final_returns(study: Study, experiment_name: str, approach: str) -> np.ndarray:
     """(seeds, episodes) held-out returns after the incumbent's last stage, one row per PPO seed."""
-    st = _store(scale, store)
-    keys = _incumbent_keys(scale, experiment_name, approach, st)
+    st = study.store
+    keys = _incumbent_keys(study, experiment_name, approach)
     ev = st.frame("evaluations").query("kind == 'final'")
     rows = []
     for key in keys:
@@ -132,20 +127,20 @@ def final_returns(scale: str, experiment_name: str, approach: str, *, store: Sto
 
 
 def grown_vs_static(
-    scale: str, pairs: Sequence[tuple[str, str, str]], *, store: Store | None = None,
+    study: Study, pairs: Sequence[tuple[str, str, str]], *,
     rng: np.random.Generator | None = None,
 ) -> pd.DataFrame:
     """For each (experiment, grown approach, other approach): the IQM of held-out returns of both
     incumbents with stratified-bootstrap 95% CIs (seeds resampled, episodes pooled as in rliable's
     ``aggregate_iqm``), and the probability of improvement P(grown > other) across seeds with its CI."""
-    st, rng = _store(scale, store), rng if rng is not None else np.random.default_rng(0)
-    n = get_profile(scale).bootstrap
+    rng = rng if rng is not None else np.random.default_rng(0)
+    n = study.profile.bootstrap
     rows = []
     for exp, grown, other in pairs:
-        present = _present(scale, exp, (grown, other), st)
+        present = _present(study, exp, (grown, other))
         if len(present) < 2:
             continue
-        g, o = final_returns(scale, exp, grown, store=st), final_returns(scale, exp, other, store=st)
+        g, o = final_returns(study, exp, grown), final_returns(study, exp, other)
         iqm_g = stats.stratified_bootstrap_ci(g, n_resamples=n, rng=rng)
         iqm_o = stats.stratified_bootstrap_ci(o, n_resamples=n, rng=rng)
         per_seed_g, per_seed_o = g.mean(axis=1), o.mean(axis=1)
@@ -170,11 +165,11 @@ ABLATION_SETS: tuple[tuple[str, int], ...] = tuple(
 """(experiment, final depth) of every ablation set: each grown approach of the matrix with both ablations."""
 
 
-def available_sets(scale: str) -> list[tuple[str, int]]:
-    """The ablation sets of :data:`ABLATION_SETS` with data at `scale`: those whose grown approach has a trial. A
+def available_sets(study: Study) -> list[tuple[str, int]]:
+    """The ablation sets of :data:`ABLATION_SETS` with data in `study`: those whose grown approach has a trial. A
     partial matrix (one ``FAMILY``, the shipped part of a campaign) has no data for the others, and no figure is
     drawn from nothing."""
-    done = tuned(scale)
+    done = tuned(study)
     return [(e, d) for e, d in ABLATION_SETS if (e, ablation_set(d, e)[0]) in done]
 
 
@@ -238,10 +233,10 @@ def _improvement_rows(versus: pd.DataFrame, exp: str, depth: int, names: list[st
     return rows
 
 
-def _dormancy_rows(scale: str, exp: str, depth: int, grown: str, static: str, store: Store | None,
+def _dormancy_rows(study: Study, exp: str, depth: int, grown: str, static: str,
                    rng: np.random.Generator | None) -> list[dict[str, object]]:
     """The dormant-unit row of one ablation set: the grown and static incumbents' last shares, tau = 0.1."""
-    dorm = dormancy_curves(scale, exp, [grown, static], store=store, rng=rng)
+    dorm = dormancy_curves(study, exp, [grown, static], rng=rng)
     if len(dorm) != 2:
         return []
     g, s = dorm[grown].iloc[-1], dorm[static].iloc[-1]
@@ -271,7 +266,7 @@ def _compute_rows(compute: pd.DataFrame, exp: str, depth: int, names: list[str])
     return rows
 
 
-def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: Store | None = None,
+def answers(study: Study, versus: pd.DataFrame, compute: pd.DataFrame, *,
             rng: np.random.Generator | None = None) -> pd.DataFrame:
     """The three questions, per ablation set, answered from `versus` (:func:`grown_vs_static`) and
     `compute` (:func:`compute_table` rows with an ``experiment`` column):
@@ -285,6 +280,6 @@ def answers(scale: str, versus: pd.DataFrame, compute: pd.DataFrame, *, store: S
     for exp, depth in ABLATION_SETS:
         names = ablation_set(depth, exp)
         rows += _improvement_rows(v, exp, depth, names)
-        rows += _dormancy_rows(scale, exp, depth, names[0], names[3], store, rng)
+        rows += _dormancy_rows(study, exp, depth, names[0], names[3], rng)
         rows += _compute_rows(compute, exp, depth, names)
     return pd.DataFrame(rows, columns=_COLUMNS)

@@ -29,18 +29,19 @@ import pandas as pd
 
 from growlib import paths, shipping
 from growlib.checkpoints import read_sidecars
-from growlib.experiments import experiment, get_profile
+from growlib.experiments import ScaleProfile, experiment
 from growlib.hpo_store import finished_hpo, hpo_trials, stop_unpromoted
 from growlib.plans import run_spec
 from growlib.replications import replication, runs
 from growlib.schema import EPISODE_COMPONENTS
 from growlib.specs import COMPUTATION_VERSION
-from growlib.store import Store, open_store, read_only_frame
+from growlib.store import Store, read_only_frame
+from growlib.study import Study
 
 
-def hpo_dir(scale: str, experiment_name: str, approach: str) -> Path:
-    """Where one HPO of `scale` is shipped."""
-    return paths.ROOT / "results" / paths.check_scale(scale) / experiment_name / approach
+def hpo_dir(study: Study, experiment_name: str, approach: str) -> Path:
+    """Where one HPO of `study` is shipped."""
+    return paths.shipped_dir() / study.scale / experiment_name / approach
 
 
 RUN_TABLES: tuple[str, ...] = ("runs", "stages", "evaluations", "dormant")
@@ -82,23 +83,22 @@ def merge_store(target: Store, source: Path) -> int:
     return int(added)
 
 
-def finished(scale: str, experiment_name: str, approach: str, store: Store) -> bool:
-    """Whether an HPO of `scale` finished in `store` (:func:`growlib.hpo_store.finished_hpo`)."""
-    return finished_hpo(store, experiment_name, experiment(experiment_name).approach(approach),
-                        get_profile(scale)) is not None
+def finished(study: Study, experiment_name: str, approach: str) -> bool:
+    """Whether an HPO finished in `study`'s store (:func:`growlib.hpo_store.finished_hpo`)."""
+    return finished_hpo(study.store, experiment_name, experiment(experiment_name).approach(approach),
+                        study.profile) is not None
 
 
 _TRIAL_IDENTITY = ["trial", "config_id", "budget", "cost", "seed_costs", "run_keys"]
 
 
-def as_shipped(scale: str, experiment_name: str, approach: str, store: Store | None = None) -> bool:
+def as_shipped(study: Study, experiment_name: str, approach: str) -> bool:
     """Whether the working store's trials of an HPO are exactly its shipped ones (imported by ``make hpo``, or
     shipped before): ``make ship`` leaves those as they are (an imported HPO has no checkpoints to export)."""
-    path = hpo_dir(scale, experiment_name, approach) / "store.sqlite"
+    path = hpo_dir(study, experiment_name, approach) / "store.sqlite"
     if not path.is_file():
         return False
-    store = store if store is not None else open_store(scale)
-    mine = hpo_trials(store, experiment_name, approach)[_TRIAL_IDENTITY].reset_index(drop=True)
+    mine = hpo_trials(study.store, experiment_name, approach)[_TRIAL_IDENTITY].reset_index(drop=True)
     theirs = read_only_frame(path, "SELECT * FROM trials WHERE experiment = ? AND approach = ? ORDER BY trial",
                              (experiment_name, approach))[_TRIAL_IDENTITY]
     return mine.equals(theirs)
@@ -121,32 +121,32 @@ def _hpo_manifest(folder: Path, check: bool) -> dict[str, Any]:
     return m
 
 
-def shipped(scale: str, check: bool = True) -> list[dict[str, Any]]:
-    """The MANIFEST of every shipped HPO of `scale` (`check`: every file verified against it)."""
-    root = paths.ROOT / "results" / paths.check_scale(scale)
+def shipped(study: Study, check: bool = True) -> list[dict[str, Any]]:
+    """The MANIFEST of every shipped HPO of `study`'s scale (`check`: every file verified against it)."""
+    root = paths.shipped_dir() / study.scale
     return [_hpo_manifest(p.parent, check) for p in sorted(root.glob(f"*/*/{shipping.MANIFEST}"))]
 
 
-def import_all(scale: str) -> list[str]:
-    """Merge every shipped HPO of `scale` into its working store (rows it has are kept) and copy the SMAC folders
-    it lacks; returns ``experiment/approach`` of each. The runs of a finished shipped HPO that successive halving
-    did not promote (shipped as ``running`` before issue 33) are marked ``stopped`` in the working store."""
-    manifests = shipped(scale)  # every MANIFEST read and checked before the store is opened or written
-    store, out = open_store(scale), []
+def import_all(study: Study) -> list[str]:
+    """Merge every shipped HPO of `study`'s scale into the study's store (rows it has are kept) and copy the SMAC
+    folders it lacks; returns ``experiment/approach`` of each. The runs of a finished shipped HPO that successive
+    halving did not promote (shipped as ``running`` before issue 33) are marked ``stopped`` in the working store."""
+    manifests = shipped(study)  # every MANIFEST read and checked before the store is opened or written
+    out = []
     for m in manifests:
-        merge_store(store, Path(m["path"]) / "store.sqlite")
-        if finished(scale, m["experiment"], m["approach"], store):
-            stop_unpromoted(store, m["experiment"], m["approach"])
-        smac, target = Path(m["path"]) / "smac", paths.smac_dir(scale) / m["experiment"] / m["approach"]
+        merge_store(study.store, Path(m["path"]) / "store.sqlite")
+        if finished(study, m["experiment"], m["approach"]):
+            stop_unpromoted(study.store, m["experiment"], m["approach"])
+        smac, target = Path(m["path"]) / "smac", study.smac_dir / m["experiment"] / m["approach"]
         if smac.is_dir() and not target.exists():
             shutil.copytree(smac, target)
         out.append(f"{m['experiment']}/{m['approach']}")
     return out
 
 
-def shipped_weights(scale: str, experiment_name: str, approach: str, seed: int = 0) -> list[np.ndarray] | None:
+def shipped_weights(study: Study, experiment_name: str, approach: str, seed: int = 0) -> list[np.ndarray] | None:
     """The shipped final extractor weights of an HPO's incumbent run with PPO seed `seed` (None: not shipped)."""
-    path = hpo_dir(scale, experiment_name, approach) / "weights.npz"
+    path = hpo_dir(study, experiment_name, approach) / "weights.npz"
     if not path.is_file():
         return None
     with np.load(path) as z:
@@ -154,9 +154,10 @@ def shipped_weights(scale: str, experiment_name: str, approach: str, seed: int =
         return [z[n] for n in names]
 
 
-def _is_stale(m: dict[str, Any]) -> bool:
-    """Whether a shipped HPO's run keys differ from what this code would run for its configurations."""
-    a, profile = experiment(m["experiment"]).approach(m["approach"]), get_profile(m["scale"])
+def _is_stale(m: dict[str, Any], profile: ScaleProfile) -> bool:
+    """Whether a shipped HPO's run keys differ from what this code would run for its configurations at `profile`
+    (its MANIFEST's scale)."""
+    a = experiment(m["experiment"]).approach(m["approach"])
     rows = read_only_frame(Path(m["path"]) / "store.sqlite", "SELECT config, run_keys FROM trials WHERE "
                            "experiment = ? AND approach = ?", (m["experiment"], m["approach"])).itertuples(index=False)
     rows = [(r.config, r.run_keys) for r in rows]
@@ -164,23 +165,23 @@ def _is_stale(m: dict[str, Any]) -> bool:
     return want != {k for _, ks in rows for k in json.loads(ks)}
 
 
-def stale(scale: str) -> list[str]:
+def stale(study: Study) -> list[str]:
     """One line per shipped HPO whose trials' run keys are not what this code would run for the same
     configurations (a result-changing commit since), naming the commit that made them."""
-    return [f"STALE {m['experiment']}/{m['approach']} (scale={scale}): shipped by {m['commit']} at computation "
+    return [f"STALE {m['experiment']}/{m['approach']} (scale={study.scale}): shipped by {m['commit']} at computation "
             f"version {m['computation_version']}, this code is at {COMPUTATION_VERSION}"
-            for m in shipped(scale, check=False) if _is_stale(m)]
+            for m in shipped(study, check=False) if _is_stale(m, study.profile)]
 
 
-def _keys(approach: Any, config: dict[str, Any], profile: Any) -> list[str]:
+def _keys(approach: Any, config: dict[str, Any], profile: ScaleProfile) -> list[str]:
     return [run_spec(approach, config, s, profile).key for s in range(profile.seeds)]
 
 
-def shipped_trials(scale: str) -> pd.DataFrame:
-    """Every trial of the current (not stale) shipped HPOs of `scale`, with its HPO's MANIFEST ``path`` and
+def shipped_trials(study: Study) -> pd.DataFrame:
+    """Every trial of the current (not stale) shipped HPOs of `study`'s scale, with its HPO's MANIFEST ``path`` and
     ``cpu``."""
     frames = [read_only_frame(Path(m["path"]) / "store.sqlite", "SELECT * FROM trials").assign(
-        path=m["path"], cpu=m["machine"]["cpu"]) for m in shipped(scale) if not _is_stale(m)]
+        path=m["path"], cpu=m["machine"]["cpu"]) for m in shipped(study) if not _is_stale(m, study.profile)]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
@@ -192,57 +193,56 @@ def shipped_hpo_evaluations(path: str | Path, run_key: str) -> pd.DataFrame:
 # --------------------------------------------------------------------------------------------- replication runs
 
 
-def shipped_dir(scale: str = "full", exp: str = "ant") -> Path:
-    """Where replication `exp`'s finished runs are shipped: ``results/<name>/<scale>``."""
-    return paths.ROOT / "results" / replication(exp).name / paths.check_scale(scale)
+def shipped_dir(study: Study, exp: str = "ant") -> Path:
+    """Where replication `exp`'s finished runs at `study`'s scale are shipped: ``results/<name>/<scale>``."""
+    return paths.shipped_dir() / replication(exp).name / study.scale
 
 
-def run_manifests(scale: str = "full", check: bool = False, exp: str = "ant") -> list[dict[str, Any]]:
+def run_manifests(study: Study, check: bool = False, exp: str = "ant") -> list[dict[str, Any]]:
     """The MANIFEST of every shipped run of replication `exp` (`check`: its files verified), with ``label`` and a
     ``stale`` flag: its run key is not what this code would run."""
-    keys = {r.label: r.spec.key for r in runs(scale, exp=exp)}
+    keys = {r.label: r.spec.key for r in runs(study.profile, exp=exp)}
     out = []
-    for path in sorted(shipped_dir(scale, exp).glob(f"*/*/seed*/{shipping.MANIFEST}")):
+    for path in sorted(shipped_dir(study, exp).glob(f"*/*/seed*/{shipping.MANIFEST}")):
         m = shipping.read_manifest(path.parent, check)
         label = f"{m['setting']}/{m.get('arm', m['approach'])}/seed{m['seed']}"
         out.append({**m, "label": label, "stale": keys.get(label) != m["run_key"]})
     return out
 
 
-def run_status(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant", check: bool = False,
+def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "ant", check: bool = False,
                ) -> pd.DataFrame:
-    """One row per run of replication `exp` at `scale`, in campaign order: ``label``, ``run_key``, ``state``
+    """One row per run of replication `exp` at `study`'s scale, in campaign order: ``label``, ``run_key``, ``state``
     (``shipped``, ``stale``: shipped with another key, or ``missing``), ``stages`` (its stage count), ``banked`` (the
     stages of a run not shipped that are finished in this machine's runs folder, which a rerun resumes after; 0 for a
     shipped run), and the shipped run's ``commit`` and ``wall_s`` (`check`: every shipped file verified against
     its MANIFEST)."""
-    shipped_runs = {m["label"]: m for m in run_manifests(scale, check, exp)}
-    runs_root = paths.runs_dir(scale)
+    shipped_runs = {m["label"]: m for m in run_manifests(study, check, exp)}
     rows = []
-    for r in runs(scale, settings, exp):
+    for r in runs(study.profile, settings, exp):
         m = shipped_runs.get(r.label)
         state = "missing" if m is None else "stale" if m["stale"] else "shipped"
-        banked = 0 if state == "shipped" else len(read_sidecars(runs_root, r.spec.key, len(r.spec.stages)))
+        banked = 0 if state == "shipped" else len(read_sidecars(study.runs_dir, r.spec.key, len(r.spec.stages)))
         rows.append({"label": r.label, "run_key": r.spec.key, "state": state, "stages": len(r.spec.stages),
                      "banked": banked, "commit": None if m is None else m["commit"],
                      "wall_s": np.nan if m is None else m["wall_s"]})
     return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "banked", "commit", "wall_s"])
 
 
-def nothing_shipped(scale: str = "full", exp: str = "ant") -> str:
-    """The line that says replication `exp` has nothing shipped at `scale`, and what training it takes."""
-    todo = runs(scale, exp=exp)
+def nothing_shipped(study: Study, exp: str = "ant") -> str:
+    """The line that says replication `exp` has nothing shipped at `study`'s scale, and what training it takes."""
+    scale, todo = study.scale, runs(study.profile, exp=exp)
     steps = sum(s.steps for r in todo for s in r.spec.stages)
     make = f"make replicate EXP={exp}" + ("" if scale == "full" else f" REPLICATE_SCALE={scale}")
     return (f"{replication(exp).name}: nothing shipped at scale={scale}; `{make}` trains its {len(todo)} runs "
             f"({steps:,} env steps of training" + (", a cluster job here" if scale == "full" else "") + ")")
 
 
-def shipped_evaluations(scale: str = "full", exp: str = "ant") -> pd.DataFrame:
+def shipped_evaluations(study: Study, exp: str = "ant") -> pd.DataFrame:
     """The evaluation rows of every current (not stale), checksum-verified shipped run of replication `exp`, with
     ``setting``, ``approach`` and ``seed`` columns."""
     frames = []
-    for m in run_manifests(scale, check=True, exp=exp):
+    for m in run_manifests(study, check=True, exp=exp):
         if m["stale"]:
             continue
         df = pd.read_csv(Path(m["path"]) / "evaluations.csv", float_precision="round_trip")

@@ -65,11 +65,12 @@ def check_runs(runs: str, exp: str = "ant", scale: str = "full", settings: str =
     """RUNS: comma-separated run labels (``a/grown-d8/seed1``) of replication EXP at REPLICATE_SCALE."""
     from growlib.replications import REPLICATIONS
     from growlib.replications import runs as replication_runs
+    from growlib.study import Study
 
     if exp not in REPLICATIONS or scale not in paths.SCALES:
         return None  # EXP / the scale are refused on their own
     chosen = [s for s in settings.split(",") if s in REPLICATIONS[exp].settings] or None
-    valid = [r.label for r in replication_runs(scale, chosen, exp)]
+    valid = [r.label for r in replication_runs(Study.of(scale).profile, chosen, exp)]
     return _each(f"RUNS (EXP={exp})", runs, valid)
 
 

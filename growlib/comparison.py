@@ -14,9 +14,9 @@ import numpy as np
 import pandas as pd
 
 from growlib import results, stats, verdicts
-from growlib.experiments import EXPERIMENTS, experiments, get_profile
+from growlib.experiments import EXPERIMENTS, experiments
 from growlib.report import ANT, ARTIFACTS, CUR, DR
-from growlib.store import Store
+from growlib.study import Study
 from growlib.thesis import (
     CORRELATION_TABLES,
     CURRICULUM_BEST,
@@ -101,24 +101,23 @@ class _Estimates:
     """The incumbents' costs (:func:`growlib.results.seed_cost_estimate`) by (experiment, approach), each
     bootstrapped once, in the order first asked for (they draw from one rng)."""
 
-    def __init__(self, scale: str, store: Store | None, rng: np.random.Generator) -> None:
-        """Estimates at `scale` from `store` (None: the scale's), bootstrapped with `rng`."""
-        self.scale, self.store, self.rng = scale, store, rng
+    def __init__(self, study: Study, rng: np.random.Generator) -> None:
+        """Estimates of `study`, bootstrapped with `rng`."""
+        self.study, self.rng = study, rng
         self.done: dict[tuple[str, str], stats.Estimate] = {}
 
     def __call__(self, exp: str, approach: str) -> stats.Estimate | None:
         """The estimate of `approach` of `exp`; None (asked again next time) while it has no trials."""
         if (exp, approach) not in self.done:
             try:
-                self.done[(exp, approach)] = results.seed_cost_estimate(self.scale, exp, approach, store=self.store,
-                                                                        rng=self.rng)
+                self.done[(exp, approach)] = results.seed_cost_estimate(self.study, exp, approach, rng=self.rng)
             except LookupError:
                 return None
         return self.done[(exp, approach)]
 
     def costs(self, exp: str, approach: str) -> np.ndarray:
         """The incumbent's per-seed costs (call after ``self(exp, approach)`` returned an estimate)."""
-        return np.asarray(results.incumbent_trial(self.scale, exp, approach, store=self.store)["seed_costs"], float)
+        return np.asarray(results.incumbent_trial(self.study, exp, approach)["seed_costs"], float)
 
 
 def _ordered(first: stats.Estimate, second: stats.Estimate, thesis_first: bool, seeds: int) -> str:
@@ -157,7 +156,7 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
     :func:`growlib.verdicts.verdict`. `rng` draws these CIs (not the estimates' rng, whose order pins their CIs).
     The curriculum's pairs switch to 15x15 at the same step (Sec 5.2: "all network growth approaches outperform
     their respective max depth baselines")."""
-    headline, rows, n = "Grown beats static of the same size", [], get_profile(est.scale).bootstrap
+    headline, rows, n = "Grown beats static of the same size", [], est.study.profile.bootstrap
     for exp, grown, static in _same_size_pairs([*THESIS_REFERENCE["max_gain"], "wider-room", "curriculum"]):
         g, s = est(exp, grown), est(exp, static)
         exception = WIDER_DOES_NOT_WIN if EXPERIMENTS[exp].family == "wider-room" else GROWN_DOES_NOT_WIN.get(
@@ -182,7 +181,7 @@ def _same_size_rows(est: _Estimates, seeds: int, rng: np.random.Generator) -> li
     return rows
 
 
-def _growth_rows(scale: str, store: Store | None) -> list[_Row]:
+def _growth_rows(study: Study) -> list[_Row]:
     """The return across growth of every grown approach's incumbent (:func:`growlib.stats.growth_change`
     per seed), with Student's t 95% CI over seeds, against the thesis's claim for its family with the family's
     equivalence margin (:func:`growth_judgement`)."""
@@ -192,7 +191,7 @@ def _growth_rows(scale: str, store: Store | None) -> list[_Row]:
             for a in e.of_role("grown"):
                 quantity = f"{e.name}/{a.name}: return after growth - before"
                 claim = "no drop" if keeps else "a drop"
-                evals = results.incumbent_evaluations(scale, e.name, [a.name], kind="periodic", store=store)
+                evals = results.incumbent_evaluations(study, e.name, [a.name], kind="periodic")
                 c, seeds = growth_estimate(evals)
                 row = _not_judged(headline, quantity, claim, "no evaluations across a growth") if c is None else \
                     _Row(headline, quantity, claim, c.point, c.lo, c.hi,
@@ -310,11 +309,11 @@ def _range_row(key: str, lo: float, hi: float, vals: np.ndarray) -> _Row:
                 "this study's range overlaps the thesis's")
 
 
-def _correlation_rows(scale: str, store: Store | None) -> list[_Row]:
+def _correlation_rows(study: Study) -> list[_Row]:
     """Each thesis range of budget rank correlations beside this study's, and whether Net2Wider's are lower."""
     rows, means = [], {}
     for key, (lo, hi) in THESIS_REFERENCE["correlation_range"].items():
-        vals = _off_diagonal(results.budget_correlation(scale, e, a, store=store)
+        vals = _off_diagonal(results.budget_correlation(study, e, a)
                              for e, a in _correlation_sources(CORRELATION_TABLES[key]))
         means[key] = float(vals.mean()) if len(vals) else np.nan
         rows.extend(_tagged([_range_row(key, lo, hi, vals)], "spearman", CORRELATION_TABLES[key]))
@@ -327,8 +326,8 @@ def _correlation_rows(scale: str, store: Store | None) -> list[_Row]:
     return rows
 
 
-def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generator | None = None) -> pd.DataFrame:
-    """Each headline result of the thesis beside this study's at `scale`.
+def comparison(study: Study, *, rng: np.random.Generator | None = None) -> pd.DataFrame:
+    """Each headline result of the thesis beside this study's (`study`, at its scale).
 
     Columns: ``headline`` (the claim), ``quantity``, ``thesis`` (reference value, as text),
     ``this_study`` (point estimate), ``ci_lo``, ``ci_hi`` (95% bootstrap CI over PPO seeds; NaN where
@@ -348,11 +347,11 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
     equivalence margin m (:data:`growlib.thesis.EQUIVALENCE_MARGINS`): the t 95% CI of (first evaluation after growth
     - last before) above -m is no drop, below -m a drop, straddling -m inconclusive.
     """
-    seeds, ref = get_profile(scale).seeds, THESIS_REFERENCE
+    seeds, ref = study.profile.seeds, THESIS_REFERENCE
     rng = rng if rng is not None else np.random.default_rng(0)
     pairs_rng, _ = rng.spawn(2)  # children: the estimates' own draws stay as they were (the second drew the growth
     # rows' bootstrap CIs, which are t intervals since issue 29: spawned still, so pairs_rng stays what it was)
-    est = _Estimates(scale, store, rng)
+    est = _Estimates(study, rng)
     rows = [  # in this order: the estimates share one rng
         *_cost_rows(est, ANT, ref["ant_cost"], "Ant: incumbent cost after the full budget"),
         *_cost_rows(est, DR, ref["room_random_cost"], "Room Random 10x10: incumbent cost"),
@@ -362,10 +361,10 @@ def comparison(scale: str, *, store: Store | None = None, rng: np.random.Generat
         _best_row(est, CUR, CURRICULUM_BEST, [a.name for a in EXPERIMENTS[CUR].approaches],
                   "Curriculum 10x10 -> 15x15: static depth 1 switching at 1M is the best approach", seeds),
         *_gain_rows(est),
-        *_correlation_rows(scale, store),
-        *_growth_rows(scale, store),
+        *_correlation_rows(study),
+        *_growth_rows(study),
     ]
-    return pd.DataFrame([dict(zip(_COLUMNS, (*r[:6], seeds, *r[6:], scale), strict=True)) for r in rows])
+    return pd.DataFrame([dict(zip(_COLUMNS, (*r[:6], seeds, *r[6:], study.scale), strict=True)) for r in rows])
 
 
 def judged(agrees: str) -> str:

@@ -15,14 +15,14 @@ import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from growlib import checkpoints, paths, shipping
+from growlib import checkpoints, shipping
 from growlib.archive import run_status
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.perf import RUN_THREADS, configure_torch
 from growlib.replications import REPLICATIONS, ReplicationRun, replication, runs
 from growlib.ship import finished_run, ship_finished, ship_run
 from growlib.specs import RunResult, RunSpec
-from growlib.store import open_store
+from growlib.study import Study
 from growlib.train import record, train
 
 # --------------------------------------------------------------------------------------------- running
@@ -47,32 +47,33 @@ def _train_one(spec: RunSpec, runs_root: str) -> RunResult:
     return train(spec, runs_root, progress=False)
 
 
-def missing(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
-    """Replication `exp`'s runs not finished in the scale's runs folder, in campaign order."""
-    return [r for r in runs(scale, settings, exp) if finished_run(r, paths.runs_dir(scale)) is None]
+def missing(study: Study, settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
+    """Replication `exp`'s runs not finished in the runs folder of `study` (the replication's scale), in campaign
+    order."""
+    return [r for r in runs(study.profile, settings, exp) if finished_run(r, study.runs_dir) is None]
 
 
 
-def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_workers: int = 1,
+def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: int = 1,
                 limit: int | None = None, progress: bool = True, labels: Iterable[str] | None = None,
                 exp: str = "ant") -> list[ReplicationRun]:
     """Train replication `exp`'s unfinished runs (only those of `labels` if given; at most `limit`, in campaign
     order) on `n_workers` Dask workers (one torch thread each; 1: in this process, one after the other), recording
     and shipping each as soon as it finishes, before the next one starts on its worker. Returns the runs finished by
     this call."""
-    runs_root, store = paths.runs_dir(scale), open_store(scale)
-    ship_finished(scale, settings, store, exp)
-    todo = missing(scale, settings, exp)
+    runs_root, store = study.runs_dir, study.store
+    ship_finished(study, settings, exp)
+    todo = missing(study, settings, exp)
     if labels is not None:
         wanted = set(labels)
-        unknown = wanted - {r.label for r in runs(scale, settings, exp)}
+        unknown = wanted - {r.label for r in runs(study.profile, settings, exp)}
         if unknown:
             raise ValueError(f"no {replication(exp).name} run {sorted(unknown)}; "
                              f"`python -m growlib.replicate list --exp {exp}` names them")
         todo = [r for r in todo if r.label in wanted]
     todo = todo[:limit]
     if progress:
-        print(f"[replicate] {replication(exp).name} scale={scale}: {len(todo)} run(s) to train on {n_workers} "
+        print(f"[replicate] {replication(exp).name} scale={study.scale}: {len(todo)} run(s) to train on {n_workers} "
               f"worker(s)", flush=True)
     done: list[ReplicationRun] = []
     with dask_client_or_none(n_workers > 1, n_workers) as client:
@@ -92,7 +93,7 @@ def run_missing(scale: str = "full", settings: Iterable[str] | None = None, n_wo
                 run = pending.pop(fut)
                 result = fut.result()
                 record(store, run.spec, result)
-                ship_run(run, scale, store)
+                ship_run(run, study)
                 done.append(run)
                 if progress:
                     print(f"[replicate] done {run.label}: final return {result.stages[-1].final_return:.1f} "
@@ -115,15 +116,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     settings, exp = [s for s in args.settings.split(",") if s], args.exp
     try:
-        runs(args.scale, settings, exp)  # one line for an unknown replication, scale or setting
+        study = Study.of(args.scale)
+        runs(study.profile, settings, exp)  # one line for an unknown replication, scale or setting
     except ValueError as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
     if args.action == "run":
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
-        run_missing(args.scale, settings, args.workers, args.limit, labels=labels, exp=exp)
+        run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp)
     else:
-        for row in run_status(args.scale, settings, exp).itertuples():
+        for row in run_status(study, settings, exp).itertuples():
             banked = f" ({row.banked} of {row.stages} stages banked here; a rerun resumes)" if row.banked else ""
             print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
     return 0

@@ -30,7 +30,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from growlib.experiments import experiment, get_profile
+from growlib.experiments import ScaleProfile, experiment
 from growlib.plans import run_spec, timeline
 from growlib.specs import RunSpec
 
@@ -198,18 +198,18 @@ def _pairs_checked(rep: Replication, setting: Setting) -> None:
                              f"in {rep.experiment}")
 
 
-def runs(scale: str = "full", settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
-    """Every run of replication `exp` at `scale`, in campaign order (setting by setting, pair by pair, seed by
-    seed, grown before static)."""
+def runs(profile: ScaleProfile, settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
+    """Every run of replication `exp` at the scale of `profile`, in campaign order (setting by setting, pair by
+    pair, seed by seed, grown before static)."""
     rep = replication(exp)
-    profile, matrix_exp = get_profile(scale), experiment(rep.experiment)
+    matrix_exp = experiment(rep.experiment)
     out = []
     for name in settings or rep.settings:
         if name not in rep.settings:
             raise ValueError(f"unknown setting {name!r}; valid: {', '.join(rep.settings)}")
         setting = rep.settings[name]
         _pairs_checked(rep, setting)
-        seeds = setting.seeds if scale == "full" else min(setting.seeds, profile.seeds)
+        seeds = setting.seeds if profile.name == "full" else min(setting.seeds, profile.seeds)
         # the first pair seed by seed (grown before static), each reference and control arm seed by seed, then the
         # other pairs (Room: the headline pair and its reference and control before the depth-2 pair)
         pairs = [[(a, a) for a in pair] for pair in setting.pairs]
@@ -224,8 +224,8 @@ def runs(scale: str = "full", settings: Iterable[str] | None = None, exp: str = 
     return out
 
 
-def growth_steps(approach: str, scale: str = "full", exp: str = "ant") -> tuple[int, ...]:
-    """The env steps at which `approach` (or an arm of it, :func:`arm_name`) of replication `exp` grows at `scale`
+def growth_steps(approach: str, profile: ScaleProfile, exp: str = "ant") -> tuple[int, ...]:
+    """The env steps at which `approach` (or an arm of it, :func:`arm_name`) of replication `exp` grows at `profile`
     (vertical lines in the curves)."""
     name = arm_parts(approach)[0]
-    return timeline(experiment(replication(exp).experiment).approach(name), get_profile(scale))["growth"]
+    return timeline(experiment(replication(exp).experiment).approach(name), profile)["growth"]

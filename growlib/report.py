@@ -19,8 +19,8 @@ import pandas as pd
 
 from growlib import results
 from growlib.experiments import EXPERIMENTS, Approach, experiment
-from growlib.paths import ROOT, SCALES, figures_dir
-from growlib.store import Store
+from growlib.paths import ROOT, SCALES
+from growlib.study import Study
 
 NOTEBOOKS: dict[str, str] = {
     "optimization": "03_plot_optimization",
@@ -98,9 +98,9 @@ class Artifact:
         part = f" ({self.part})" if self.part else ""
         return f"{' = '.join(self.ids)}{part}: {KIND_TITLES[self.kind]}\n{', '.join(self.experiments)}{shown}"
 
-    def files(self, scale: str) -> list[Path]:
-        """The files it writes at `scale`."""
-        base = figures_dir(scale) / self.stem
+    def files(self, study: Study) -> list[Path]:
+        """The files it writes in `study`'s figures folder."""
+        base = study.figures_dir / self.stem
         return [base.with_name(base.name + s) for s in SUFFIXES[self.kind]]
 
 
@@ -221,22 +221,22 @@ def artifacts(kind: str) -> list[Artifact]:
     return [a for a in ARTIFACTS if a.kind == kind]
 
 
-def available(items: Sequence[Artifact], scale: str, *, store: Store | None = None) -> list[Artifact]:
-    """The artifacts whose data exist at `scale`: for optimization and hyperparameter artifacts at
+def available(items: Sequence[Artifact], study: Study) -> list[Artifact]:
+    """The artifacts whose data exist in `study`: for optimization and hyperparameter artifacts at
     least one approach of their experiments was tuned, for the others their first (focal) approach
     was. After a whole HPO matrix every artifact is available; the index marks the files of the
     others as missing (a partial HPO, e.g. one ``FAMILY``, or the notebook smoke tests' subset)."""
-    done = results.tuned(scale, store=store)
+    done = results.tuned(study)
     tuned_exps = {e for e, _ in done}
     return [a for a in items if (a.kind in ("optimization", "hyperparameters") and set(a.experiments) & tuned_exps)
             or (a.experiment, a.approaches[0]) in done]
 
 
-def artifact_frame(items: Sequence[Artifact], scale: str) -> pd.DataFrame:
+def artifact_frame(items: Sequence[Artifact], study: Study) -> pd.DataFrame:
     """A table of artifacts (ids, kind, experiments, approaches, files, note) for a notebook's summary."""
     return pd.DataFrame([{"ids": a.label, "kind": a.kind,
                           "experiments": ", ".join(a.experiments), "approaches": ", ".join(a.approaches),
-                          "files": ", ".join(f.name for f in a.files(scale)), "note": a.note} for a in items])
+                          "files": ", ".join(f.name for f in a.files(study)), "note": a.note} for a in items])
 
 
 # --- the inventory and its index ------------------------------------------------------------
@@ -275,26 +275,26 @@ def parse_inventory(markdown: str) -> list[str]:
     return sorted(ids, key=id_key)
 
 
-def index_frame(scale: str, *, store: Store | None = None) -> pd.DataFrame:
+def index_frame(study: Study) -> pd.DataFrame:
     """One row per inventory id: ``thesis_id, files`` (``;``-separated, relative to
-    ``figures_dir(scale)``), ``notebook``, ``experiment`` (``;``-separated if several),
+    ``study.figures_dir``), ``notebook``, ``experiment`` (``;``-separated if several),
     ``scale``, ``exists`` (all its files are on disk) and ``with_trials`` (``k/n``: how many of the
-    approaches it shows have recorded trials in `store`, None: the scale's; a figure drawn from part
+    approaches it shows have recorded trials in the study's store; a figure drawn from part
     of a matrix, e.g. Net2Wider's optimization plot with only the shared depth-1 baseline, is
     partial). Raises if an id has no artifact."""
-    have = results.tuned(scale, store=store)
+    have = results.tuned(study)
     rows = []
     for thesis_id in inventory():
         mine = [a for a in ARTIFACTS if thesis_id in a.ids]
         if not mine:
             raise LookupError(f"{thesis_id} is in the experiment matrix but no artifact regenerates it")
-        files = [f for a in mine for f in a.files(scale)]
+        files = [f for a in mine for f in a.files(study)]
         shown = list(dict.fromkeys((e, ap) for a in mine for e in a.experiments for ap in a.approaches))
         rows.append({
             "thesis_id": thesis_id, "files": ";".join(f.name for f in files),
             "notebook": ";".join(dict.fromkeys(a.notebook for a in mine)),
             "experiment": ";".join(dict.fromkeys(e for a in mine for e in a.experiments)),
-            "scale": scale, "exists": all(f.exists() for f in files),
+            "scale": study.scale, "exists": all(f.exists() for f in files),
             "with_trials": f"{sum(k in have for k in shown)}/{len(shown)}",
         })
     return pd.DataFrame(rows)
@@ -329,14 +329,16 @@ def index_markdown(index: pd.DataFrame) -> str:
     return "\n".join([*lines, "", "## How captions were read", "", *notes, ""])
 
 
-def inventory_line(scale: str, *, store: Store | None = None) -> str:
-    """``make figures``'s last line: how many ids of the thesis inventory have all their files at `scale`, which
-    do not (:func:`index_summary`), and where notebook 08's ``INDEX.md`` is (relative to the repository root)."""
-    index = index_frame(scale, store=store)
-    where = figures_dir(scale) / "INDEX.md"
+def inventory_line(study: Study) -> str:
+    """``make figures``'s last line: how many ids of the thesis inventory have all their files in `study`'s
+    figures folder, which do not (:func:`index_summary`), and where notebook 08's ``INDEX.md`` is (relative to the
+    repository root)."""
+    index = index_frame(study)
+    where = study.figures_dir / "INDEX.md"
     shown = where.relative_to(ROOT) if where.is_relative_to(ROOT) else where
-    return (f"figures scale={scale}: {int(index['exists'].sum())} of {len(index)} thesis ids of the inventory found "
-            f"({index_summary(index)}); index: {shown}{'' if where.exists() else ' (not written: run notebook 08)'}")
+    missing = "" if where.exists() else " (not written: run notebook 08)"
+    return (f"figures scale={study.scale}: {int(index['exists'].sum())} of {len(index)} thesis ids of the inventory "
+            f"found ({index_summary(index)}); index: {shown}{missing}")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -345,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     parser = argparse.ArgumentParser(prog="python -m growlib.report", description=inventory_line.__doc__)
     parser.add_argument("--scale", default="small", choices=SCALES)
-    print(inventory_line(parser.parse_args(argv).scale))
+    print(inventory_line(Study.of(parser.parse_args(argv).scale)))
 
 
 if __name__ == "__main__":

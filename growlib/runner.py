@@ -18,9 +18,8 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from growlib import paths
 from growlib.cluster import dask_client, n_workers_of
-from growlib.experiments import Approach, Experiment, experiment, get_profile, tuned_in
+from growlib.experiments import Approach, Experiment, experiment, tuned_in
 from growlib.hpo import run_hpo
 from growlib.hpo_store import finished_hpo, stop_unpromoted
 from growlib.ids import config_id
@@ -29,7 +28,8 @@ from growlib.params import search_space
 from growlib.perf import check_device
 from growlib.plans import hpo_settings
 from growlib.progress import MEASURED_SOURCE, MEASURED_STEPS_PER_S, MatrixProgress, store_rate
-from growlib.store import Store, TrialRow, open_store
+from growlib.store import Store, TrialRow
+from growlib.study import Study
 from growlib.train import RunFailed, load_result, record, record_failure
 from growlib.trials import TrialFunction
 from growlib.tuning import HPOResult, TrialRecord, TrialResult
@@ -68,11 +68,11 @@ def _failures_recorded(store: Store) -> Iterator[None]:
 
 
 def run_approach(
-    exp: Experiment, approach: Approach, scale: str, n_workers: int = 1, dask_client: Any | str | None = None,
+    exp: Experiment, approach: Approach, study: Study, n_workers: int = 1, dask_client: Any | str | None = None,
     progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None,
     lock_timeout_s: float | None = None,
 ) -> HPOResult:
-    """Tune one approach of `exp` at `scale` (resumes where an interrupted call stopped; an HPO that finished in
+    """Tune one approach of `exp` in `study` (resumes where an interrupted call stopped; an HPO that finished in
     the store, trained here or imported from the shipped results, is read back from it: nothing is asked of SMAC,
     nothing trains).
 
@@ -84,12 +84,11 @@ def run_approach(
     ends, the runs that successive halving did not promote are marked ``stopped`` (as each bracket ends, those of
     the brackets before it).
     """
-    profile = get_profile(scale)
-    store = open_store(scale)
-    fn = TrialFunction(approach, profile, str(paths.runs_dir(scale)), device=device)
+    profile, store = study.profile, study.store
+    fn = TrialFunction(approach, profile, str(study.runs_dir), device=device)
     job = f"{exp.name}/{approach.name}"
     settings = hpo_settings(approach, profile)
-    out_dir = paths.smac_dir(scale) / exp.name
+    out_dir = study.smac_dir / exp.name
     bracket = [0]  # the bracket of the last trial recorded
 
     def on_trial(rec: TrialRecord) -> None:
@@ -100,7 +99,7 @@ def run_approach(
         if report is not None:
             report.trial(job, rec.result.env_steps, rec.replayed)
 
-    with hpo_lock(lock_path(out_dir, approach.name, settings.seed), f"HPO {job} (scale={scale})", lock_timeout_s):
+    with hpo_lock(lock_path(out_dir, approach.name, settings.seed), f"HPO {job} (scale={study.scale})", lock_timeout_s):
         result = finished_hpo(store, exp.name, approach, profile, out_dir / approach.name / str(settings.seed))
         if result is not None:
             for rec in result.records:
@@ -131,13 +130,12 @@ def _recorded_fixed(store: Store, exp: Experiment, approach: Approach, config: d
                        row["origin"], None, replayed=True)
 
 
-def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str, Any],
+def run_fixed(exp: Experiment, approach: Approach, study: Study, config: dict[str, Any],
               progress: bool = True, device: str = "cpu", report: MatrixProgress | None = None) -> HPOResult:
     """Train one fixed configuration through every stage of `approach` (no HPO); every stage is
     recorded as a trial at its budget, so that it plots beside the tuned approaches."""
-    profile = get_profile(scale)
-    store = open_store(scale)
-    fn = TrialFunction(approach, profile, str(paths.runs_dir(scale)), device=device)
+    store = study.store
+    fn = TrialFunction(approach, study.profile, str(study.runs_dir), device=device)
     records = []
     budgets = range(1, approach.n_stages + 1)
     for budget in tqdm(budgets, desc=f"{exp.name}/{approach.name}", disable=None if progress else True):
@@ -153,7 +151,7 @@ def run_fixed(exp: Experiment, approach: Approach, scale: str, config: dict[str,
         if report is not None:
             report.trial(f"{exp.name}/{approach.name}", rec.result.env_steps, rec.replayed)
     result = HPOResult(tuple(records), config, records[-1].result.cost,
-                       sum(r.result.env_steps_per_seed for r in records), False, paths.runs_dir(scale))
+                       sum(r.result.env_steps_per_seed for r in records), False, study.runs_dir)
     if report is not None:
         report.finished(f"{exp.name}/{approach.name}", len(records), result.incumbent_cost,
                         result.env_steps_per_seed)
@@ -178,10 +176,10 @@ def _selected(exps: list[Experiment], approaches: Collection[str] | None) -> dic
 
 
 def run_matrix(
-    names: list[str], scale: str, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
+    names: list[str], study: Study, n_workers: int = 1, scheduler: str | None = None, progress: bool = True,
     approaches: Collection[str] | None = None, device: str = "cpu",
 ) -> dict[tuple[str, str], HPOResult]:
-    """Tune every approach of the experiments `names` at `scale` (or only those named in
+    """Tune every approach of the experiments `names` in `study` (or only those named in
     `approaches`, e.g. to answer one question at a larger scale first), then train the
     fixed-configuration ablations with the incumbents they name.
 
@@ -199,16 +197,15 @@ def run_matrix(
     jobs = list({(t[0].name, t[1].name): t for t in (tuned_in(e, a) for e in exps for a in chosen[e.name]
                                                       if a.fixed_from is None)}.values())
     fixed = [(e, a) for e in exps for a in chosen[e.name] if a.fixed_from is not None]
-    report = _announce(exps, jobs, fixed, scale, n_workers) if progress else None
+    report = _announce(exps, jobs, fixed, study, n_workers) if progress else None
     # an HPO that finished in the store is read back from it in this process: no Dask cluster starts for it
-    profile, store = get_profile(scale), open_store(scale)
-    done = [(e, a) for e, a in jobs if finished_hpo(store, e.name, a, profile) is not None]
+    done = [(e, a) for e, a in jobs if finished_hpo(study.store, e.name, a, study.profile) is not None]
     serial = jobs if n_workers <= 1 and not scheduler else done
-    out = {(e.name, a.name): run_approach(e, a, scale, progress=progress, device=device, report=report)
+    out = {(e.name, a.name): run_approach(e, a, study, progress=progress, device=device, report=report)
            for e, a in serial}
     rest = [j for j in jobs if j not in serial]
     if rest:
-        out |= _run_parallel(rest, scale, n_workers, scheduler, progress, device, report)
+        out |= _run_parallel(rest, study, n_workers, scheduler, progress, device, report)
     out = {(e.name, a.name): out[(e.name, a.name)] for e, a in jobs}  # in the matrix's order
     for e in exps:
         for a in chosen[e.name]:
@@ -218,25 +215,25 @@ def run_matrix(
                 incumbent = out[(e.name, a.fixed_from)].incumbent
                 if incumbent is None:
                     raise RuntimeError(f"{e.name}/{a.fixed_from} has no incumbent to train {a.name} with")
-                out[(e.name, a.name)] = run_fixed(e, a, scale, incumbent, progress, device, report)
+                out[(e.name, a.name)] = run_fixed(e, a, study, incumbent, progress, device, report)
     return out
 
 
 def _announce(exps: list[Experiment], jobs: list[tuple[Experiment, Approach]],
-              fixed: list[tuple[Experiment, Approach]], scale: str, n_workers: int) -> MatrixProgress:
+              fixed: list[tuple[Experiment, Approach]], study: Study, n_workers: int) -> MatrixProgress:
     """The matrix's progress reporter, after its first line: what will run and how long it should take.
     HPOs that already finished in this store (imported from ``results/<scale>/`` or cached) are replayed, not
     trained: they count neither in the env steps nor in the expected time."""
-    profile, store = get_profile(scale), open_store(scale)
+    profile, store = study.profile, study.store
     totals = {f"{e.name}/{a.name}": hpo_settings(a, profile).env_budget_total for e, a in jobs}
     totals |= {f"{e.name}/{a.name}": profile.boundaries(a.stage_steps)[-1] * profile.seeds for e, a in fixed}
     finished = [f"{e.name}/{a.name}" for e, a in [*jobs, *fixed] if finished_hpo(store, e.name, a, profile) is not None]
-    report = MatrixProgress(scale, {k: v for k, v in totals.items() if k not in finished}, n_workers)
+    report = MatrixProgress(study.scale, {k: v for k, v in totals.items() if k not in finished}, n_workers)
     stages = store.frame("stages")
     measured = store_rate(list(zip(stages["step_end"] - stages["step_start"], stages["wall_s"], strict=True)),
                           n_workers) if len(stages) else None
     rate, source = (measured, "this store's finished stages") if measured else (
-        MEASURED_STEPS_PER_S[scale], MEASURED_SOURCE)
+        MEASURED_STEPS_PER_S[study.scale], MEASURED_SOURCE)
     covered = f"{len(finished)} of them finished already (shipped or cached): replayed, not trained" if finished \
         else "nothing finished yet"
     what = f"{len(exps)} experiment(s), {len(jobs)} HPO(s) + {len(fixed)} fixed-configuration run(s)"
@@ -244,12 +241,12 @@ def _announce(exps: list[Experiment], jobs: list[tuple[Experiment, Approach]],
     return report
 
 
-def _run_parallel(jobs: list[tuple[Experiment, Approach]], scale: str, n_workers: int, scheduler: str | None,
+def _run_parallel(jobs: list[tuple[Experiment, Approach]], study: Study, n_workers: int, scheduler: str | None,
                   progress: bool, device: str = "cpu", report: MatrixProgress | None = None,
                   ) -> dict[tuple[str, str], HPOResult]:
     """Every job's HPO driven by its own thread here, all trials on ONE Dask cluster."""
     with dask_client(n_workers, scheduler) as client, ThreadPoolExecutor(max_workers=len(jobs)) as pool:
         workers = n_workers_of(client, n_workers)
-        futures = {(e.name, a.name): pool.submit(run_approach, e, a, scale, workers, client, progress, device, report)
+        futures = {(e.name, a.name): pool.submit(run_approach, e, a, study, workers, client, progress, device, report)
                    for e, a in jobs}
         return {k: f.result() for k, f in futures.items()}

@@ -28,25 +28,25 @@ import numpy as np
 import pandas as pd
 import torch
 
-from growlib import archive, paths, shipping
+from growlib import archive, shipping
 from growlib.checkpoints import final_weights
-from growlib.experiments import experiment, get_profile
+from growlib.experiments import ScaleProfile, experiment
 from growlib.hpo_store import hpo_trials, incumbent_row
 from growlib.perf import RUN_THREADS, configure_torch
 from growlib.replications import ReplicationRun, replication, runs
 from growlib.specs import COMPUTATION_VERSION, RunResult, RunSpec
-from growlib.store import Store, open_store
+from growlib.study import Study
 from growlib.train import load_result, record, train
 from growlib.trials import TrialFunction
 
 # --------------------------------------------------------------------------------------------- shipping
 
 
-def export_hpo(scale: str, experiment_name: str, approach: str, store: Store | None = None) -> Path:
-    """Ship one complete HPO of the scale's working store to :func:`growlib.archive.hpo_dir` (raises if it is not
+def export_hpo(study: Study, experiment_name: str, approach: str) -> Path:
+    """Ship one complete HPO of the study's working store to :func:`growlib.archive.hpo_dir` (raises if it is not
     complete: an unfinished HPO is never shipped as if it were)."""
-    store = store if store is not None else open_store(scale)
-    if not archive.finished(scale, experiment_name, approach, store):
+    scale, store = study.scale, study.store
+    if not archive.finished(study, experiment_name, approach):
         raise ValueError(f"{experiment_name}/{approach} at scale={scale} has not finished: not shipped")
     trials = hpo_trials(store, experiment_name, approach)
     keys = sorted({k for ks in trials["run_keys"] for k in json.loads(ks)})
@@ -56,7 +56,7 @@ def export_hpo(scale: str, experiment_name: str, approach: str, store: Store | N
 
     def fill(tmp: Path) -> dict[str, Any]:
         archive.copy_hpo(store, tmp / "store.sqlite", experiment_name, approach, keys)
-        smac = paths.smac_dir(scale) / experiment_name / approach
+        smac = study.smac_dir / experiment_name / approach
         if smac.is_dir():
             shutil.copytree(smac, tmp / "smac")
         runs_of_best = store.frame("runs", json.loads(best["run_keys"]))
@@ -70,29 +70,30 @@ def export_hpo(scale: str, experiment_name: str, approach: str, store: Store | N
                 "env_steps": int(trials["env_steps"].sum()), "incumbent_cost": float(best["cost"]),
                 "run_keys": len(keys)}
 
-    return shipping.write_folder(archive.hpo_dir(scale, experiment_name, approach), fill)
+    return shipping.write_folder(archive.hpo_dir(study, experiment_name, approach), fill)
 
 
-def ship_hpos(scale: str) -> list[str]:
-    """:func:`export_hpo` every finished HPO of the scale's working store whose trials are not shipped as they are;
+def ship_hpos(study: Study) -> list[str]:
+    """:func:`export_hpo` every finished HPO of the study's working store whose trials are not shipped as they are;
     one line per HPO in the store."""
-    store, lines = open_store(scale), []
-    trials = store.frame("trials")
+    lines = []
+    trials = study.store.frame("trials")
     for exp, approach in sorted(set(zip(trials["experiment"], trials["approach"], strict=True))):
-        if not archive.finished(scale, exp, approach, store):
+        if not archive.finished(study, exp, approach):
             lines.append(f"[ship] {exp}/{approach}: not finished, not shipped")
-        elif archive.as_shipped(scale, exp, approach, store):
+        elif archive.as_shipped(study, exp, approach):
             lines.append(f"[ship] {exp}/{approach}: shipped already, its trials unchanged")
         else:
-            lines.append(f"[ship] {exp}/{approach} -> {export_hpo(scale, exp, approach, store)}")
+            lines.append(f"[ship] {exp}/{approach} -> {export_hpo(study, exp, approach)}")
     return lines
 
 
-def ship_run(run: ReplicationRun, scale: str = "full", store: Store | None = None) -> Path:
-    """Export one finished, recorded replication run to :func:`growlib.archive.shipped_dir`: ``evaluations.csv``,
-    ``stages.csv``, ``weights.npz`` (the final extractor) and the MANIFEST (commit, scale, machine, dates, wall
-    time, env steps, sha256 per file; who trained it from the run folder's ``provenance.json``)."""
-    store = store if store is not None else open_store(scale)
+def ship_run(run: ReplicationRun, study: Study) -> Path:
+    """Export one finished replication run, recorded in the store of `study` (the replication's scale), to
+    :func:`growlib.archive.shipped_dir`: ``evaluations.csv``, ``stages.csv``, ``weights.npz`` (the final extractor)
+    and the MANIFEST (commit, scale, machine, dates, wall time, env steps, sha256 per file; who trained it from the
+    run folder's ``provenance.json``)."""
+    scale, store = study.scale, study.store
     key = run.spec.key
     prov_path = store.runs_root / key / "provenance.json"
     prov = json.loads(prov_path.read_text()) if prov_path.exists() else {"commit": shipping.commit(),
@@ -116,7 +117,7 @@ def ship_run(run: ReplicationRun, scale: str = "full", store: Store | None = Non
             "eval_env_steps": int(evals["length"].sum()),
         }
 
-    return shipping.write_folder(archive.shipped_dir(scale, run.exp) / run.label, fill)
+    return shipping.write_folder(archive.shipped_dir(study, run.exp) / run.label, fill)
 
 
 def finished_run(run: ReplicationRun, runs_root: Path) -> RunResult | None:
@@ -127,18 +128,16 @@ def finished_run(run: ReplicationRun, runs_root: Path) -> RunResult | None:
         return None
 
 
-def ship_finished(scale: str = "full", settings: Iterable[str] | None = None, store: Store | None = None,
-                  exp: str = "ant") -> list[ReplicationRun]:
+def ship_finished(study: Study, settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
     """Record and ship every run of replication `exp` finished in the runs folder but not shipped as it is now
     (e.g. trained by an interrupted call, or on another machine into the same folder); returns them."""
-    store = store if store is not None else open_store(scale)
-    current = {m["label"] for m in archive.run_manifests(scale, exp=exp) if not m["stale"]}
+    current = {m["label"] for m in archive.run_manifests(study, exp=exp) if not m["stale"]}
     out = []
-    for run in runs(scale, settings, exp):
-        result = None if run.label in current else finished_run(run, paths.runs_dir(scale))
+    for run in runs(study.profile, settings, exp):
+        result = None if run.label in current else finished_run(run, study.runs_dir)
         if result is not None:
-            record(store, run.spec, result)
-            ship_run(run, scale, store)
+            record(study.store, run.spec, result)
+            ship_run(run, study)
             out.append(run)
     return out
 
@@ -194,23 +193,23 @@ def evaluation_difference(shipped: pd.DataFrame, result: RunResult, n: int, upto
 # --------------------------------------------------------------------------------------------- verifying HPOs
 
 
-def _retrain_cost(row: pd.Series, profile: Any) -> int:
+def _retrain_cost(row: pd.Series, profile: ScaleProfile) -> int:
     a = experiment(row["experiment"]).approach(row["approach"])
     upto = int(row["budget"]) if a.multi_fidelity else a.n_stages
     return profile.boundaries(a.stage_steps)[upto - 1] * profile.seeds
 
 
-def choose(scale: str, n: int | None, seed: int = 0, cheapest: bool = False) -> pd.DataFrame:
+def choose(study: Study, n: int | None, seed: int = 0, cheapest: bool = False) -> pd.DataFrame:
     """The shipped trials :func:`verify_hpos` retrains: `n` drawn with `seed` (None: all), or the `n` cheapest to
     retrain (a multi-fidelity trial at budget b retrains its runs' first b stages); drawn from the trials shipped
     from this machine's CPU kind where there are any, since only those are checked bit for bit
     (:func:`growlib.shipping.verify_line`)."""
-    df = archive.shipped_trials(scale)
+    df = archive.shipped_trials(study)
     if df.empty or n is None:
         return df
     here = df["cpu"].map(shipping.same_cpu)
     df = df[here].reset_index(drop=True) if here.any() else df
-    profile = get_profile(scale)
+    profile = study.profile
     if cheapest:
         df = df.assign(cost_steps=[_retrain_cost(r, profile) for _, r in df.iterrows()])
         return df.sort_values(["cost_steps", "experiment", "approach", "trial"], kind="stable").head(n)
@@ -238,14 +237,14 @@ def _trial_difference(row: pd.Series, fn: TrialFunction, result: Any) -> str | N
     return None
 
 
-def verify_hpos(scale: str, n: int | None = 3, seed: int = 0, cheapest: bool = False,
+def verify_hpos(study: Study, n: int | None = 3, seed: int = 0, cheapest: bool = False,
                 scratch: str | Path | None = None) -> list[str]:
     """Retrain shipped HPO trials (:func:`choose`) in a scratch folder and compare cost, per-seed costs and every
     evaluation row with the shipped ones, bit for bit; one line per trial (:func:`growlib.shipping.verify_line`):
     ``OK``, or ``MISMATCH`` naming the first difference (``OTHER-CPU`` for a trial shipped from another CPU kind)."""
-    profile, lines = get_profile(scale), []
+    profile, lines = study.profile, []
     with tempfile.TemporaryDirectory(dir=scratch) as tmp:
-        for _, row in choose(scale, n, seed, cheapest).iterrows():
+        for _, row in choose(study, n, seed, cheapest).iterrows():
             what = f"{row['experiment']}/{row['approach']} trial {row['trial']} (budget {row['budget']})"
             fn = TrialFunction(experiment(row["experiment"]).approach(row["approach"]), profile, tmp)
             result = fn(json.loads(row["config"]), int(row["budget"]), 0)
@@ -267,7 +266,7 @@ def prefix_spec(spec: RunSpec, steps: int) -> RunSpec:
     return dataclasses.replace(spec, stages=(dataclasses.replace(spec.stages[0], steps=whole),))
 
 
-def verify_runs(scale: str = "full", labels: Sequence[str] | None = None, stages: int | None = 1,
+def verify_runs(study: Study, labels: Sequence[str] | None = None, stages: int | None = 1,
                 scratch: str | Path | None = None, exp: str = "ant", steps: int | None = None) -> list[str]:
     """Retrain shipped runs of replication `exp` through `stages` stages (None: all) in a scratch folder and compare
     their evaluation rows with the shipped ones (:func:`evaluation_difference`). `steps` retrains only a prefix
@@ -276,8 +275,8 @@ def verify_runs(scale: str = "full", labels: Sequence[str] | None = None, stages
     range are constant, so a prefix is the run's beginning bit for bit). `labels` default to the current run
     cheapest to retrain, of those shipped from this machine's CPU kind where there are any (only they are checked
     bit for bit). One line per run (:func:`growlib.shipping.verify_line`; ``STALE`` runs are not retrained)."""
-    by_label = {m["label"]: m for m in archive.run_manifests(scale, exp=exp)}
-    all_runs = {r.label: r for r in runs(scale, exp=exp)}
+    by_label = {m["label"]: m for m in archive.run_manifests(study, exp=exp)}
+    all_runs = {r.label: r for r in runs(study.profile, exp=exp)}
 
     def upto(run: ReplicationRun) -> int:
         return len(run.spec.stages) if stages is None else min(stages, len(run.spec.stages))
@@ -331,55 +330,56 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=None,
                     help="verify runs: retrain only the first STEPS env steps of stage 0 and compare their evaluations")
     args = ap.parse_args(argv)
-    if args.exp is not None:
-        try:
-            runs(args.scale or "full", [s for s in args.settings.split(",") if s], args.exp)
-        except ValueError as e:  # an unknown replication, scale or setting: one line
-            print(f"{ap.prog}: error: {e}", file=sys.stderr)
-            return 2
     try:
-        return _runs_main(args) if args.exp is not None else _hpos_main(args)
+        study = Study.of(args.scale or ("small" if args.exp is None else "full"))
+        if args.exp is not None:
+            runs(study.profile, [s for s in args.settings.split(",") if s], args.exp)
+    except ValueError as e:  # an unknown scale, replication or setting: one line
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        return _runs_main(args, study) if args.exp is not None else _hpos_main(args, study)
     except shipping.ManifestError as e:  # a damaged shipped folder: one line, before anything is imported
         print(f"[ship] error: {e}", file=sys.stderr)
         return 2
 
 
-def _hpos_main(args: Any) -> int:
+def _hpos_main(args: Any, study: Study) -> int:
     """:func:`main` on the HPOs of a scale."""
-    scale = args.scale or "small"
+    scale = study.scale
     if args.action == "ship":
-        print("\n".join(ship_hpos(scale)))
+        print("\n".join(ship_hpos(study)))
         return 0
     if args.action == "import":
-        names = archive.import_all(scale)
-        print(f"[ship] imported {len(names)} shipped HPO(s) of scale={scale} into {paths.db_path(scale)}")
+        names = archive.import_all(study)
+        print(f"[ship] imported {len(names)} shipped HPO(s) of scale={scale} into {study.db_path}")
         return 0
-    lines = archive.stale(scale)
+    lines = archive.stale(study)
     if args.action == "verify":
-        lines += verify_hpos(scale, None if args.n == "all" else int(args.n), args.seed, args.cheapest)
-    print("\n".join(lines) if lines else f"[ship] nothing shipped at scale={scale}" if not archive.shipped(scale)
+        lines += verify_hpos(study, None if args.n == "all" else int(args.n), args.seed, args.cheapest)
+    print("\n".join(lines) if lines else f"[ship] nothing shipped at scale={scale}" if not archive.shipped(study)
           else f"[ship] every shipped HPO of scale={scale} is current")
     return 0 if shipping.verified([line for line in lines if not line.startswith("STALE")]) else 1
 
 
-def _runs_main(args: Any) -> int:
+def _runs_main(args: Any, study: Study) -> int:
     """:func:`main` on a replication's runs."""
-    scale, exp = args.scale or "full", args.exp
+    scale, exp = study.scale, args.exp
     settings = [s for s in args.settings.split(",") if s]
     name = replication(exp).name
     if args.action == "ship":
-        for run in ship_finished(scale, settings, exp=exp):
-            print(f"[ship] {name} {run.label} -> {archive.shipped_dir(scale, exp) / run.label}")
+        for run in ship_finished(study, settings, exp=exp):
+            print(f"[ship] {name} {run.label} -> {archive.shipped_dir(study, exp) / run.label}")
         return 0
     if args.action == "import":
         print(f"{name}'s runs are read from results/ where they are shipped: nothing to import", file=sys.stderr)
         return 2
     if args.action == "stale":
-        lines = [f"STALE {m['label']}: shipped run key {m['run_key']}" for m in archive.run_manifests(scale, exp=exp)
+        lines = [f"STALE {m['label']}: shipped run key {m['run_key']}" for m in archive.run_manifests(study, exp=exp)
                  if m["stale"]]
         print("\n".join(lines) if lines else f"[ship] every shipped run of {name} at scale={scale} is current")
         return 0
-    lines = verify_runs(scale, None, args.stages or None, exp=exp, steps=args.steps)
+    lines = verify_runs(study, None, args.stages or None, exp=exp, steps=args.steps)
     print("\n".join(lines) if lines else f"[ship] nothing of {name} shipped at scale={scale}: nothing to verify")
     return 0 if shipping.verified(lines) else 1
 

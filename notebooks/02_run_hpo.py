@@ -36,13 +36,14 @@ device: str = "cpu"  # cpu | cuda | auto: where each trial's networks live (envs
 # %%
 from growlib import experiments as ex
 from growlib import results, runner
+from growlib.study import Study
 
+study = Study.of(scale)
 matrix = ex.experiments(family or None)
 only = [a.strip() for a in approaches.split(",") if a.strip()] or None
-profile = ex.get_profile(scale)
 n_runs = (sum(len(e.approaches) for e in matrix) if only is None
           else f"only {', '.join(only)} (and the baselines they need)")
-print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}")
+print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {study.profile}")
 
 # %% [markdown]
 # ## Run every approach of every experiment
@@ -50,7 +51,7 @@ print(f"scale={scale}: {len(matrix)} experiments, HPO runs: {n_runs}; {profile}"
 # approach's HPO runs concurrently and all their trials share one Dask cluster.
 
 # %%
-hpo = runner.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, scheduler=scheduler or None,
+hpo = runner.run_matrix([e.name for e in matrix], study, n_workers=n_workers, scheduler=scheduler or None,
                         approaches=only, device=device)
 
 # %% [markdown]
@@ -58,5 +59,5 @@ hpo = runner.run_matrix([e.name for e in matrix], scale, n_workers=n_workers, sc
 # The best configuration of each approach on its highest budget (cost = −mean final return; lower is better).
 
 # %%
-table = results.incumbents(scale)
+table = results.incumbents(study)
 table[table["experiment"].isin([e.name for e in matrix])]

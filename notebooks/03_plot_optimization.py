@@ -32,19 +32,20 @@ scale: str = "ci"  # ci | small | full
 import matplotlib.pyplot as plt
 
 from growlib import plots, report, results
-from growlib.paths import figures_dir
+from growlib.study import Study
 
-items = report.available(report.artifacts("optimization"), scale)
-report.artifact_frame(items, scale)
+study = Study.of(scale)
+items = report.available(report.artifacts("optimization"), study)
+report.artifact_frame(items, study)
 
 # %%
 for item in items:
-    curves = results.optimization_trajectories(scale, item.experiment, item.approaches)
+    curves = results.optimization_trajectories(study, item.experiment, item.approaches)
     ax = plots.optimization_process(curves)
     ax.set_xlabel("Environment interactions per seed")
     ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.set_title(item.title, fontsize=9)
-    plots.save(ax, figures_dir(scale) / item.stem, scale)
+    plots.save(ax, study.figures_dir / item.stem, scale)
 plt.show()
 
 # %% [markdown]
@@ -52,6 +53,6 @@ plt.show()
 # The best configuration of each approach on its highest budget (cost = −mean final return; lower is better).
 
 # %%
-table = results.incumbents(scale)
-plots.table_to_files(table, figures_dir(scale) / "tab_incumbents", caption=f"Incumbents per approach (scale={scale})")
+table = results.incumbents(study)
+plots.table_to_files(table, study.figures_dir / "tab_incumbents", caption=f"Incumbents per approach (scale={scale})")
 table

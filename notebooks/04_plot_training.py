@@ -36,20 +36,20 @@ import numpy as np
 
 from growlib import plots, report, results
 from growlib.curves import action_size_vs_return, share_by_status
-from growlib.experiments import get_profile
-from growlib.paths import figures_dir
+from growlib.study import Study
 
-rng, n_boot = np.random.default_rng(0), get_profile(scale).bootstrap
-report.artifact_frame(report.available(report.artifacts("training"), scale), scale)
+study = Study.of(scale)
+rng, n_boot = np.random.default_rng(0), study.profile.bootstrap
+report.artifact_frame(report.available(report.artifacts("training"), study), study)
 
 # %%
-for item in report.available(report.artifacts("training"), scale):
-    curves = results.training_curves(scale, item.experiment, item.approaches, rng=rng)
-    growth, switch = results.timelines(item.experiment, item.approaches, scale)
+for item in report.available(report.artifacts("training"), study):
+    curves = results.training_curves(study, item.experiment, item.approaches, rng=rng)
+    growth, switch = results.timelines(item.experiment, item.approaches, study)
     ax = plots.training_process(curves, growth, switch)
     ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.set_title(item.title, fontsize=9)
-    plots.save(ax, figures_dir(scale) / item.stem, scale)
+    plots.save(ax, study.figures_dir / item.stem, scale)
 plt.show()
 
 # %% [markdown]
@@ -58,20 +58,20 @@ plt.show()
 # penalises), not the norm itself; the axis says so.
 
 # %%
-for item in report.available(report.artifacts("action_size"), scale):
-    evals = results.incumbent_evaluations(scale, item.experiment, item.approaches)
+for item in report.available(report.artifacts("action_size"), study):
+    evals = results.incumbent_evaluations(study, item.experiment, item.approaches)
     ax = plots.action_size_vs_return(action_size_vs_return(evals, n_boot, rng=rng))
     ax.set_title(item.title, fontsize=9)
-    plots.save(ax, figures_dir(scale) / item.stem, scale)
+    plots.save(ax, study.figures_dir / item.stem, scale)
 plt.show()
 
 # %% [markdown]
 # ## Monster: share of evaluation episodes ending in death (Fig A.2a: static depth 2, A.2b: static depth 4)
 
 # %%
-for item in report.available(report.artifacts("death_share"), scale):
-    evals = results.incumbent_evaluations(scale, item.experiment, item.approaches)
+for item in report.available(report.artifacts("death_share"), study):
+    evals = results.incumbent_evaluations(study, item.experiment, item.approaches)
     ax = plots.death_share(share_by_status(evals, "death", n_boot, rng=rng))
     ax.set_title(item.title, fontsize=9)
-    plots.save(ax, figures_dir(scale) / item.stem, scale)
+    plots.save(ax, study.figures_dir / item.stem, scale)
 plt.show()

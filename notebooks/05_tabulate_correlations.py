@@ -33,19 +33,20 @@ scale: str = "ci"  # ci | small | full
 import matplotlib.pyplot as plt
 
 from growlib import plots, report, results
-from growlib.paths import figures_dir
+from growlib.study import Study
 
+study = Study.of(scale)
 matrices = {}
-for item in report.available(report.artifacts("correlation"), scale):
-    matrix = results.budget_correlation(scale, item.experiment, item.approaches[0]).round(2)
-    counts = results.budget_common_counts(scale, item.experiment, item.approaches[0])
+for item in report.available(report.artifacts("correlation"), study):
+    matrix = results.budget_correlation(study, item.experiment, item.approaches[0]).round(2)
+    counts = results.budget_common_counts(study, item.experiment, item.approaches[0])
     caption = item.title.replace("\n", " ") + f" (scale={scale}; blank: fewer than 3 configurations on both budgets)"
-    plots.table_to_files(matrix, figures_dir(scale) / item.stem, caption=caption)
-    plots.table_to_files(counts, figures_dir(scale) / f"{item.stem}_n", caption="configurations on both budgets: "
+    plots.table_to_files(matrix, study.figures_dir / item.stem, caption=caption)
+    plots.table_to_files(counts, study.figures_dir / f"{item.stem}_n", caption="configurations on both budgets: "
                          "the n of each cell of " + caption)
     ax = plots.correlation_matrix(matrix, counts=counts)
     ax.set_title(item.title + "\nn: configurations on both budgets; blank: fewer than 3", fontsize=8)
-    plots.save(ax, figures_dir(scale) / item.stem, scale)
+    plots.save(ax, study.figures_dir / item.stem, scale)
     matrices[item.stem] = matrix
 plt.show()
 

@@ -28,13 +28,14 @@ scale: str = "ci"  # ci | small | full
 
 # %%
 from growlib import plots, report, results
-from growlib.paths import figures_dir
+from growlib.study import Study
 
+study = Study.of(scale)
 tables = {}
-for item in report.available(report.artifacts("hyperparameters"), scale):
-    table = results.incumbent_hyperparameters(scale, item.experiments, item.approaches)
+for item in report.available(report.artifacts("hyperparameters"), study):
+    table = results.incumbent_hyperparameters(study, item.experiments, item.approaches)
     caption = item.title.replace("\n", " ") + f" (scale={scale})"
-    plots.table_to_files(table.set_index(["Environment", "Experiment"]), figures_dir(scale) / item.stem,
+    plots.table_to_files(table.set_index(["Environment", "Experiment"]), study.figures_dir / item.stem,
                          caption=caption, float_format=".5f")
     tables[item.stem] = table
 

@@ -30,16 +30,17 @@ scale: str = "ci"  # ci | small | full
 import matplotlib.pyplot as plt
 
 from growlib import plots, report, results
-from growlib.paths import figures_dir
+from growlib.study import Study
 
-items = report.available(report.artifacts("weights"), scale)
-report.artifact_frame(items, scale)
+study = Study.of(scale)
+items = report.available(report.artifacts("weights"), study)
+report.artifact_frame(items, study)
 
 # %%
 for item in items:
-    weights = results.incumbent_weights(scale, item.experiment, item.approaches[0])
+    weights = results.incumbent_weights(study, item.experiment, item.approaches[0])
     titles = [f"Layer {i + 1}  {w.shape[0]}x{w.shape[1]}" for i, w in enumerate(weights)]
     fig, _ = plots.weight_heatmaps(weights, titles)
     fig.suptitle(item.title, fontsize=9)
-    plots.save(fig, figures_dir(scale) / item.stem, scale)
+    plots.save(fig, study.figures_dir / item.stem, scale)
 plt.show()

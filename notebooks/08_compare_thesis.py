@@ -33,12 +33,13 @@ scale: str = "ci"  # ci | small | full
 import pandas as pd
 
 from growlib import comparison, plots, report
-from growlib.paths import figures_dir
+from growlib.study import Study
 
+study = Study.of(scale)
 pd.set_option("display.max_colwidth", 80)
-index = report.index_frame(scale)
-index.drop(columns="exists").to_csv(figures_dir(scale) / "index.csv", index=False)
-(figures_dir(scale) / "INDEX.md").write_text(report.index_markdown(index))
+index = report.index_frame(study)
+index.drop(columns="exists").to_csv(study.figures_dir / "index.csv", index=False)
+(study.figures_dir / "INDEX.md").write_text(report.index_markdown(index))
 print(report.index_summary(index))
 index
 
@@ -59,8 +60,8 @@ index
 # no drop beyond it, a drop beyond it, or inconclusive.
 
 # %%
-table = comparison.comparison(scale)
-plots.table_to_files(table.set_index("quantity"), figures_dir(scale) / "comparison",
+table = comparison.comparison(study)
+plots.table_to_files(table.set_index("quantity"), study.figures_dir / "comparison",
                      caption=f"Thesis headline results vs this study (scale={scale})")
 print(comparison.summary_line(table))
 table

@@ -41,10 +41,11 @@ import pandas as pd
 
 from growlib import ablations as ab
 from growlib import plots, results
-from growlib.paths import figures_dir
+from growlib.study import Study
 
-out, rng = figures_dir(scale), np.random.default_rng(0)
-sets = ab.available_sets(scale)  # a partial matrix draws only the sets it has data for
+study = Study.of(scale)
+out, rng = study.figures_dir, np.random.default_rng(0)
+sets = ab.available_sets(study)  # a partial matrix draws only the sets it has data for
 for exp, depth in sorted(set(ab.ABLATION_SETS) - set(sets)):
     print(f"{exp}, final depth {depth}: not tuned at scale={scale}, no figure")
 
@@ -55,9 +56,9 @@ for exp, depth in sorted(set(ab.ABLATION_SETS) - set(sets)):
 for exp, depth in sets:
     names = ab.ablation_set(depth, exp)
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 3.8), layout="constrained")
-    plots.optimization_process(results.optimization_trajectories(scale, exp, names), ax=left)
-    growth, switch = results.timelines(exp, names, scale)
-    plots.training_process(results.training_curves(scale, exp, names, rng=rng), growth, switch, ax=right)
+    plots.optimization_process(results.optimization_trajectories(study, exp, names), ax=left)
+    growth, switch = results.timelines(exp, names, study)
+    plots.training_process(results.training_curves(study, exp, names, rng=rng), growth, switch, ax=right)
     fig.suptitle(f"{exp}, final depth {depth}")
     plots.save(fig, out / f"beyond_optimization_training_{exp}_d{depth}", scale)
 
@@ -67,8 +68,8 @@ for exp, depth in sets:
 # %%
 for exp, depth in sets:
     names = ab.ablation_set(depth, exp)
-    growth, _ = results.timelines(exp, names, scale)
-    ax = plots.training_process(ab.dormancy_curves(scale, exp, names, rng=rng), growth,
+    growth, _ = results.timelines(exp, names, study)
+    ax = plots.training_process(ab.dormancy_curves(study, exp, names, rng=rng), growth,
                                 ylabel="Dormant extractor units (share, τ=0.1)")
     ax.set_title(f"{exp}, final depth {depth}")
     plots.save(ax, out / f"beyond_dormant_{exp}_d{depth}", scale)
@@ -80,10 +81,10 @@ for exp, depth in sets:
 tables = []
 for exp, depth in sets:
     names = ab.ablation_set(depth, exp)
-    ax = plots.return_vs_flops(ab.flops_curves(scale, exp, names, rng=rng))
+    ax = plots.return_vs_flops(ab.flops_curves(study, exp, names, rng=rng))
     ax.set_title(f"{exp}, final depth {depth}")
     plots.save(ax, out / f"beyond_flops_{exp}_d{depth}", scale)
-    table = ab.compute_table(scale, exp, names)
+    table = ab.compute_table(study, exp, names)
     tables.append(table.assign(experiment=exp))
 compute = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["experiment", "approach"])
 plots.table_to_files(compute, out / "tab_beyond_compute", caption=f"Training FLOPs and wall time (scale={scale})",
@@ -98,9 +99,9 @@ compute
 # pair, but not significant": they show a direction, not evidence.
 
 # %%
-versus = ab.grown_vs_static(scale, ab.equal_size_pairs(), rng=rng)
+versus = ab.grown_vs_static(study, ab.equal_size_pairs(), rng=rng)
 plots.table_to_files(versus, out / "tab_beyond_grown_vs_static",
                      caption=f"IQM of held-out returns and probability of improvement (scale={scale})")
-answers = ab.answers(scale, versus, compute, rng=rng)
+answers = ab.answers(study, versus, compute, rng=rng)
 plots.table_to_files(answers, out / "tab_beyond_answers", caption=f"Answers (scale={scale})", float_format=".3g")
 answers

@@ -66,15 +66,15 @@ import numpy as np
 from IPython.display import display
 
 from growlib import archive, plots, replicate_analysis, replications
-from growlib.experiments import get_profile
-from growlib.paths import figures_dir
+from growlib.study import Study
 
-out, n_boot, evals, rngs = figures_dir(replication_scale), get_profile(replication_scale).bootstrap, {}, {}
+replication = Study.of(replication_scale)  # the replications' scale, not the notebooks' `scale`
+out, n_boot, evals, rngs = replication.figures_dir, replication.profile.bootstrap, {}, {}
 for key, rep in replications.REPLICATIONS.items():
-    status = archive.run_status(replication_scale, exp=key, check=True)
-    evals[key], rngs[key] = archive.shipped_evaluations(replication_scale, key), np.random.default_rng(0)
+    status = archive.run_status(replication, exp=key, check=True)
+    evals[key], rngs[key] = archive.shipped_evaluations(replication, key), np.random.default_rng(0)
     if (status.state == "missing").all():
-        print(archive.nothing_shipped(replication_scale, key))
+        print(archive.nothing_shipped(replication, key))
         continue
     print(f"{rep.name}: {(status.state == 'shipped').sum()} of {len(status)} runs shipped, "
           f"{(status.state == 'stale').sum()} stale")
@@ -94,7 +94,7 @@ for key, rep in replications.REPLICATIONS.items():
             said = verdicts.loc[(setting.name, f"{grown} vs {static}")]
             p = f"exact rank test p = {said['rank_test_p_exact']:.3f}, " if "rank_test_p_exact" in said and np.isfinite(
                 said["rank_test_p_exact"]) else ""
-            ax = plots.training_process(pair, {grown: replications.growth_steps(grown, replication_scale, key)})
+            ax = plots.training_process(pair, {grown: replications.growth_steps(grown, replication.profile, key)})
             ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
             ax.set_title(f"{rep.env}, setting {setting.name} ({setting.description}): {grown} vs {static}\n"
                          f"final held-out return: {said['verdict'].split(':')[0]} ({p}{said['seeds']} seeds)",
@@ -112,7 +112,7 @@ for key, rep in replications.REPLICATIONS.items():
         mine = {a: df for (s, a), df in sizes.items() if s == setting.name}
         if not mine:
             continue
-        ax = plots.training_process(mine, {a: replications.growth_steps(a, replication_scale, key) for a in mine
+        ax = plots.training_process(mine, {a: replications.growth_steps(a, replication.profile, key) for a in mine
                                            if a.startswith("grown")}, ylabel="Mean squared action norm per step")
         ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
         ax.set_title(f"{rep.env}, setting {setting.name}: action size", fontsize=9)

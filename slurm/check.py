@@ -173,10 +173,10 @@ def _session_members(sid: int) -> list[int]:
 
 # ------------------------------------------------------------------------------------------ the drivers
 
-def _trial_table(scale: str, experiment: str, approach: str) -> list[dict]:
+def _trial_table(study, experiment: str, approach: str) -> list[dict]:
     from growlib import results
 
-    df = results.trials(scale, experiment)
+    df = results.trials(study, experiment)
     df = df[df["approach"] == approach].sort_values("trial")
     return json.loads(df[list(COLUMNS)].to_json(orient="records", double_precision=15))
 
@@ -191,13 +191,14 @@ def drive(mode: str, args: argparse.Namespace) -> dict:
     """One HPO in this process (its GROWLIB_ROOT set by the caller): mode local, slurm or scancel."""
     from growlib import experiments as ex
     from growlib import runner
+    from growlib.study import Study
 
-    exp = ex.experiment(args.experiment)
+    exp, study = ex.experiment(args.experiment), Study.of(args.scale)
     approach = exp.approach(args.approach)
     out: dict = {"mode": mode, "growlib_root": os.environ["GROWLIB_ROOT"]}
     t0 = time.perf_counter()
     if mode == "local":
-        runner.run_approach(exp, approach, args.scale, n_workers=N_WORKERS, progress=False)
+        runner.run_approach(exp, approach, study, n_workers=N_WORKERS, progress=False)
     else:
         from dask_jobqueue import SLURMCluster
         from distributed import Client
@@ -220,10 +221,10 @@ def drive(mode: str, args: argparse.Namespace) -> dict:
             out["workers_up_s"] = round(time.perf_counter() - t0, 1)
             out["job_ids"] = sorted(job.job_id for job in cluster.workers.values())
             if mode == "scancel":
-                out["scancel"] = _hpo_with_a_killed_job(ex, exp, approach, args.scale, cluster, client,
+                out["scancel"] = _hpo_with_a_killed_job(ex, exp, approach, study, cluster, client,
                                                         args.scancel_signal)
             else:
-                runner.run_approach(exp, approach, args.scale, n_workers=N_WORKERS, dask_client=client, progress=False)
+                runner.run_approach(exp, approach, study, n_workers=N_WORKERS, dask_client=client, progress=False)
             try:
                 out["worker_peak_rss_mb"] = sorted(round(v, 1) for v in client.run(_peak_rss_mb).values())
             except Exception as e:
@@ -232,11 +233,11 @@ def drive(mode: str, args: argparse.Namespace) -> dict:
             client.close()
             cluster.close()
     out["hpo_s"] = round(time.perf_counter() - t0, 1)
-    out["trials"] = _trial_table(args.scale, exp.name, approach.name)
+    out["trials"] = _trial_table(study, exp.name, approach.name)
     return out
 
 
-def _hpo_with_a_killed_job(ex, exp, approach, scale: str, cluster, client, sig: str) -> dict:
+def _hpo_with_a_killed_job(ex, exp, approach, study, cluster, client, sig: str) -> dict:
     """Run the HPO in a thread; once a worker has been running a trial for a few seconds, scancel its job.
     Returns what was seen: which job, whether the job was replaced, whether the HPO finished or raised."""
     box: dict = {}
@@ -245,7 +246,7 @@ def _hpo_with_a_killed_job(ex, exp, approach, scale: str, cluster, client, sig: 
         from growlib import runner
 
         try:
-            runner.run_approach(exp, approach, scale, n_workers=N_WORKERS, dask_client=client, progress=False)
+            runner.run_approach(exp, approach, study, n_workers=N_WORKERS, dask_client=client, progress=False)
             box["hpo"] = "finished"
         except BaseException as e:  # reported, not raised: the point is to see what happens
             box["hpo"] = f"raised {type(e).__name__}: {e}"

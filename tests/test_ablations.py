@@ -9,6 +9,7 @@ import pytest
 from growlib import ablations as ab
 from growlib import experiments as ex
 from growlib import paths, runner
+from growlib.study import Study
 
 
 @pytest.fixture(scope="module")
@@ -16,9 +17,9 @@ def tiny_study(tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
     mp = pytest.MonkeyPatch()
     mp.setattr(paths, "ROOT", root)
-    exp = ex.experiment("deeper-room-random")
+    exp, study = ex.experiment("deeper-room-random"), Study.of("ci")
     for name in ("grown-d2", "static-d2"):
-        runner.run_approach(exp, exp.approach(name), "ci", progress=False)
+        runner.run_approach(exp, exp.approach(name), study, progress=False)
     yield exp.name
     mp.undo()
 
@@ -31,18 +32,18 @@ def test_cumulative_flops_is_linear_within_stages():
 
 
 def test_dormancy_and_flops_curves(tiny_study):
-    dorm = ab.dormancy_curves("ci", tiny_study, ["grown-d2", "static-d2"])
+    dorm = ab.dormancy_curves(Study.of("ci"), tiny_study, ["grown-d2", "static-d2"])
     assert set(dorm) == {"grown-d2", "static-d2"}
     for df in dorm.values():
         assert list(df.columns) == ["timestep", "mean", "lo", "hi", "n_seeds"]
         assert df["mean"].between(0, 1).all() and (df["lo"] <= df["mean"]).all()
-    flops = ab.flops_curves("ci", tiny_study, ["grown-d2", "static-d2"])
+    flops = ab.flops_curves(Study.of("ci"), tiny_study, ["grown-d2", "static-d2"])
     for df in flops.values():
         assert df["flops"].is_monotonic_increasing and df["flops"].iloc[0] == 0
 
 
 def test_compute_table_and_saving(tiny_study):
-    table = ab.compute_table("ci", tiny_study, ["grown-d2", "static-d2"])
+    table = ab.compute_table(Study.of("ci"), tiny_study, ["grown-d2", "static-d2"])
     assert list(table.approach) == ["grown-d2", "static-d2"]
     assert (table.hpo_flops >= table.run_flops).all() and (table.run_flops > 0).all()
     # both train the same steps (2M-equivalent); the incumbents' configurations differ (epochs, batch), so the
@@ -52,12 +53,13 @@ def test_compute_table_and_saving(tiny_study):
 
 
 def test_grown_vs_static_statistics(tiny_study):
-    df = ab.grown_vs_static("ci", [(tiny_study, "grown-d2", "static-d2"), (tiny_study, "grown-d4", "static-d4")])
+    pairs = [(tiny_study, "grown-d2", "static-d2"), (tiny_study, "grown-d4", "static-d4")]
+    df = ab.grown_vs_static(Study.of("ci"), pairs)
     assert len(df) == 1  # the second pair has no trials here
     row = df.iloc[0]
     assert row.iqm_grown_lo <= row.iqm_grown <= row.iqm_grown_hi and 0 <= row.p_improvement <= 1
-    returns = ab.final_returns("ci", tiny_study, "grown-d2")
-    assert returns.shape == (ex.get_profile("ci").seeds, ex.get_profile("ci").final_episodes)
+    returns = ab.final_returns(Study.of("ci"), tiny_study, "grown-d2")
+    assert returns.shape == (Study.of("ci").profile.seeds, Study.of("ci").profile.final_episodes)
 
 
 def test_answers_cover_the_three_questions():
@@ -71,7 +73,7 @@ def test_answers_cover_the_three_questions():
     compute = pd.DataFrame([{"experiment": "deeper-room-random", "approach": a, "run_flops": r, "hpo_flops": h}
                             for a, r, h in (("grown-d4", 9.0, 50.0), ("grown-d4-fixed", 6.0, 6.0),
                                             ("static-d4", 10.0, 100.0))])
-    got = ab.answers("ci", versus, compute, store=_empty_store())
+    got = ab.answers(Study.of("ci", _empty_store()), versus, compute)
     assert got.answer.tolist() == ["grown beats static", "no clear difference (the 95% CI of P(improvement) "
                                    "contains 0.5)", "the schedule hurts on every seed pair, but not significant "
                                    "(2 seeds: rank test p = 0.33)", "40% of the training FLOPs",
@@ -118,18 +120,18 @@ def test_sets_and_pairs_derived_from_the_matrix_are_todays():
 
 
 def test_dormancy_row_of_a_pair(tiny_study):
-    got = ab._dormancy_rows("ci", tiny_study, 2, "grown-d2", "static-d2", None, np.random.default_rng(0))
-    dorm = ab.dormancy_curves("ci", tiny_study, ["grown-d2", "static-d2"], rng=np.random.default_rng(0))
+    got = ab._dormancy_rows(Study.of("ci"), tiny_study, 2, "grown-d2", "static-d2", np.random.default_rng(0))
+    dorm = ab.dormancy_curves(Study.of("ci"), tiny_study, ["grown-d2", "static-d2"], rng=np.random.default_rng(0))
     g, s = dorm["grown-d2"].iloc[-1], dorm["static-d2"].iloc[-1]
     assert len(got) == 1 and got[0]["answer"].endswith("(1 seed: no CI)")  # ci: one seed
     assert got[0]["measure"] == f"grown-d2 [static-d2: {s['mean']:.3f} ({s.lo:.3f}, {s.hi:.3f})]"
     assert (got[0]["value"], got[0]["lo"], got[0]["hi"]) == (g["mean"], g.lo, g.hi)
-    assert ab._dormancy_rows("ci", tiny_study, 4, "grown-d4", "static-d4", None, None) == []  # no trials
+    assert ab._dormancy_rows(Study.of("ci"), tiny_study, 4, "grown-d4", "static-d4", None) == []  # no trials
 
 
 def test_only_ablation_sets_with_data_are_drawn(tiny_study, monkeypatch):
     """A partial matrix draws no ablation figure from nothing: the tiny study tuned grown-d2/static-d2 only, which
     is in no ablation set; a store where deeper-ant's grown-d8 was tuned has that set alone."""
-    assert ab.available_sets("ci") == []
-    monkeypatch.setattr(ab, "tuned", lambda scale: {("deeper-ant", "grown-d8"), ("deeper-ant", "static-d4")})
-    assert ab.available_sets("ci") == [("deeper-ant", 8)]
+    assert ab.available_sets(Study.of("ci")) == []
+    monkeypatch.setattr(ab, "tuned", lambda study: {("deeper-ant", "grown-d8"), ("deeper-ant", "static-d4")})
+    assert ab.available_sets(Study.of("ci")) == [("deeper-ant", 8)]

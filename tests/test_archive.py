@@ -15,6 +15,7 @@ from growlib import archive, paths, results, runner, ship, shipping, specs
 from growlib.experiments import experiment, get_profile
 from growlib.hpo_store import finished_hpo
 from growlib.store import TrialRow, open_store
+from growlib.study import Study
 
 EXP, APPROACH = "deeper-ant", "static-d2"
 
@@ -26,8 +27,8 @@ def hpo_root(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setattr(paths, "ROOT", root)
     try:
-        runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), "ci", progress=False)
-        ship.export_hpo("ci", EXP, APPROACH)
+        runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), Study.of("ci"), progress=False)
+        ship.export_hpo(Study.of("ci"), EXP, APPROACH)
     finally:
         mp.undo()
     return root
@@ -35,13 +36,13 @@ def hpo_root(tmp_path_factory):
 
 def test_export_ships_the_hpo_whole_with_a_manifest(hpo_root, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", hpo_root)
-    [m] = archive.shipped("ci")
+    [m] = archive.shipped(Study.of("ci"))
     assert (m["experiment"], m["approach"], m["trials"]) == (EXP, APPROACH, 2)
     assert {"store.sqlite", "weights.npz", "smac/0/growlib_journal.jsonl"} <= set(m["files"])
-    folder = archive.hpo_dir("ci", EXP, APPROACH)
+    folder = archive.hpo_dir(Study.of("ci"), EXP, APPROACH)
     with np.load(folder / "weights.npz") as z:
         assert sorted(z.files) == ["seed0_layer0", "seed0_layer1"]  # depth 2, the ci profile's 1 seed
-    assert archive.stale("ci") == []
+    assert archive.stale(Study.of("ci")) == []
 
 
 def test_finished_hpo_is_the_one_answer_of_the_runner_and_the_archive(hpo_root, tmp_path, monkeypatch):
@@ -52,7 +53,7 @@ def test_finished_hpo_is_the_one_answer_of_the_runner_and_the_archive(hpo_root, 
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     store, profile = open_store("ci"), get_profile("ci")
     done = finished_hpo(store, EXP, experiment(EXP).approach(APPROACH), profile)
-    best = results.incumbent_trial("ci", EXP, APPROACH)
+    best = results.incumbent_trial(Study.of("ci"), EXP, APPROACH)
     assert done is not None and [r.index for r in done.records] == [0, 1]
     assert (done.incumbent, done.incumbent_cost) == (best["config"], best["cost"])
     con = sqlite3.connect(paths.db_path("ci"))
@@ -78,21 +79,21 @@ def test_an_unfinished_hpo_is_never_shipped(hpo_root, tmp_path, monkeypatch):
     con.close()
     assert finished_hpo(open_store("ci"), EXP, experiment(EXP).approach(APPROACH), get_profile("ci")) is None
     with pytest.raises(ValueError, match="has not finished: not shipped"):
-        ship.export_hpo("ci", EXP, APPROACH)
+        ship.export_hpo(Study.of("ci"), EXP, APPROACH)
     assert not (tmp_path / "results").exists()
 
 
 def test_a_fresh_clone_reads_the_shipped_hpo_as_if_it_had_run(hpo_root, tmp_path, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", hpo_root)
-    before = results.incumbents("ci")
-    weights = results.incumbent_weights("ci", EXP, APPROACH)
+    before = results.incumbents(Study.of("ci"))
+    weights = results.incumbent_weights(Study.of("ci"), EXP, APPROACH)
     shutil.copytree(hpo_root / "results", tmp_path / "results")  # what a clone has: results/, no data/
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    assert archive.import_all("ci") == [f"{EXP}/{APPROACH}"]
-    assert archive.import_all("ci") == [f"{EXP}/{APPROACH}"] and len(open_store("ci").frame("trials")) == 2
-    after = results.incumbents("ci")
+    assert archive.import_all(Study.of("ci")) == [f"{EXP}/{APPROACH}"]
+    assert archive.import_all(Study.of("ci")) == [f"{EXP}/{APPROACH}"] and len(open_store("ci").frame("trials")) == 2
+    after = results.incumbents(Study.of("ci"))
     assert after.equals(before)
-    assert all(np.array_equal(a, b) for a, b in zip(results.incumbent_weights("ci", EXP, APPROACH), weights,
+    assert all(np.array_equal(a, b) for a, b in zip(results.incumbent_weights(Study.of("ci"), EXP, APPROACH), weights,
                                                     strict=True))
     assert (paths.smac_dir("ci") / EXP / APPROACH).is_dir()  # DeepCAVE reads it
 
@@ -100,9 +101,9 @@ def test_a_fresh_clone_reads_the_shipped_hpo_as_if_it_had_run(hpo_root, tmp_path
 def _move_a_shipped_cost() -> int:
     """Move the shipped trial cheapest to retrain's cost by 1e-9, its MANIFEST updated with it (a result the code
     does not reproduce); returns the trial."""
-    folder = archive.hpo_dir("ci", EXP, APPROACH)
+    folder = archive.hpo_dir(Study.of("ci"), EXP, APPROACH)
     con = sqlite3.connect(folder / "store.sqlite")
-    trial = int(ship.choose("ci", 1, cheapest=True)["trial"].iloc[0])
+    trial = int(ship.choose(Study.of("ci"), 1, cheapest=True)["trial"].iloc[0])
     [cost] = con.execute("SELECT cost FROM trials WHERE trial = ?", (trial,)).fetchone()
     con.execute("UPDATE trials SET cost = ? WHERE trial = ?", (cost + 1e-9, trial))
     con.commit()
@@ -116,15 +117,15 @@ def _move_a_shipped_cost() -> int:
 def test_verify_retrains_and_names_the_first_difference(hpo_root, tmp_path, monkeypatch):
     shutil.copytree(hpo_root / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    [line] = ship.verify_hpos("ci", 1, cheapest=True, scratch=tmp_path)
+    [line] = ship.verify_hpos(Study.of("ci"), 1, cheapest=True, scratch=tmp_path)
     assert line.startswith(f"OK {EXP}/{APPROACH} trial") and "bit-identical" in line, line
     trial = _move_a_shipped_cost()
-    lines = ship.verify_hpos("ci", None, scratch=tmp_path)
+    lines = ship.verify_hpos(Study.of("ci"), None, scratch=tmp_path)
     assert any(x.startswith(f"MISMATCH {EXP}/{APPROACH} trial {trial} (budget 1): cost") for x in lines), lines
     # a changed file without its manifest: refused before anything is read
-    (archive.hpo_dir("ci", EXP, APPROACH) / "weights.npz").write_bytes(b"not weights")
+    (archive.hpo_dir(Study.of("ci"), EXP, APPROACH) / "weights.npz").write_bytes(b"not weights")
     with pytest.raises(ValueError, match="does not match its MANIFEST"):
-        archive.shipped("ci")
+        archive.shipped(Study.of("ci"))
 
 
 def test_a_difference_from_what_another_cpu_kind_shipped_is_named_not_failed(hpo_root, tmp_path, monkeypatch):
@@ -136,7 +137,7 @@ def test_a_difference_from_what_another_cpu_kind_shipped_is_named_not_failed(hpo
     args = ["verify", "--scale", "ci", "--n", "1", "--cheapest"]
     assert ship.main(args) == 1
     monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "Another CPU", "python": "3.11.7"})
-    [line] = ship.verify_hpos("ci", 1, cheapest=True, scratch=tmp_path)
+    [line] = ship.verify_hpos(Study.of("ci"), 1, cheapest=True, scratch=tmp_path)
     assert line.startswith(f"{shipping.OTHER_CPU} {EXP}/{APPROACH} trial {trial} (budget 1): cost"), line
     assert "this one is 'Another CPU'" in line and ship.main(args) == 0
     assert not shipping.verified(["OK a", "MISMATCH b"]) and shipping.verified([line, "OK a"])
@@ -146,9 +147,9 @@ def test_a_result_changing_commit_makes_shipped_hpos_stale_not_wrong(hpo_root, t
     shutil.copytree(hpo_root / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     monkeypatch.setattr(specs, "COMPUTATION_VERSION", specs.COMPUTATION_VERSION + 1)
-    [line] = archive.stale("ci")
+    [line] = archive.stale(Study.of("ci"))
     assert line.startswith(f"STALE {EXP}/{APPROACH} (scale=ci): shipped by ") and "computation version" in line
-    assert ship.verify_hpos("ci", None, scratch=tmp_path) == []  # a stale HPO is reported, never "verified"
+    assert ship.verify_hpos(Study.of("ci"), None, scratch=tmp_path) == []  # a stale HPO is reported, never "verified"
 
 
 def test_reproduce_on_shipped_results_trains_nothing(hpo_root, tmp_path, monkeypatch):
@@ -157,9 +158,9 @@ def test_reproduce_on_shipped_results_trains_nothing(hpo_root, tmp_path, monkeyp
     current)."""
     shutil.copytree(hpo_root / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    archive.import_all("ci")
+    archive.import_all(Study.of("ci"))
     before = open_store("ci").frame("trials")
-    result = runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), "ci", progress=False)
+    result = runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), Study.of("ci"), progress=False)
     assert all(r.replayed for r in result.records) and len(result.records) == 2
     assert not paths.runs_dir("ci").exists() or not any(paths.runs_dir("ci").iterdir())
     assert open_store("ci").frame("trials").equals(before)
@@ -171,9 +172,9 @@ def test_the_first_line_leaves_finished_hpos_out_of_the_work_to_do(hpo_root, tmp
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     e = experiment(EXP)
     jobs = [(e, e.approach(APPROACH)), (e, e.approach("static-d4"))]
-    assert len(runner._announce([e], jobs, [], "ci", 1).totals) == 2  # nothing imported yet
-    archive.import_all("ci")
-    report = runner._announce([e], jobs, [], "ci", 1)
+    assert len(runner._announce([e], jobs, [], Study.of("ci"), 1).totals) == 2  # nothing imported yet
+    archive.import_all(Study.of("ci"))
+    report = runner._announce([e], jobs, [], Study.of("ci"), 1)
     assert report.totals.keys() == {f"{EXP}/static-d4"}
     assert "1 of them finished already (shipped or cached): replayed, not trained" in capsys.readouterr().out
 
@@ -183,15 +184,15 @@ def test_make_ship_after_an_import_leaves_the_imported_hpo_alone(hpo_root, tmp_p
     checkpoints are not in a clone) and must leave their files as they are."""
     shutil.copytree(hpo_root / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    archive.import_all("ci")
+    archive.import_all(Study.of("ci"))
     before = {p: p.read_bytes() for p in (tmp_path / "results").rglob("*") if p.is_file()}
-    assert archive.as_shipped("ci", EXP, APPROACH)
+    assert archive.as_shipped(Study.of("ci"), EXP, APPROACH)
     assert ship.main(["ship", "--scale", "ci"]) == 0
     assert f"[ship] {EXP}/{APPROACH}: shipped already, its trials unchanged" in capsys.readouterr().out
     assert {p: p.read_bytes() for p in (tmp_path / "results").rglob("*") if p.is_file()} == before
-    archive.shipped("ci", check=True)  # every checksum still holds
+    archive.shipped(Study.of("ci"), check=True)  # every checksum still holds
     con = sqlite3.connect(paths.db_path("ci"))
     con.execute("UPDATE trials SET cost = cost + 1 WHERE trial = 1")
     con.commit()
     con.close()
-    assert not archive.as_shipped("ci", EXP, APPROACH)  # retrained differently: ship exports it again
+    assert not archive.as_shipped(Study.of("ci"), EXP, APPROACH)  # retrained differently: ship exports it again

@@ -118,9 +118,9 @@ def test_deepcave_check_on_ci_hpo():
 def test_deepcave_check_on_a_tiny_ci_store(tmp_path):
     """The same make targets on a store this test builds: the ci HPO of deeper-ant/grown-d4 (4 budgets,
     ~1-2 min on 2 workers) in a scratch GROWLIB_ROOT."""
-    code = ("from growlib import experiments as ex, runner\n"
+    code = ("from growlib import experiments as ex, runner\nfrom growlib.study import Study\n"
             "e = ex.experiment('deeper-ant')\n"
-            "runner.run_approach(e, e.approach('grown-d4'), 'ci', n_workers=2, progress=False)\n")
+            "runner.run_approach(e, e.approach('grown-d4'), Study.of('ci'), n_workers=2, progress=False)\n")
     env = {**os.environ, "GROWLIB_ROOT": str(tmp_path), "OMP_NUM_THREADS": "1"}
     subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, check=True, timeout=900)
     out = _make_check(tmp_path / "data" / "ci", tmp_path)
@@ -148,9 +148,10 @@ def test_a_shared_baseline_is_looked_for_where_its_hpo_ran(tmp_path):
     deeper one's HPO); its SMAC folder is the deeper one's alone, and the comparison finds it there (``make
     deepcave-check SCALE=ci`` failed on the whole matrix: 'wider-room-monster/static-d1: no SMAC run folder')."""
     from growlib.results import trials
+    from growlib.study import Study
 
     compare = _compare_module()
-    df = trials("ci", store=_shared_baseline_store(tmp_path))
+    df = trials(Study.of("ci", _shared_baseline_store(tmp_path)))
     assert {"deeper-room-monster", "wider-room-monster"} <= set(df["experiment"])  # the shared copy is there
     dc = {"runs": [_dc_run("deeper-room-monster", "static-d1")], "failed": []}
     assert compare.compare(df, dc)[2] == []

@@ -24,6 +24,7 @@ from growlib.nets import Arch, build_ppo, extractor_mlp
 from growlib.params import PPOParams
 from growlib.perf import DEVICES, resolve_device, rollout_flops_per_step, update_flops
 from growlib.specs import EvalSpec, RunSpec, StageSpec
+from growlib.study import Study
 from growlib.train import train
 
 pytestmark = pytest.mark.filterwarnings("ignore:You are trying to run PPO on the GPU")  # SB3, for meta
@@ -189,7 +190,7 @@ def test_device_is_not_part_of_a_run_key():
     with pytest.raises(ValueError, match="unknown device 'gpu'"):
         trials.TrialFunction(approach, profile, "runs", device="gpu")
     with pytest.raises(ValueError, match="unknown device 'gpu'"):  # before any HPO starts
-        runner.run_matrix(["deeper-room-random"], "ci", device="gpu")
+        runner.run_matrix(["deeper-room-random"], Study.of("ci"), device="gpu")
 
 
 def _tiny_spec() -> RunSpec:

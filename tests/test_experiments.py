@@ -12,6 +12,7 @@ from growlib import paths, plans, runner, trials
 from growlib.nets import Arch
 from growlib.params import PPOParams
 from growlib.store import Store
+from growlib.study import Study
 from growlib.tuning import rung_sizes
 
 FULL = ex.get_profile("full")
@@ -168,7 +169,7 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     exp = ex.experiment("deeper-room-random")
     approach = exp.approach("grown-d2")
-    result = runner.run_approach(exp, approach, "ci", progress=False)
+    result = runner.run_approach(exp, approach, Study.of("ci"), progress=False)
     ci = ex.get_profile("ci")
     schedule = plans.rung_schedule(approach, ci)
     budgets = [r.budget for r in result.records]
@@ -185,7 +186,7 @@ def test_real_tiny_hpo_end_to_end(tmp_path, monkeypatch):
     assert promoted.env_steps == ci.stage_steps(approach.stage_steps)[1] * ci.seeds  # only the new stage is spent
     assert math.isclose(result.incumbent_cost, trials[trials.budget == 2].cost.min())
     assert (result.run_dir / "runhistory.json").is_file()
-    again = runner.run_approach(exp, approach, "ci", progress=False)
+    again = runner.run_approach(exp, approach, Study.of("ci"), progress=False)
     assert [r.replayed for r in again.records] == [True] * len(result.records)
     assert again.incumbent_cost == result.incumbent_cost and len(store.frame("trials")) == len(trials)
 
@@ -209,7 +210,7 @@ def test_fixed_configuration_ablation_trains_every_stage(tmp_path, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     exp = ex.experiment("deeper-room-random")
     config = {"learning_rate": 0.001, "ent_coef": 0.01, "n_epochs": 5, "batch_size": 64}
-    result = runner.run_fixed(exp, exp.approach("grown-d4-fixed"), "ci", config, progress=False)
+    result = runner.run_fixed(exp, exp.approach("grown-d4-fixed"), Study.of("ci"), config, progress=False)
     trials = Store(paths.db_path("ci")).frame("trials")
     assert trials.budget.tolist() == [1, 2, 3, 4] and set(trials.config_id) == {result.records[0].config_id}
     assert trials.origin.str.startswith("fixed: incumbent of static-d4").all()
@@ -240,12 +241,12 @@ def test_run_matrix_can_run_only_some_approaches(monkeypatch):
                         type("R", (), {"incumbent": {"lr": 1e-3}})())
     monkeypatch.setattr(runner, "run_fixed", lambda e, a, scale, config, progress, *args, **kw:
                         calls.append((e.name, a.name, config)))
-    runner.run_matrix(["deeper-room-random", "deeper-ant"], "ci", approaches=["grown-d8", "grown-d4-fixed"])
+    runner.run_matrix(["deeper-room-random", "deeper-ant"], Study.of("ci"), approaches=["grown-d8", "grown-d4-fixed"])
     assert calls == [("deeper-room-random", "static-d4"), ("deeper-ant", "grown-d8"), ("deeper-ant", "static-d4"),
                      ("deeper-room-random", "grown-d4-fixed", {"lr": 1e-3}),
                      ("deeper-ant", "grown-d4-fixed", {"lr": 1e-3})]
     with pytest.raises(ValueError, match=r"approaches \['grown-d16'\]"):
-        runner.run_matrix(["deeper-ant"], "ci", approaches=["grown-d16"])
+        runner.run_matrix(["deeper-ant"], Study.of("ci"), approaches=["grown-d16"])
 
 
 def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(tmp_path):

@@ -13,6 +13,7 @@ import pytest
 from growlib import archive, paths, runner, trials
 from growlib.experiments import experiment
 from growlib.store import open_store
+from growlib.study import Study
 
 EXP, APPROACH = "deeper-ant", "grown-d4"
 
@@ -32,7 +33,7 @@ def ci_root(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setattr(paths, "ROOT", root)
     try:
-        runner.run_matrix([EXP], "ci", approaches=[APPROACH], progress=False)
+        runner.run_matrix([EXP], Study.of("ci"), approaches=[APPROACH], progress=False)
     finally:
         mp.undo()
     return root
@@ -52,14 +53,14 @@ def test_a_rerun_of_a_finished_ci_hpo_trains_nothing(ci_root, tmp_path, monkeypa
     files, trials = _run_files("ci"), open_store("ci").frame("trials")
     assert len(list(paths.runs_dir("ci").iterdir())) == 4
     _train_nothing(monkeypatch)  # in this process; Dask workers would be other processes: the files tell
-    out = runner.run_matrix([EXP], "ci", approaches=[APPROACH], n_workers=n_workers, progress=False)
+    out = runner.run_matrix([EXP], Study.of("ci"), approaches=[APPROACH], n_workers=n_workers, progress=False)
     assert _run_files("ci") == files and len(list(paths.runs_dir("ci").iterdir())) == 4
     assert open_store("ci").frame("trials").equals(trials)
     assert all(r.replayed for r in out[(EXP, APPROACH)].records)
     # the store gone (its journal and run folders left): the journal replays, still nothing trains
     for p in paths.data_dir("ci").glob("results.sqlite*"):
         p.unlink()
-    again = runner.run_matrix([EXP], "ci", approaches=[APPROACH], n_workers=n_workers, progress=False)
+    again = runner.run_matrix([EXP], Study.of("ci"), approaches=[APPROACH], n_workers=n_workers, progress=False)
     assert _run_files("ci") == files and len(list(paths.runs_dir("ci").iterdir())) == 4
     assert [r.config_id for r in again[(EXP, APPROACH)].records] == list(trials["config_id"])
     assert set(open_store("ci").frame("runs")["status"]) == {"finished", "stopped"}
@@ -79,17 +80,17 @@ def test_no_run_of_a_finished_hpo_reads_running(ci_root, monkeypatch):
 def test_a_shipped_small_hpo_imported_into_a_fresh_store_trains_nothing(tmp_path, monkeypatch):
     """The shipped small deeper-ant/grown-d4 (trained on an Intel VM): imported, rerun: no run folder, no SMAC asked,
     its trials as shipped, none of its runs ``running``. Before issue 33 the rerun trained a budget-2 trial."""
-    src = archive.hpo_dir("small", EXP, APPROACH)
+    src = archive.hpo_dir(Study.of("small"), EXP, APPROACH)
     shutil.copytree(src, tmp_path / "results" / "small" / EXP / APPROACH)
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    assert archive.import_all("small") == [f"{EXP}/{APPROACH}"]
+    assert archive.import_all(Study.of("small")) == [f"{EXP}/{APPROACH}"]
     before = open_store("small").frame("trials")
     _train_nothing(monkeypatch)
 
     def no_smac(*args, **kwargs):
         raise AssertionError("SMAC was asked")
     monkeypatch.setattr(runner, "run_hpo", no_smac)
-    result = runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), "small", progress=False)
+    result = runner.run_approach(experiment(EXP), experiment(EXP).approach(APPROACH), Study.of("small"), progress=False)
     assert not paths.runs_dir("small").exists() or not any(paths.runs_dir("small").iterdir())
     assert open_store("small").frame("trials").equals(before) and len(result.records) == len(before)
     manifest = json.loads((Path(src) / "MANIFEST.json").read_text())

@@ -17,6 +17,7 @@ from growlib.hpo import run_hpo
 from growlib.ids import config_id, plain_config
 from growlib.journal import JOURNAL_NAME
 from growlib.params import search_space
+from growlib.study import Study
 from growlib.tuning import HPOSettings, TrialResult
 
 SPACE = search_space()
@@ -147,7 +148,8 @@ def _must_not_train(cfg: dict, budget: int, seed: int) -> TrialResult:
 def test_a_shipped_small_journal_replays_here_without_training(tmp_path, exp, approach):
     """The shipped small journals come from Intel VMs; on another CPU kind (this AMD EPYC one: static-d8's and
     static-d2's trial 2 or 3 are not what SMAC proposes here) they replay as recorded, nothing trains."""
-    m = next(m for m in archive.shipped("small", check=False) if (m["experiment"], m["approach"]) == (exp, approach))
+    m = next(m for m in archive.shipped(Study.of("small"), check=False)
+             if (m["experiment"], m["approach"]) == (exp, approach))
     shutil.copytree(Path(m["path"]) / "smac", tmp_path / exp / approach)
     a = experiment(exp).approach(approach)
     s = plans.hpo_settings(a, get_profile("small"))

@@ -53,9 +53,9 @@ def hpo_root(tmp_path_factory) -> Path:
     """A GROWLIB_ROOT holding the ci HPO of :data:`HPO_SUBSET` (run in a child process: paths are
     fixed when growlib is imported)."""
     root = tmp_path_factory.mktemp("hpo_ci")
-    code = ("import sys; from growlib import experiments as ex, runner\n"
+    code = ("import sys; from growlib import experiments as ex, runner; from growlib.study import Study\n"
             "for e, a in [tuple(p.split('/')) for p in sys.argv[1:]]:\n"
-            "    runner.run_approach(ex.experiment(e), ex.experiment(e).approach(a), 'ci', progress=False)\n")
+            "    runner.run_approach(ex.experiment(e), ex.experiment(e).approach(a), Study.of('ci'), progress=False)\n")
     env = {**os.environ, "GROWLIB_ROOT": str(root), "OMP_NUM_THREADS": "1"}
     subprocess.run([sys.executable, "-c", code, *[f"{e}/{a}" for e, a in HPO_SUBSET]], env=env, check=True,
                    cwd=ROOT, timeout=900)

@@ -17,7 +17,10 @@ import pytest
 from growlib import archive, paths, replicate, replicate_analysis, replications, ship, shipping
 from growlib.experiments import experiment, get_profile
 from growlib.store import open_store
+from growlib.study import Study
 from growlib.train import train
+
+FULL = get_profile("full")
 
 REPO = Path(__file__).resolve().parent.parent
 THESIS = {"grown-d8": -1875.0, "static-d8": -1090.0}
@@ -29,7 +32,7 @@ def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
     assert set(incumbents) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
     assert incumbents["grown-d8"] == {"batch_size": 256, "ent_coef": 0.0028, "learning_rate": 0.0001, "n_epochs": 12}
     assert incumbents["static-d8"] == {"batch_size": 32, "ent_coef": 0.0017, "learning_rate": 0.0006, "n_epochs": 5}
-    full = replications.runs("full")
+    full = replications.runs(get_profile("full"))
     # setting a: two pairs and the depth-4 pair's two controls x 5 seeds; b: the depth-8 pair x 5 seeds
     assert len(full) == 4 * 5 + 2 * 5 + 2 * 5
     first = full[0]
@@ -44,7 +47,7 @@ def test_the_configurations_are_tab_a9_and_the_settings_the_issue_s():
 
 def test_unknown_setting_is_one_clear_error():
     with pytest.raises(ValueError, match="unknown setting 'c'"):
-        replications.runs("ci", ["c"])
+        replications.runs(get_profile("ci"), ["c"])
 
 
 def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
@@ -59,7 +62,7 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
     keys = ("batch_size", "ent_coef", "learning_rate", "n_epochs")
     assert room.incumbents == {a: dict(zip(keys, v, strict=True)) for a, v in tab_a3.items()}
     assert set(room.incumbents) == {a.name for a in exp.approaches if a.role in ("grown", "static")}
-    full = replications.runs("full", exp="room")
+    full = replications.runs(get_profile("full"), exp="room")
     # setting a: two pairs, static-d1 and static-d4 with grown-d4's values x 5 seeds; b: the depth-4 pair x 3
     assert len(full) == 4 * 5 + 5 + 5 + 2 * 3
     assert {r.arm for r in full} == {"grown-d2", "static-d2", "grown-d4", "static-d4", "static-d1",
@@ -71,15 +74,15 @@ def test_room_configurations_are_tab_a3_and_its_settings_the_protocol_s():
     assert all(r.spec.params.normalize_advantage == (r.setting == "b") for r in full)
     assert not any(r.spec.params.normalize_env for r in full)  # MiniHack: no VecNormalize in either setting
     assert [r.label for r in full if r.setting == "b"][:2] == ["b/grown-d4/seed0", "b/static-d4/seed0"]
-    ant = {r.spec.key for r in replications.runs("full")}
+    ant = {r.spec.key for r in replications.runs(get_profile("full"))}
     assert len({r.spec.key for r in full}) == len(full) and not ant & {r.spec.key for r in full}
-    assert archive.shipped_dir("full", "room") == paths.ROOT / "results" / "replicate-room" / "full"
+    assert archive.shipped_dir(Study.of("full"), "room") == paths.ROOT / "results" / "replicate-room" / "full"
 
 
 def test_a_control_arm_is_its_approach_trained_with_the_donor_s_values():
     """static-d4@grown-d4: static-d4's architecture and schedule, grown-d4's four tuned values, setting a's fixed
     ones; its key is neither arm's."""
-    full = {r.label: r for r in replications.runs("full")}
+    full = {r.label: r for r in replications.runs(get_profile("full"))}
     ctrl, static, grown = full["a/static-d4@grown-d4/seed0"], full["a/static-d4/seed0"], full["a/grown-d4/seed0"]
     assert (ctrl.approach, ctrl.donor, replications.arm_parts(ctrl.arm)) == ("static-d4", "grown-d4",
                                                                          ("static-d4", "grown-d4"))
@@ -87,22 +90,22 @@ def test_a_control_arm_is_its_approach_trained_with_the_donor_s_values():
     other = full["a/grown-d4@static-d4/seed0"]
     assert other.spec.stages == grown.spec.stages and other.spec.params == static.spec.params
     assert len({ctrl.spec.key, static.spec.key, grown.spec.key, other.spec.key}) == 4
-    assert replications.growth_steps("grown-d4@static-d4") == replications.growth_steps("grown-d4")
+    assert replications.growth_steps("grown-d4@static-d4", FULL) == replications.growth_steps("grown-d4", FULL)
 
 
 def test_ant_full_scale_keys_are_unchanged():
     """The shipped Ant runs are found by these keys: the generalisation to several replications keeps them."""
-    keys = {r.label: r.spec.key for r in replications.runs("full")}
+    keys = {r.label: r.spec.key for r in replications.runs(get_profile("full"))}
     assert keys["a/grown-d8/seed0"] == "fa763940570c2eee"
     assert keys["a/static-d8/seed0"] == "bfe1852cf5ee8bb0"
     assert keys["b/static-d8/seed2"] == "48942f5c07eed59a"
-    assert replications.runs("full") == replications.runs("full", exp="ant")
-    assert archive.shipped_dir("full") == paths.ROOT / "results" / "replicate-ant" / "full"
+    assert replications.runs(get_profile("full")) == replications.runs(get_profile("full"), exp="ant")
+    assert archive.shipped_dir(Study.of("full")) == paths.ROOT / "results" / "replicate-ant" / "full"
 
 
 def test_unknown_replication_is_one_clear_error(capsys):
     with pytest.raises(ValueError, match="unknown replication 'monster'; valid: ant, room"):
-        replications.runs("ci", exp="monster")
+        replications.runs(get_profile("ci"), exp="monster")
     assert replicate.main(["list", "--exp", "monster", "--scale", "ci"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown replication 'monster'; valid: ant, room" in err, err
@@ -137,10 +140,10 @@ def shipped_room_ci(tmp_path_factory) -> Path:
 
 def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, monkeypatch):
     monkeypatch.setattr(paths, "ROOT", shipped_ci)
-    assert [r.label for r in replicate.missing("ci", ["a"])] == ["a/static-d4@grown-d4/seed0",
+    assert [r.label for r in replicate.missing(Study.of("ci"), ["a"])] == ["a/static-d4@grown-d4/seed0",
                                                                  "a/grown-d4@static-d4/seed0",
                                                                  "a/grown-d4/seed0", "a/static-d4/seed0"]
-    ms = {m["label"]: m for m in archive.run_manifests("ci", check=True)}
+    ms = {m["label"]: m for m in archive.run_manifests(Study.of("ci"), check=True)}
     assert set(ms) == {"a/grown-d8/seed0", "a/static-d8/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d8/seed0"]
     assert m["env_steps"] == 2048 and m["computation_version"] >= 2 and m["machine"]["cores"] >= 1
@@ -150,28 +153,28 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
     assert len(weights.files) == 8  # grown to depth 8
     assert set(open_store("ci").frame("runs")["status"]) == {"finished"}
 
-    evals = archive.shipped_evaluations("ci")
+    evals = archive.shipped_evaluations(Study.of("ci"))
     assert set(evals["approach"]) == {"grown-d8", "static-d8"}
     table = replicate_analysis.headline_table(evals, 50, np.random.default_rng(0), THESIS)
     row = table.set_index(["setting", "pair"]).loc[("a", "grown-d8 vs static-d8")].to_dict()
     assert row["verdict"].startswith("inconclusive: 1 seed")
     assert row["thesis_improvement_pct"] == pytest.approx(72.0, abs=0.1)
 
-    ok = ship.verify_runs("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
+    ok = ship.verify_runs(Study.of("ci"), ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
     assert len(ok) == 1 and ok[0].startswith("OK a/grown-d8/seed0:") and "bit-identical" in ok[0], ok
     # on a copy: a shipped value changed by one ulp is a mismatch naming the row; a changed file fails its checksum
     shutil.copytree(shipped_ci / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    path = archive.shipped_dir("ci") / "a" / "grown-d8" / "seed0" / "evaluations.csv"
+    path = archive.shipped_dir(Study.of("ci")) / "a" / "grown-d8" / "seed0" / "evaluations.csv"
     df = pd.read_csv(path, float_precision="round_trip")
     df.loc[0, "return"] = np.nextafter(df.loc[0, "return"], np.inf)
     df.to_csv(path, index=False, float_format="%.17g")
-    line = ship.verify_runs("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)[0]
+    line = ship.verify_runs(Study.of("ci"), ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)[0]
     assert line.startswith("MISMATCH a/grown-d8/seed0: evaluation row 0 return"), line
     with pytest.raises(ValueError, match="does not match its MANIFEST"):
-        archive.run_manifests("ci", check=True)
+        archive.run_manifests(Study.of("ci"), check=True)
     manifest = json.loads((path.parent / "MANIFEST.json").read_text())
-    assert manifest["run_key"] == replications.runs("ci", ["a"])[0].spec.key
+    assert manifest["run_key"] == replications.runs(get_profile("ci"), ["a"])[0].spec.key
 
 
 def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, monkeypatch):
@@ -180,16 +183,16 @@ def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, mo
     line, not a failure (`make verify-replicate`'s exit status 0)."""
     shutil.copytree(shipped_ci / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    folder = archive.shipped_dir("ci") / "a" / "grown-d8" / "seed0"
+    folder = archive.shipped_dir(Study.of("ci")) / "a" / "grown-d8" / "seed0"
     manifest = json.loads((folder / "MANIFEST.json").read_text())
     (folder / "MANIFEST.json").write_text(json.dumps({**manifest, "machine": {**manifest["machine"],
                                                                                "cpu": "Another CPU"}}))
-    [line] = ship.verify_runs("ci", None, stages=1, scratch=tmp_path)
+    [line] = ship.verify_runs(Study.of("ci"), None, stages=1, scratch=tmp_path)
     assert line.startswith("OK a/static-d8/seed0:"), line  # grown-d8 is cheaper, but from another CPU kind
     df = pd.read_csv(folder / "evaluations.csv", float_precision="round_trip")
     df.loc[0, "return"] = np.nextafter(df.loc[0, "return"], np.inf)
     df.to_csv(folder / "evaluations.csv", index=False, float_format="%.17g")
-    [line] = ship.verify_runs("ci", ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
+    [line] = ship.verify_runs(Study.of("ci"), ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
     assert line.startswith("OTHER-CPU a/grown-d8/seed0: evaluation row 0 return"), line
     assert "shipped from a 'Another CPU' CPU" in line and shipping.verified([line])
     monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "A third CPU", "python": "3"})
@@ -199,27 +202,27 @@ def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, mo
 
 def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
-    assert [r.label for r in replicate.missing("ci", ["a"], "room")] == [
+    assert [r.label for r in replicate.missing(Study.of("ci"), ["a"], "room")] == [
         "a/static-d1/seed0", "a/static-d4@grown-d4/seed0", "a/grown-d2/seed0", "a/static-d2/seed0"]
-    ms = {m["label"]: m for m in archive.run_manifests("ci", check=True, exp="room")}
+    ms = {m["label"]: m for m in archive.run_manifests(Study.of("ci"), check=True, exp="room")}
     assert set(ms) == {"a/grown-d4/seed0", "a/static-d4/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d4/seed0"]
     assert m["name"] == "replicate-room" and m["env_steps"] == 2048
     assert Path(m["path"]) == shipped_room_ci / "results" / "replicate-room" / "ci" / "a" / "grown-d4" / "seed0"
     assert m["spec"]["params"]["normalize_advantage"] is False
     assert len(np.load(Path(m["path"]) / "weights.npz").files) == 4  # grown to depth 4
-    assert archive.run_manifests("ci") == []  # Ant's replication sees none of Room's runs
+    assert archive.run_manifests(Study.of("ci")) == []  # Ant's replication sees none of Room's runs
 
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
     listed = [line.split() for line in capsys.readouterr().out.splitlines()]
-    keys = {r.label: r.spec.key for r in replications.runs("ci", exp="room")}
+    keys = {r.label: r.spec.key for r in replications.runs(get_profile("ci"), exp="room")}
     assert [(lbl, key) for lbl, key, _ in listed] == list(keys.items())
     assert [state for *_, state in listed] == ["shipped"] * 2 + ["missing"] * 6
     # a run interrupted after its first stage is listed with what a rerun resumes from
-    a_runs = {r.label: r for r in replications.runs("ci", ["a"], "room")}
+    a_runs = {r.label: r for r in replications.runs(get_profile("ci"), ["a"], "room")}
     partial, fresh = a_runs["a/grown-d2/seed0"], a_runs["a/static-d2/seed0"]
     train(partial.spec, paths.runs_dir("ci"), upto=1, progress=False, tensorboard=False)
-    row = archive.run_status("ci", ["a"], "room").set_index("label").loc[partial.label]
+    row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[partial.label]
     assert (row["state"], row["banked"], row["stages"]) == ("missing", 1, len(partial.spec.stages)), row
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(partial.label))
@@ -234,7 +237,7 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert prov[0] == {"commit": "earlier attempt"} and prov[1]["commit"] != "earlier attempt", prov
     assert set(prov[1]) == {"commit", "machine", "started"}
 
-    evals = archive.shipped_evaluations("ci", "room")
+    evals = archive.shipped_evaluations(Study.of("ci"), "room")
     assert set(evals["approach"]) == {"grown-d4", "static-d4"} and evals["action_size"].isna().all()
     table = replicate_analysis.headline_table(evals, 50, np.random.default_rng(0), exp="room")
     assert list(table["pair"]) == ["grown-d4 vs static-d4", "grown-d2 vs static-d2", "grown-d4 vs static-d4"]
@@ -245,27 +248,27 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert np.isnan(row["thesis_improvement_pct"]) and row["thesis_difference"] == pytest.approx(0.99)
     assert set(table["verdict"].iloc[1:]) == {"not run yet"}
 
-    ok = ship.verify_runs("ci", ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
+    ok = ship.verify_runs(Study.of("ci"), ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
     assert len(ok) == 1 and ok[0].startswith("OK a/grown-d4/seed0:") and "of 4 stage(s) bit-identical" in ok[0], ok
     # a prefix (CI's check of a Room run): the first 1,000 env steps, rounded up to whole rollouts of 2 x 64
     assert ship.prefix_spec(a_runs["a/static-d4/seed0"].spec, 1000).stages[0].steps == 1024
-    [ok] = ship.verify_runs("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
+    [ok] = ship.verify_runs(Study.of("ci"), ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
     assert ok.startswith("OK a/static-d4/seed0: 6 evaluation rows of the first 1,024 env steps bit-identical"), ok
     assert ship.main(["verify", "--exp", "room", "--scale", "ci", "--steps", "1000"]) == 0
     # on a copy: a value beyond the prefix is not looked at, one inside it is a mismatch
     shutil.copytree(shipped_room_ci / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
-    path = archive.shipped_dir("ci", "room") / "a" / "static-d4" / "seed0" / "evaluations.csv"
+    path = archive.shipped_dir(Study.of("ci"), "room") / "a" / "static-d4" / "seed0" / "evaluations.csv"
     shipped = pd.read_csv(path, float_precision="round_trip")
     for timestep, verdict in ((1536, "OK"), (512, "MISMATCH")):
         df = shipped.copy()
         i = df.index[(df["kind"] == "periodic") & (df["timestep"] == timestep)][0]
         df.loc[i, "return"] = np.nextafter(df.loc[i, "return"], np.inf)
         df.to_csv(path, index=False, float_format="%.17g")
-        [line] = ship.verify_runs("ci", ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
+        [line] = ship.verify_runs(Study.of("ci"), ["a/static-d4/seed0"], scratch=tmp_path, exp="room", steps=1000)
         assert line.startswith(f"{verdict} a/static-d4/seed0"), (timestep, line)
-    assert archive.nothing_shipped("ci", "ant").startswith("replicate-ant: nothing shipped at scale=ci; `make "
-                                                             "replicate EXP=ant REPLICATE_SCALE=ci` trains its 8 runs")
+    assert archive.nothing_shipped(Study.of("ci"), "ant").startswith(
+        "replicate-ant: nothing shipped at scale=ci; `make replicate EXP=ant REPLICATE_SCALE=ci` trains its 8 runs")
 
 
 @pytest.mark.notebook

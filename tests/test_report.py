@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from growlib import comparison, report, thesis
+from growlib import comparison, paths, report, thesis
 from growlib.experiments import EXPERIMENTS, FAMILIES, experiment
 from growlib.paths import ROOT
 from growlib.store import Store, TrialRow
+from growlib.study import Study
 
 PROTOCOL = Path(__file__).resolve().parents[2] / "shared" / "reference" / "PROTOCOL.md"
 
@@ -75,9 +76,9 @@ def test_captions_read_as_the_thesis_says():
 
 
 def test_index_frame_and_markdown(tmp_path, monkeypatch):
-    monkeypatch.setattr(report, "figures_dir", lambda scale: tmp_path)
+    monkeypatch.setattr(paths, "figures_dir", lambda scale: tmp_path)
     a = next(a for a in report.ARTIFACTS if a.ids == ("Fig 5.1",))
-    for f in a.files("ci"):
+    for f in a.files(Study.of("ci")):
         f.write_text("x")
     st = Store(tmp_path / "results.sqlite")
     _trial(st, "static-d1", 0, "F", 1, [-1.0], "deeper-room-random")  # Fig 5.7's shared baseline, nothing else
@@ -86,7 +87,7 @@ def test_index_frame_and_markdown(tmp_path, monkeypatch):
     for stem in ("fig_5_7_optimization_wider-room-random",):
         for suffix in (".png", ".pdf"):
             (tmp_path / f"{stem}{suffix}").write_text("x")
-    index = report.index_frame("ci", store=st)
+    index = report.index_frame(Study.of("ci", st))
     assert list(index.columns) == ["thesis_id", "files", "notebook", "experiment", "scale", "exists", "with_trials"]
     assert list(index["thesis_id"]) == report.inventory()
     row = index.set_index("thesis_id").loc["Fig 5.1"]
@@ -118,7 +119,7 @@ def test_comparison_known_answers(tmp_path):
         _trial(st, "grown-d2", i, c, b, [cost - 0.1, cost + 0.1])  # budget-1 vs 2 rho = 0.5
     _trial(st, "static-d2", 0, "E", 1, [0.2, 0.4])
     _trial(st, "static-d1", 0, "F", 1, [-1.0, -1.0])
-    table = comparison.comparison("small", store=st)  # small: 2 seeds
+    table = comparison.comparison(Study.of("small", st))  # small: 2 seeds
     assert set(table["agrees"].str.split(" ").str[0]) <= {"yes", "no", "n/a", "sign"}
     rows = table.set_index("quantity")
     assert rows.loc["deeper-room-random/static-d1 cost", "agrees"] == "yes"  # CI [-1, -1] holds -1.0
@@ -148,7 +149,7 @@ def test_comparison_judges_the_curriculum(tmp_path):
                                          ("grown-d4-end", 4, [0.9, 1.1]), ("static-d4-end", 1, [0.4, 0.6]),
                                          ("static-d1-mid", 1, [-0.2, 0.0]), ("static-d1-end", 1, [0.0, 0.2])]:
         _trial(st, approach, 0, "A", budget, seed_costs, "curriculum")  # each on its highest budget
-    rows = comparison.comparison("small", store=st).set_index("quantity")
+    rows = comparison.comparison(Study.of("small", st)).set_index("quantity")
     d2 = rows.loc["curriculum: cost(grown-d2-mid) - cost(static-d2-mid)"]
     assert d2["this_study"] == pytest.approx(-0.4) and d2["agrees"] == "yes" and d2["thesis"] == "grown < static"
     assert d2["p_improvement"] == 1.0 and d2["verdict"].startswith("grown-d2-mid better on every seed pair")
@@ -192,7 +193,7 @@ def test_comparison_judges_the_return_across_growth(tmp_path):
         budget = experiment(exp).approach(approach).n_stages  # the incumbent is taken at the top budget
         st.write_trial(TrialRow(exp, approach, 0, "A", json.dumps({"batch_size": 32}), budget, 0, 0, "random", None,
                                 0.0, json.dumps([0.0] * len(keys)), 100, 1.0, "ok", json.dumps(keys)))
-    rows = comparison.comparison("small", store=st).set_index("quantity")
+    rows = comparison.comparison(Study.of("small", st)).set_index("quantity")
     deeper = rows.loc["deeper-room-random/grown-d2: return after growth - before"]
     assert deeper["this_study"] == pytest.approx(0.0, abs=1e-12)
     assert (deeper["ci_lo"], deeper["ci_hi"]) == pytest.approx((-0.0497, 0.0497), abs=1e-4)
@@ -373,7 +374,7 @@ refactor gave them (the new rows' CIs draw from children of the rng: the estimat
 
 def test_comparison_is_todays_on_a_rich_store(tmp_path):
     """Every row, in order, as before the refactor: the CIs pin the order in which estimates draw from the rng."""
-    table = comparison.comparison("small", store=_rich_store(tmp_path / "results.sqlite"))
+    table = comparison.comparison(Study.of("small", _rich_store(tmp_path / "results.sqlite")))
     assert list(table.columns) == ["headline", "quantity", "thesis", "this_study", "ci_lo", "ci_hi", "n_seeds",
                                    "agrees", "criterion", "p_improvement", "rank_test_p", "verdict", "unit",
                                    "thesis_ids", "scale"]
@@ -394,7 +395,7 @@ def test_comparison_is_todays_on_a_rich_store(tmp_path):
 
 def test_comparison_rows_name_their_thesis_ids_and_units(tmp_path):
     """Each row says which thesis figures / tables show its claim and the unit of its estimate."""
-    table = comparison.comparison("small", store=_rich_store(tmp_path / "results.sqlite")).set_index("quantity")
+    table = comparison.comparison(Study.of("small", _rich_store(tmp_path / "results.sqlite"))).set_index("quantity")
     ids, units = table["thesis_ids"], table["unit"]
     assert ids["deeper-ant/grown-d8 cost"] == "Fig 5.14" and units["deeper-ant/grown-d8 cost"] == \
         comparison.UNITS["cost"]

@@ -11,6 +11,7 @@ import pytest
 
 from growlib import checkpoints, results
 from growlib.store import EpisodeRecord, StageRecord, Store, TrialRow
+from growlib.study import Study
 from growlib.tuning import counts
 
 EXP = "deeper-room-random"
@@ -55,30 +56,36 @@ def store(tmp_path: Path) -> Store:
     return st
 
 
-def test_trials_and_incumbents(store):
-    df = results.trials(SCALE, EXP, store=store)
+@pytest.fixture
+def study(store: Store) -> Study:
+    """The study at SCALE reading the synthetic store."""
+    return Study.of(SCALE, store)
+
+
+def test_trials_and_incumbents(study):
+    df = results.trials(study, EXP)
     assert len(df) == 9 and df["config"].iloc[0] == CONFIGS["A"]
-    inc = results.incumbents(SCALE, EXP, store=store).set_index("approach")
+    inc = results.incumbents(study, EXP).set_index("approach")
     assert inc.loc["grown-d2", "config_id"] == "A" and inc.loc["grown-d2", "budget"] == 2
     assert inc.loc["grown-d2", "cost"] == pytest.approx(-0.8)
     assert inc.loc["grown-d2", "env_steps_per_seed"] == 600  # 6 trials x 200 steps / 2 seeds
     assert inc.loc["static-d2", "config_id"] == "E"
-    assert results.incumbent_trial(SCALE, EXP, "grown-d2", store=store)["run_keys"] == ["a20", "a21"]
+    assert results.incumbent_trial(study, EXP, "grown-d2")["run_keys"] == ["a20", "a21"]
     # the wider experiment's depth-1 baseline is the deeper experiment's HPO, shared under its own name
-    assert results.tuned(SCALE, store=store) == {(EXP, "grown-d2"), (EXP, "static-d2"), (EXP, "static-d1"),
+    assert results.tuned(study) == {(EXP, "grown-d2"), (EXP, "static-d2"), (EXP, "static-d1"),
                                                  ("wider-room-random", "static-d1")}
-    shared = results.trials(SCALE, "wider-room-random", store=store)
+    shared = results.trials(study, "wider-room-random")
     mine = df[df["approach"] == "static-d1"]
     assert set(shared["approach"]) == {"static-d1"} and (shared["experiment"] == "wider-room-random").all()
     assert shared["config_id"].tolist() == mine["config_id"].tolist()
-    assert results.incumbents(SCALE, "wider-room-random", store=store)["config_id"].tolist() == \
-        results.incumbents(SCALE, EXP, store=store).set_index("approach").loc[["static-d1"], "config_id"].tolist()
+    assert results.incumbents(study, "wider-room-random")["config_id"].tolist() == \
+        results.incumbents(study, EXP).set_index("approach").loc[["static-d1"], "config_id"].tolist()
     with pytest.raises(LookupError):
-        results.incumbent_trial(SCALE, EXP, "static-d4", store=store)
+        results.incumbent_trial(study, EXP, "static-d4")
 
 
-def test_optimization_trajectories_per_seed_on_highest_budget(store):
-    traj = results.optimization_trajectories(SCALE, EXP, store=store)
+def test_optimization_trajectories_per_seed_on_highest_budget(study):
+    traj = results.optimization_trajectories(study, EXP)
     assert list(traj) == ["grown-d2", "static-d1", "static-d2"]  # the experiment's order, untuned ones left out
     g = traj["grown-d2"]
     np.testing.assert_array_equal(g["env_interactions"], [100, 200, 300, 400, 500, 600])
@@ -86,13 +93,13 @@ def test_optimization_trajectories_per_seed_on_highest_budget(store):
     np.testing.assert_allclose(traj["static-d2"]["incumbent_cost"], [0.5, 0.3])
 
 
-def test_incumbent_evaluations_and_training_curve(store):
-    evals = results.incumbent_evaluations(SCALE, EXP, ["grown-d2", "static-d4"], store=store)
+def test_incumbent_evaluations_and_training_curve(study):
+    evals = results.incumbent_evaluations(study, EXP, ["grown-d2", "static-d4"])
     assert set(evals["kind"]) == {"periodic"} and set(evals["approach"]) == {"grown-d2"}
     assert len(evals) == 16 and list(evals.columns[:3]) == ["approach", "run_key", "seed"]
-    both = results.incumbent_evaluations(SCALE, EXP, ["grown-d2"], kind=None, store=store)
+    both = results.incumbent_evaluations(study, EXP, ["grown-d2"], kind=None)
     assert len(both) == 16 + 4  # one final episode per stage and seed
-    curves = results.training_curves(SCALE, EXP, ["grown-d2", "static-d2"], store=store)
+    curves = results.training_curves(study, EXP, ["grown-d2", "static-d2"])
     assert list(curves) == ["grown-d2"]  # static-d2's incumbent has no recorded runs
     c = curves["grown-d2"]
     # seed 0: IQM(0, 1, 2, 3) = 1.5, IQM(1, 1, 1, 1) = 1; seed 1: 2 and 3 -> means 1.75 and 2
@@ -100,38 +107,38 @@ def test_incumbent_evaluations_and_training_curve(store):
     np.testing.assert_allclose(c[["lo", "hi"]].to_numpy(), [[1.5, 2.0], [1.0, 3.0]])
 
 
-def test_budget_correlation_known_rho(store):
-    m = results.budget_correlation(SCALE, EXP, "grown-d2", store=store)
+def test_budget_correlation_known_rho(study):
+    m = results.budget_correlation(study, EXP, "grown-d2")
     # ranks on budget 1: B A C, on budget 2: A B C -> rho = 1 - 6 * 2 / (3 * 8) = 0.5
     assert list(m.index) == ["Depth 1", "Depth 2"] and list(m.columns) == ["Depth 1", "Depth 2"]
     np.testing.assert_allclose(m.to_numpy(), [[1.0, 0.5], [0.5, 1.0]])
-    n = results.budget_common_counts(SCALE, EXP, "grown-d2", store=store)
+    n = results.budget_common_counts(study, EXP, "grown-d2")
     assert n.to_numpy().tolist() == [[3, 3], [3, 3]] and list(n.index) == list(m.index)
     # no drawn value where there is no data: a budget fewer than 3 configurations reached has no diagonal 1 either
-    empty = results.budget_correlation(SCALE, EXP, "grown-d4", store=store)
+    empty = results.budget_correlation(study, EXP, "grown-d4")
     assert empty.shape == (4, 4) and np.isnan(empty.to_numpy()).all()
-    assert (results.budget_common_counts(SCALE, EXP, "grown-d4", store=store).to_numpy() == 0).all()
+    assert (results.budget_common_counts(study, EXP, "grown-d4").to_numpy() == 0).all()
 
 
 def test_budget_labels():
     from growlib.experiments import experiment
 
-    assert results.budget_labels(experiment("wider-room-random").approach("grown-w4096"), "small") == [
+    assert results.budget_labels(experiment("wider-room-random").approach("grown-w4096"), Study.of("small")) == [
         "Width 128", "Width 256", "Width 512", "Width 1024"]  # hidden width at small scale (width / 4)
-    assert results.budget_labels(experiment("curriculum").approach("grown-d2-mid"), "ci") == [
+    assert results.budget_labels(experiment("curriculum").approach("grown-d2-mid"), Study.of("ci")) == [
         "Budget 1 (Room)", "Budget 2 (Room 15x15)"]
-    assert results.budget_labels(experiment("deeper-ant").approach("grown-d8"), "full")[-1] == "Depth 8"
+    assert results.budget_labels(experiment("deeper-ant").approach("grown-d8"), Study.of("full"))[-1] == "Depth 8"
 
 
 def test_timelines():
-    growth, switch = results.timelines("curriculum", ["grown-d4-mid", "static-d4-mid"], "ci")
+    growth, switch = results.timelines("curriculum", ["grown-d4-mid", "static-d4-mid"], Study.of("ci"))
     assert growth == {"grown-d4-mid": (512, 1024, 1536), "static-d4-mid": ()} and switch == (1024,)
-    growth, switch = results.timelines("deeper-ant", ["grown-d4", "static-d4"], "full")
+    growth, switch = results.timelines("deeper-ant", ["grown-d4", "static-d4"], Study.of("full"))
     assert growth["grown-d4"] == (501_760, 1_003_520, 1_505_280) and switch == ()  # 49 whole rollouts of 10240
 
 
-def test_incumbent_hyperparameters(store):
-    table = results.incumbent_hyperparameters(SCALE, [EXP], store=store)
+def test_incumbent_hyperparameters(study):
+    table = results.incumbent_hyperparameters(study, [EXP])
     assert list(table["Experiment"]) == ["grown-d2", "static-d1", "static-d2"]
     assert list(table.columns) == ["Environment", "Experiment", "Batch Size", "Entropy", "Learning Rate", "Epochs",
                                    "Cost", "Budget", "Trials"]
@@ -139,16 +146,16 @@ def test_incumbent_hyperparameters(store):
     assert (first["Environment"], first["Batch Size"], first["Epochs"], first["Budget"], first["Trials"]) == (
         "Room", 32, 5, 2, 6)
     assert first["Learning Rate"] == pytest.approx(1e-3) and table.iloc[2]["Entropy"] == pytest.approx(0.05)
-    only = results.incumbent_hyperparameters(SCALE, [EXP], ["static-d2", "grown-d2"], store=store)
+    only = results.incumbent_hyperparameters(study, [EXP], ["static-d2", "grown-d2"])
     assert list(only["Experiment"]) == ["grown-d2", "static-d2"]  # the experiment's order
 
 
-def test_incumbent_checkpoint_and_seed_costs(store):
-    assert results.incumbent_checkpoint(SCALE, EXP, "grown-d2", seed=1, store=store) == (
+def test_incumbent_checkpoint_and_seed_costs(store, study):
+    assert results.incumbent_checkpoint(study, EXP, "grown-d2", seed=1) == (
         store.runs_root / "a21" / "stage_1.zip")
     with pytest.raises(LookupError):
-        results.incumbent_checkpoint(SCALE, EXP, "grown-d2", seed=3, store=store)
-    est = results.seed_cost_estimate(SCALE, EXP, "grown-d2", store=store)
+        results.incumbent_checkpoint(study, EXP, "grown-d2", seed=3)
+    est = results.seed_cost_estimate(study, EXP, "grown-d2")
     assert est.point == pytest.approx(-0.8) and est.lo == pytest.approx(-0.9) and est.hi == pytest.approx(-0.7)
 
 
@@ -179,10 +186,10 @@ def test_one_incumbent_rule_a_crashed_trial_counts_nowhere(tmp_path):
                                 budget, 0, 0, "random", None, cost, json.dumps([cost, cost]), 100, 1.0, status,
                                 json.dumps([])))
     assert not counts("crashed", -9.0) and counts("ok", 0.2) and not counts("ok", float("nan"))
-    best = results.incumbent_trial("small", "deeper-room-random", "grown-d2", store=st)
+    best = results.incumbent_trial(Study.of("small", st), "deeper-room-random", "grown-d2")
     assert best["config_id"] == "A" and best["cost"] == pytest.approx(0.2)
-    traj = results.optimization_trajectories("small", "deeper-room-random", ["grown-d2"], store=st)["grown-d2"]
+    traj = results.optimization_trajectories(Study.of("small", st), "deeper-room-random", ["grown-d2"])["grown-d2"]
     assert traj["incumbent_cost"].iloc[-1] == pytest.approx(0.2)  # not the crashed -9.0
-    corr = results.budget_correlation("small", "deeper-room-random", "grown-d2", store=st)
+    corr = results.budget_correlation(Study.of("small", st), "deeper-room-random", "grown-d2")
     # A, B, C rank alike on both budgets (rho 1); with the crashed D (0.7 vs -9.0) counted it would be -0.2
     assert corr.iloc[0, 1] == pytest.approx(1.0)

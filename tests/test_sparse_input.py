@@ -270,9 +270,9 @@ def test_the_room_replication_is_sparse_and_the_ant_replication_and_hpo_dense():
     from growlib.plans import run_spec
     from growlib.replications import runs
 
-    assert {r.spec.chars_input for r in runs("full", exp="room")} == {"sparse"}
-    assert {r.spec.chars_input for r in runs("ci", exp="room")} == {"sparse"}
-    assert {r.spec.chars_input for r in runs("full", exp="ant")} == {"dense"}
+    assert {r.spec.chars_input for r in runs(get_profile("full"), exp="room")} == {"sparse"}
+    assert {r.spec.chars_input for r in runs(get_profile("ci"), exp="room")} == {"sparse"}
+    assert {r.spec.chars_input for r in runs(get_profile("full"), exp="ant")} == {"dense"}
     exp = EXPERIMENTS["deeper-room-random"]
     assert {run_spec(a, {}, 0, get_profile("small")).chars_input for a in exp.approaches} == {"dense"}  # for now
 

@@ -23,6 +23,7 @@ from growlib.nets import Arch, build_ppo
 from growlib.params import PPOParams
 from growlib.specs import EvalSpec, RunSpec, StageSpec, _n_params
 from growlib.store import Store
+from growlib.study import Study
 from growlib.train import record, train
 
 ROOM, ANT = "Room-Random-10x10", "Ant"
@@ -199,7 +200,7 @@ def test_a_failure_inside_training_is_recorded_by_the_driver_and_retried(tmp_pat
     real = train_mod._train_stage
     monkeypatch.setattr(train_mod, "_train_stage", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("disk full")))
     with pytest.raises(RuntimeError, match="disk full"):
-        runner.run_approach(exp, approach, "ci", progress=False)
+        runner.run_approach(exp, approach, Study.of("ci"), progress=False)
     store = Store(paths.db_path("ci"))
     runs = store.frame("runs")
     assert len(runs) == 1 and runs.status.iloc[0] == "failed"
@@ -207,7 +208,7 @@ def test_a_failure_inside_training_is_recorded_by_the_driver_and_retried(tmp_pat
     assert store.run_error(key) == "RuntimeError: disk full"
     assert not (paths.runs_dir("ci") / key).exists()  # nothing finished: no empty run folder
     monkeypatch.setattr(train_mod, "_train_stage", real)
-    runner.run_approach(exp, approach, "ci", progress=False)
+    runner.run_approach(exp, approach, Study.of("ci"), progress=False)
     assert store.run_status(key) == "finished" and store.run_error(key) is None
 
 
@@ -264,13 +265,13 @@ def _cli(*argv: str) -> None:
 
 def _run_approach() -> None:
     exp = ex.experiment("deeper-ant")
-    runner.run_approach(exp, exp.approach("static-d2"), "ci", progress=False)
+    runner.run_approach(exp, exp.approach("static-d2"), Study.of("ci"), progress=False)
 
 
 def _archive(name: str) -> Callable[[], object]:
     from growlib import archive
 
-    return lambda: getattr(archive, name)("ci")
+    return lambda: getattr(archive, name)(Study.of("ci"))
 
 
 # (case id, setup: (root) -> the bad file, action under GROWLIB root `root`, text the message must hold besides the
