@@ -15,7 +15,7 @@ import pandas as pd
 
 from growlib import results, stats, verdicts
 from growlib.experiments import EXPERIMENTS, experiments
-from growlib.report import ANT, ARTIFACTS, CUR, DR
+from growlib.report import ARTIFACTS, CUR, DEEPER_ANT, DR
 from growlib.study import Study
 from growlib.thesis import (
     CORRELATION_TABLES,
@@ -353,7 +353,7 @@ def comparison(study: Study, *, rng: np.random.Generator | None = None) -> pd.Da
     # rows' bootstrap CIs, which are t intervals since issue 29: spawned still, so pairs_rng stays what it was)
     est = _Estimates(study, rng)
     rows = [  # in this order: the estimates share one rng
-        *_cost_rows(est, ANT, ref["ant_cost"], "Ant: incumbent cost after the full budget"),
+        *_cost_rows(est, DEEPER_ANT, ref["ant_cost"], "Ant: incumbent cost after the full budget"),
         *_cost_rows(est, DR, ref["room_random_cost"], "Room Random 10x10: incumbent cost"),
         *_same_size_rows(est, seeds, pairs_rng),
         _best_row(est, DR, min(room := ref["room_random_cost"], key=room.__getitem__), room,

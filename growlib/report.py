@@ -104,7 +104,7 @@ class Artifact:
         return [base.with_name(base.name + s) for s in SUFFIXES[self.kind]]
 
 
-DR, DM, WR, WM, ANT, CUR = ("deeper-room-random", "deeper-room-monster", "wider-room-random",
+DR, DM, WR, WM, DEEPER_ANT, CUR = ("deeper-room-random", "deeper-room-monster", "wider-room-random",
                             "wider-room-monster", "deeper-ant", "curriculum")
 THESIS_APPROACHES: dict[str, tuple[str, ...]] = {
     e.name: tuple(a.name for a in e.approaches if a.role in ("grown", "static")) for e in EXPERIMENTS.values()
@@ -154,7 +154,7 @@ ARTIFACTS: tuple[Artifact, ...] = (
     _a("Fig 5.2", "optimization", DM),
     _a("Fig 5.7", "optimization", WR),
     _a("Fig 5.8", "optimization", WM),
-    _a("Fig 5.14", "optimization", ANT, note="caption says Net2WiderNet; the Ant experiment is Net2DeeperNet"),
+    _a("Fig 5.14", "optimization", DEEPER_ANT, note="caption says Net2WiderNet; the Ant experiment is Net2DeeperNet"),
     _a("Fig 5.19", "optimization", CUR),
     # incumbent training process: one grown incumbent against its baselines (training_approaches)
     _training("Fig 5.3", DR, "grown-d2"),
@@ -167,12 +167,12 @@ ARTIFACTS: tuple[Artifact, ...] = (
               note="5.10's caption says Monster; its heading and A.4 say Room Random, width 4096"),
     _training("Fig 5.11", WM, "grown-w1024"),
     _training("Fig 5.12", WM, "grown-w4096"),
-    _training("Fig 5.15", ANT, "grown-d4"),
-    _training("Fig 5.16", ANT, "grown-d8"),
+    _training("Fig 5.15", DEEPER_ANT, "grown-d4"),
+    _training("Fig 5.16", DEEPER_ANT, "grown-d8"),
     _training("Fig 5.20", CUR, "grown-d2-mid"),
     _training("Fig 5.21", CUR, "grown-d4-mid"),
     _training("Fig 5.22", CUR, "grown-d4-end"),
-    _a("Fig 5.17", "action_size", ANT, ("grown-d8",)),
+    _a("Fig 5.17", "action_size", DEEPER_ANT, ("grown-d8",)),
     # "Net2Deeper Baseline agent with depth 2 / 4": the statics of the grown approaches' final sizes
     _a("Fig A.2", "death_share", DM, (_same_size(DM, "grown-d2"),), part="a"),
     _a("Fig A.2", "death_share", DM, (_same_size(DM, "grown-d4"),), part="b"),
@@ -185,15 +185,15 @@ ARTIFACTS: tuple[Artifact, ...] = (
     _a("Tab A.4", "correlation", WR, ("grown-w1024",), part="b"),
     _a("Tab A.5", "correlation", WM, ("grown-w4096",), part="a"),
     _a("Tab A.5", "correlation", WM, ("grown-w1024",), part="b"),
-    _a("Tab A.7", "correlation", ANT, ("grown-d4",)),
-    _a("Tab A.8", "correlation", ANT, ("grown-d8",)),
+    _a("Tab A.7", "correlation", DEEPER_ANT, ("grown-d4",)),
+    _a("Tab A.8", "correlation", DEEPER_ANT, ("grown-d8",)),
     _a("Tab A.10", "correlation", CUR, ("grown-d2-mid",)),
     _a("Tab A.11", "correlation", CUR, ("grown-d4-mid",)),
     _a("Tab A.12", "correlation", CUR, ("grown-d4-end",)),
     # incumbent hyperparameters
     _a("Tab A.3", "hyperparameters", (DR, DM)),
     _a("Tab A.6", "hyperparameters", (WR, WM)),
-    _a("Tab A.9", "hyperparameters", ANT),
+    _a("Tab A.9", "hyperparameters", DEEPER_ANT),
     _a("Tab A.13", "hyperparameters", CUR),
     # weights of the incumbent's final checkpoint, PPO seed 0 (the thesis's "first worker")
     _a("Fig 5.6", "weights", DR, ("grown-d4",)),
@@ -205,8 +205,8 @@ ARTIFACTS: tuple[Artifact, ...] = (
     _a("Fig A.8", "weights", WR, ("grown-w1024",)),
     _a("Fig A.9", "weights", WM, ("grown-w1024",)),
     _a("Fig A.10", "weights", WM, ("grown-w4096",)),
-    _a("Fig 5.18", "weights", ANT, ("grown-d8",)),
-    _a("Fig A.11", "weights", ANT, ("grown-d4",)),
+    _a("Fig 5.18", "weights", DEEPER_ANT, ("grown-d8",)),
+    _a("Fig A.11", "weights", DEEPER_ANT, ("grown-d4",)),
     _a("Fig 5.23", "weights", CUR, ("grown-d2-mid",)),
     _a("Fig A.12", "weights", CUR, ("grown-d4-mid",)),
     _a("Fig A.13", "weights", CUR, ("grown-d4-end",)),
