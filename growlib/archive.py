@@ -21,6 +21,7 @@ import json
 import shutil
 import sqlite3
 from collections.abc import Iterable, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ import numpy as np
 import pandas as pd
 
 from growlib import paths, shipping
-from growlib.checkpoints import read_sidecars
+from growlib.checkpoints import read_sidecars, snapshot_of
 from growlib.experiments import ScaleProfile, experiment
 from growlib.hpo_store import finished_hpo, hpo_trials, stop_unpromoted
 from growlib.plans import run_spec
@@ -215,18 +216,23 @@ def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "
     """One row per run of replication `exp` at `study`'s scale, in campaign order: ``label``, ``run_key``, ``state``
     (``shipped``, ``stale``: shipped with another key, or ``missing``), ``stages`` (its stage count), ``banked`` (the
     stages of a run not shipped that are finished in this machine's runs folder, which a rerun resumes after; 0 for a
-    shipped run), and the shipped run's ``commit`` and ``wall_s`` (`check`: every shipped file verified against
-    its MANIFEST)."""
+    shipped run), ``snapshot_stage`` / ``snapshot_at`` (the stage in training whose snapshot a rerun resumes, and
+    the snapshot's UTC time; None if none), and the shipped run's ``commit`` and ``wall_s`` (`check`: every shipped
+    file verified against its MANIFEST)."""
     shipped_runs = {m["label"]: m for m in run_manifests(study, check, exp)}
     rows = []
     for r in runs(study.profile, settings, exp):
         m = shipped_runs.get(r.label)
         state = "missing" if m is None else "stale" if m["stale"] else "shipped"
         banked = 0 if state == "shipped" else len(read_sidecars(study.runs_dir, r.spec.key, len(r.spec.stages)))
+        snap = None if state == "shipped" else snapshot_of(study.runs_dir, r.spec.key, len(r.spec.stages))
         rows.append({"label": r.label, "run_key": r.spec.key, "state": state, "stages": len(r.spec.stages),
-                     "banked": banked, "commit": None if m is None else m["commit"],
-                     "wall_s": np.nan if m is None else m["wall_s"]})
-    return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "banked", "commit", "wall_s"])
+                     "banked": banked, "snapshot_stage": None if snap is None else snap[0],
+                     "snapshot_at": None if snap is None else datetime.fromtimestamp(
+                         snap[1].stat().st_mtime, UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                     "commit": None if m is None else m["commit"], "wall_s": np.nan if m is None else m["wall_s"]})
+    return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "banked", "snapshot_stage",
+                                       "snapshot_at", "commit", "wall_s"]).astype({"snapshot_stage": "Int64"})
 
 
 def nothing_shipped(study: Study, exp: str = "ant") -> str:

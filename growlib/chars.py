@@ -286,6 +286,17 @@ class BlankCollapsedLinear(nn.Linear):
         _LAYERS[id(self.weight)] = self  # in case the conversion replaced the parameter
         return out
 
+    # --- pickling (a mid-stage snapshot, growlib.snapshots: the layout and Adam state exactly as they are) -------
+    def __getstate__(self) -> dict[str, Any]:
+        opt = self._optimizer() if self._optimizer is not None else None
+        return {**self.__dict__, "_optimizer": opt}  # the optimizer itself: a weak reference does not pickle
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        opt = state.pop("_optimizer")
+        super().__setstate__(state)
+        self._optimizer = weakref.ref(opt) if opt is not None else None
+        _LAYERS[id(self.weight)] = self
+
     def extra_repr(self) -> str:
         if not self.compact:
             return super().extra_repr() + ", not collapsed"

@@ -54,6 +54,17 @@ def sidecar_path(runs_root: Path, key: str, k: int) -> Path:
     return run_dir(runs_root, key) / f"stage_{k}.json"
 
 
+def snapshot_path(runs_root: Path, key: str, k: int) -> Path:
+    """The mid-stage snapshot of stage `k` of run `key` while it trains (:mod:`growlib.snapshots`)."""
+    return run_dir(runs_root, key) / f"stage_{k}.snapshot.pt"
+
+
+def snapshot_of(runs_root: Path, key: str, n_stages: int) -> tuple[int, Path] | None:
+    """The stage of run `key` (of `n_stages`) in training and its snapshot, which a rerun resumes; None if none."""
+    found = [(k, p) for k in range(n_stages) if (p := snapshot_path(runs_root, key, k)).is_file()]
+    return found[-1] if found else None
+
+
 # --- checkpoints ---------------------------------------------------------------------------------------------
 
 
@@ -185,9 +196,10 @@ def first_unusable(runs_root: Path, key: str, n_stages: int, done: dict[int, Fin
 
 
 def drop_stages_from(runs_root: Path, key: str, k: int, n_stages: int, done: dict[int, Finished]) -> None:
-    """Forget stage `k` and every later one: their sidecars, and their entries in `done`."""
+    """Forget stage `k` and every later one: their sidecars and snapshots, and their entries in `done`."""
     for j in range(k, n_stages):
         sidecar_path(runs_root, key, j).unlink(missing_ok=True)
+        snapshot_path(runs_root, key, j).unlink(missing_ok=True)
         done.pop(j, None)
 
 

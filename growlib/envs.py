@@ -36,9 +36,11 @@ see ../shared/reference/MACHINE-FACTS.md and ``benchmarks/throughput.py``).
 
 from __future__ import annotations
 
+import copy
 import numbers
 import time
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -146,6 +148,25 @@ class SeedStream(gym.Wrapper):
         self.episode_seed = int(self._rng.integers(0, 2**62))
         # MiniHack: NetHackSeeding seeds NetHack from it; Ant: gymnasium's own reset seeding.
         return self.env.reset(seed=self.episode_seed, options=options)
+
+    def state(self) -> dict[str, Any]:
+        """Where the stream stands: the current episode's seed and the generator of the next ones (a copy)."""
+        return {"episode_seed": self.episode_seed, "rng": copy.deepcopy(self._rng)}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Set the stream to where :meth:`state` found it; the env is untouched (right for an env that is reset
+        before its next use, such as an evaluation env)."""
+        self.episode_seed, self._rng = int(state["episode_seed"]), copy.deepcopy(state["rng"])
+
+    def replay(self, state: dict[str, Any], actions: Iterable[Any]) -> Any:
+        """Put the env and the stream where :meth:`state` found them: restart the episode it names (its seeded
+        reset), take `actions`, those taken since that episode began (NetHack and MuJoCo cannot be pickled, but both
+        are deterministic), and set the stream; returns the last observation."""
+        obs, _ = self.env.reset(seed=int(state["episode_seed"]))
+        for a in actions:
+            obs, *_ = self.env.step(a)
+        self.restore(state)
+        return obs
 
 
 class Chars(gym.ObservationWrapper, RecordConstructorArgs):

@@ -29,11 +29,13 @@ from growlib.train import record, train
 
 
 def _provenance(runs_root: Path, spec: RunSpec) -> None:
-    """Write who trains the run (commit, machine, start time) into its folder: once its first stage is banked it
-    is kept across resumes; before that it is rewritten, so an attempt killed before it banked anything does not
-    name its commit and start time in the MANIFEST of the attempt that trained the run."""
+    """Write who trains the run (commit, machine, start time) into its folder: once its first stage or snapshot is
+    banked it is kept across resumes; before that it is rewritten, so an attempt killed before it banked anything
+    does not name its commit and start time in the MANIFEST of the attempt that trained the run."""
     path = runs_root / spec.key / "provenance.json"
-    if not path.exists() or not checkpoints.read_sidecars(runs_root, spec.key, len(spec.stages)):
+    n = len(spec.stages)
+    if not path.exists() or not (checkpoints.read_sidecars(runs_root, spec.key, n)
+                                 or checkpoints.snapshot_of(runs_root, spec.key, n)):
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"commit": shipping.commit(), "machine": shipping.machine(),
                                     "started": shipping.now()}, indent=1))
@@ -126,7 +128,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp)
     else:
         for row in run_status(study, settings, exp).itertuples():
-            banked = f" ({row.banked} of {row.stages} stages banked here; a rerun resumes)" if row.banked else ""
+            banked = [f"{row.banked} of {row.stages} stages banked here"] if row.banked else []
+            banked += [f"stage {row.snapshot_stage} snapshotted at {row.snapshot_at}"] if row.snapshot_at else []
+            banked = f" ({', '.join(banked)}; a rerun resumes)" if banked else ""
             print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
     return 0
 

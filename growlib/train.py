@@ -7,7 +7,8 @@ Between stages the extractor may grow (:mod:`growlib.morph`) and the environment
    so that a run resumed after a crash takes exactly the same path), with torch / numpy /
    random seeded from ``(seed, stage)`` and fresh env seed streams keyed by ``(seed, stage)``;
 2. trains with periodic evaluations (deterministic policy, evaluation seed stream; see
-   :mod:`growlib.evaluation`);
+   :mod:`growlib.evaluation`) and, every ~10 minutes, a snapshot ``stage_<k>.snapshot.pt`` taken
+   between two rollouts (:mod:`growlib.snapshots`);
 3. ends with a final evaluation on the fixed held-out levels, a checkpoint written atomically
    and checksummed, then a JSON sidecar ``stage_<k>.json`` (the stage record and its episodes)
    written atomically after it: a stage is finished exactly when its sidecar exists (see
@@ -16,7 +17,8 @@ Between stages the extractor may grow (:mod:`growlib.morph`) and the environment
    :class:`RunResult` (the one returned by :func:`train`, or :func:`load_result` on a driver whose
    runs were trained elsewhere).
 
-A finished stage is never recomputed; an interrupted stage is recomputed from its start; a
+A finished stage is never recomputed; an interrupted stage resumes from its snapshot, exactly (from its start
+if it has none, or one that cannot resume it); a
 checkpoint that is missing or fails its checksum is reported once and recomputed. A diverging
 configuration (non-finite parameters or a NaN distribution) ends the run with status
 ``diverged`` and the environment's worst cost.
@@ -25,6 +27,7 @@ configuration (non-finite parameters or a NaN distribution) ends the run with st
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from pathlib import Path
@@ -33,18 +36,21 @@ from typing import Any
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 from tqdm.auto import tqdm
 
-from growlib import checkpoints
+from growlib import checkpoints, snapshots
 from growlib.checkpoints import Finished
 from growlib.evaluation import Evaluator, Normalize, StageCallback, normalizer, params_finite, worst_return
 from growlib.morph import grow_agent
 from growlib.nets import build_ppo, extractor_mlp, parameter_count, training_env
 from growlib.perf import fast_numerics, resolve_device, rollout_flops_per_step, update_flops
-from growlib.specs import RunResult, RunSpec, StageSpec
+from growlib.specs import RunResult, RunSpec
 from growlib.store import EpisodeRecord, StageRecord, Store
+
+log = logging.getLogger(__name__)
 
 
 def stage_seed(seed: int, stage: int) -> int:
@@ -55,20 +61,39 @@ def stage_seed(seed: int, stage: int) -> int:
 # --- one stage -----------------------------------------------------------------------------------------------
 def _train_stage(
     spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool,
-    device: torch.device,
+    device: torch.device, snapshot_every_s: float | None,
 ) -> Finished:
-    """Train stage `k` of `spec` from `prev`'s checkpoint (None: stage 0, built fresh) and evaluate it: periodic
-    evaluations, then, unless it diverged, the held-out evaluation and its checkpoint. The training env is closed
-    whatever happens."""
+    """Train stage `k` of `spec` from `prev`'s checkpoint (None: stage 0, built fresh), or from where its snapshot
+    left it (:mod:`growlib.snapshots`), and evaluate it: periodic evaluations, then, unless it diverged, the held-out
+    evaluation and its checkpoint. A snapshot that cannot resume the stage exactly is dropped (said once) and the
+    stage is retrained from its start."""
+    path = checkpoints.snapshot_path(runs_root, spec.key, k)
+    snap = snapshots.load(path, spec.key, k, device)
+    try:
+        return _train_stage_from(spec, k, runs_root, prev, bar, tensorboard, device, snapshot_every_s, path, snap)
+    except snapshots.Mismatch as e:
+        log.error("run %s stage %d: snapshot %s cannot resume the stage (%s); retraining the stage from its start",
+                  spec.key, k, path, e)
+        path.unlink(missing_ok=True)
+        return _train_stage_from(spec, k, runs_root, prev, bar, tensorboard, device, snapshot_every_s, path, None)
+
+
+def _train_stage_from(
+    spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool,
+    device: torch.device, snapshot_every_s: float | None, path: Path, snap: snapshots.Snapshot | None,
+) -> Finished:
+    """:func:`_train_stage` from the stage's start (`snap` None) or from `snap`, snapshotting to `path`; the training
+    env is closed whatever happens."""
     folder = checkpoints.run_dir(runs_root, spec.key)
     folder.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - (snap["wall_s"] if snap is not None else 0.0)  # the stage's wall time goes on
     set_random_seed(stage_seed(spec.seed, k))
     fast_numerics()
     venv = training_env(spec.stages[k].env, spec.params, spec.seed, stage=k)
     try:
         model, start, callback, diverged = _learn_stage(
-            spec, k, runs_root, prev, venv, bar, str(folder / "tb") if tensorboard else None, device)
+            spec, k, runs_root, prev, venv, bar, str(folder / "tb") if tensorboard else None, device,
+            snapshots.Snapshotter(path, spec.key, k, snapshot_every_s, t0, snap))
         final: list[EpisodeRecord] = []
         checkpoint, flops = None, None
         if not diverged:
@@ -83,20 +108,25 @@ def _train_stage(
 
 def _learn_stage(
     spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, venv: VecEnv, bar: tqdm, tb: str | None,
-    device: torch.device,
+    device: torch.device, saver: snapshots.Snapshotter,
 ) -> tuple[PPO, int, StageCallback, bool]:
-    """Build or load the stage's agent on `venv` and train it with periodic evaluations (one at step 0 in stage 0);
-    returns the agent, its timestep at the start, the callback (episodes, dormancy) and whether it diverged."""
+    """Build or load the stage's agent on `venv` (restored from the snapshot `saver` resumes, if any) and train it
+    with periodic evaluations (one at step 0 in stage 0) and `saver`'s snapshots; returns the agent, its timestep at
+    the stage's start, the callback (episodes, dormancy) and whether it diverged."""
     stage, every = spec.stages[k], spec.evaluation.every
     with Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes, normalizer(venv),
                    spec.evaluation.horizon) as evaluate:
         model = _stage_agent(spec, k, runs_root, prev, venv, tb, device)
         start = model.num_timesteps
         callback = StageCallback(evaluate, every, (start // every + 1) * every, bar)
-        if k == 0:
+        if saver.resumed is not None:
+            snapshots.restore(saver.resumed, model, venv, callback)
+            bar.update(model.num_timesteps - start)
+        elif k == 0:
             callback.evaluate_now(model, 0)
+        saver.stage = callback
         bar.set_description(f"run {spec.key[:8]} stage {k + 1}/{len(spec.stages)}")
-        diverged = _learn(model, stage, k, callback)
+        diverged = _learn(model, start + stage.steps - model.num_timesteps, k, callback, saver)
     return model, start, callback, diverged
 
 
@@ -120,12 +150,13 @@ def _stage_agent(
     return model
 
 
-def _learn(model: PPO, stage: StageSpec, k: int, callback: StageCallback) -> bool:
-    """Train `model` for the stage's steps; True if it diverged (non-finite parameters, or the NaN distribution
-    torch.distributions rejects)."""
+def _learn(model: PPO, steps: int, k: int, callback: StageCallback, saver: snapshots.Snapshotter) -> bool:
+    """Train `model` of stage `k` for `steps` more env steps; True if it diverged (non-finite parameters, or the NaN
+    distribution torch.distributions rejects). `callback` runs before `saver` at each rollout start, so that a
+    diverged stage is not saved."""
     try:
-        model.learn(stage.steps, callback=callback, reset_num_timesteps=False, tb_log_name=f"stage_{k}",
-                    progress_bar=False)
+        model.learn(steps, callback=CallbackList([callback, saver]), reset_num_timesteps=False,
+                    tb_log_name=f"stage_{k}", progress_bar=False)
         return callback.diverged or not params_finite(model)
     except ValueError:
         # torch.distributions rejects NaN logits / means: a diverged update, if parameters say so
@@ -173,6 +204,7 @@ def train(
     progress: bool = True,
     tensorboard: bool = True,
     device: str | torch.device = "cpu",
+    snapshot_every_s: float | None = snapshots.EVERY_S,
 ) -> RunResult:
     """Train `spec` through stage ``upto`` (1-based count; default all), reusing finished stages.
 
@@ -180,7 +212,8 @@ def train(
     returned result. A diverged run returns the worst return. `device` (``auto`` | ``cpu`` | ``cuda``) is where the
     networks are built, loaded, grown and evaluated; it is not part of the run's key. Results are bit-reproducible
     on the CPU; on a GPU they differ in the last bits (and CUDA's atomic-add kernels, e.g. the embedding backward's
-    ``bincount``, are not bit-deterministic).
+    ``bincount``, are not bit-deterministic). A stage in training is snapshotted every `snapshot_every_s` seconds
+    (None: never; :mod:`growlib.snapshots`), so that an interrupted stage resumes where it stopped, exactly.
     """
     runs_root = Path(runs_root)
     n = _stage_count(spec, upto)
@@ -188,11 +221,12 @@ def train(
     done = checkpoints.reusable_stages(runs_root, spec.key, len(spec.stages))
     try:
         with _progress_bar(spec, done, n, progress) as bar:
-            _train_stages(spec, n, runs_root, done, bar, tensorboard, device)
+            _train_stages(spec, n, runs_root, done, bar, tensorboard, device, snapshot_every_s)
     except Exception:
         folder = checkpoints.run_dir(runs_root, spec.key)
-        if folder.is_dir() and not any(folder.glob("stage_*.json")):
-            shutil.rmtree(folder)  # nothing finished: no empty run folder either
+        if folder.is_dir() and not any(folder.glob("stage_*.json")) and not checkpoints.snapshot_of(
+                runs_root, spec.key, len(spec.stages)):
+            shutil.rmtree(folder)  # nothing finished or snapshotted: no empty run folder either
         raise
     return _result(spec, done, n)
 
@@ -215,16 +249,18 @@ def _progress_bar(spec: RunSpec, done: dict[int, Finished], n: int, progress: bo
 
 
 def _train_stages(spec: RunSpec, n: int, runs_root: Path, done: dict[int, Finished], bar: tqdm, tensorboard: bool,
-                  device: torch.device) -> None:
+                  device: torch.device, snapshot_every_s: float | None) -> None:
     """Train the stages of 0..n-1 that are not in `done` (until one diverges), writing each one's sidecar as it
-    finishes and adding it to `done`."""
+    finishes (then dropping its snapshot) and adding it to `done`."""
     for k in range(n):
         if k in done:
             if done[k][0].status == "diverged":
                 break
             continue
-        finished = _train_stage(spec, k, runs_root, done[k - 1][0] if k else None, bar, tensorboard, device)
+        finished = _train_stage(spec, k, runs_root, done[k - 1][0] if k else None, bar, tensorboard, device,
+                                snapshot_every_s)
         checkpoints.write_sidecar(checkpoints.sidecar_path(runs_root, spec.key, k), finished)
+        checkpoints.snapshot_path(runs_root, spec.key, k).unlink(missing_ok=True)
         done[k] = finished
         if finished[0].status == "diverged":
             break

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from growlib import archive, paths, replicate, replicate_analysis, replications, ship, shipping
+from growlib import archive, checkpoints, paths, replicate, replicate_analysis, replications, ship, shipping
 from growlib.experiments import experiment, get_profile
 from growlib.store import open_store
 from growlib.study import Study
@@ -236,6 +236,18 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
             for r in (partial, fresh)]
     assert prov[0] == {"commit": "earlier attempt"} and prov[1]["commit"] != "earlier attempt", prov
     assert set(prov[1]) == {"commit", "machine", "started"}
+    # a static run (one stage) with a mid-stage snapshot: listed with it, and who trains it is kept
+    checkpoints.snapshot_path(paths.runs_dir("ci"), fresh.spec.key, 0).write_bytes(b"a snapshot")
+    (paths.runs_dir("ci") / fresh.spec.key / "provenance.json").write_text('{"commit": "snapshotted attempt"}')
+    replicate._provenance(paths.runs_dir("ci"), fresh.spec)
+    assert json.loads((paths.runs_dir("ci") / fresh.spec.key / "provenance.json").read_text()) == {
+        "commit": "snapshotted attempt"}
+    row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[fresh.label]
+    assert (row["banked"], row["snapshot_stage"]) == (0, 0) and row["snapshot_at"].endswith("UTC"), row
+    assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(fresh.label))
+    assert line.endswith(f"missing (stage 0 snapshotted at {row['snapshot_at']}; a rerun resumes)"), line
+    checkpoints.snapshot_path(paths.runs_dir("ci"), fresh.spec.key, 0).unlink()
 
     evals = archive.shipped_evaluations(Study.of("ci"), "room")
     assert set(evals["approach"]) == {"grown-d4", "static-d4"} and evals["action_size"].isna().all()

@@ -279,3 +279,30 @@ def test_the_room_replication_is_sparse_and_the_ant_replication_and_hpo_dense():
 
 # A tiny sparse Room run resumed after SIGKILL equals an uninterrupted one bit for bit: tests/test_train.py's
 # test_resume_after_sigkill_equals_uninterrupted[tiny_sparse_spec].
+
+
+def test_a_pickled_sparse_layer_and_its_optimizer_train_on_exactly_as_the_original(room_obs, room15_obs):
+    """What a mid-stage snapshot keeps (growlib.snapshots pickles the policy with its optimizer): the collapsed
+    layout and Adam state as they are, and the optimizer still linked to the layer, so that a position that becomes
+    live after loading gets its Adam state (materialize)."""
+    import io
+
+    net, opt, _ = _train_20_steps(_pair()[1], room_obs, room15_obs)
+    buf = io.BytesIO()
+    torch.save({"net": net, "opt": opt}, buf)
+    buf.seek(0)
+    copy = torch.load(buf, weights_only=False)
+    net2, opt2 = copy["net"], copy["opt"]
+    assert net2[0].proj._optimizer() is opt2 and net2[0].proj.live.tolist() == net[0].proj.live.tolist()
+    new = room15_obs[10:26].clone()
+    new[:, 20, 78] = ord("#")  # a position that was never live: materialized after loading
+    target = torch.randn(16, 1, generator=torch.Generator().manual_seed(3))
+    for n, o in ((net, opt), (net2, opt2)):
+        for _ in range(3):
+            o.zero_grad()
+            ((n(new) - target) ** 2).mean().backward()
+            nn.utils.clip_grad_norm_(n.parameters(), 0.5)
+            o.step()
+    assert net2[0].proj.n_collapsed == net[0].proj.n_collapsed < 1659 - 226
+    for (name, a), b in zip(net.state_dict().items(), net2.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
