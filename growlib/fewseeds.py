@@ -11,13 +11,23 @@ Student's t interval (:func:`growlib.stats.mean_t_ci`) and P(improvement) as a p
 
 from __future__ import annotations
 
+import functools
+import itertools
 from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+import scipy.stats
 
 from growlib.stats import Estimate, check_confidence
 from growlib.verdicts import ALPHA, ONE_SEED
+
+MORE_SEEDS = 2
+"""How many more seeds per arm a finding must survive (:func:`kept_with_more_seeds`)."""
+
+KEPT_SHARE = 0.95
+"""The share of the draws of :data:`MORE_SEEDS` more seeds per arm that must keep a verdict for it to be a finding
+(:func:`is_finding`): a verdict that would change with two more seeds is not one."""
 
 
 def iqm_description(n: int) -> str:
@@ -123,6 +133,14 @@ def studentized_difference_ci(x: npt.ArrayLike, y: npt.ArrayLike, n_resamples: i
     return Estimate(d, float(d - q_hi * se), float(d - q_lo * se))
 
 
+def verdict_kind(rank_p: float, shift: ShiftEstimate, margin: float) -> str:
+    """The kind of :func:`difference_verdict` (seeds >= 2): ``x`` (x better), ``y``, ``equivalent`` or
+    ``inconclusive``."""
+    if rank_p < ALPHA:
+        return "x" if shift.point > 0 else "y"
+    return "equivalent" if -margin < shift.lo and shift.hi < margin else "inconclusive"
+
+
 def difference_verdict(rank_p: float, shift: ShiftEstimate, seeds: int, margin: float, better: str,
                        worse: str) -> str:
     """The study's rule for x against y at few seeds, with an equivalence margin fixed before the numbers:
@@ -138,9 +156,73 @@ def difference_verdict(rank_p: float, shift: ShiftEstimate, seeds: int, margin: 
     """
     if seeds < 2:
         return ONE_SEED
-    if rank_p < ALPHA:
-        return better if shift.point > 0 else worse
-    if -margin < shift.lo and shift.hi < margin:
+    kind = verdict_kind(rank_p, shift, margin)
+    if kind in ("x", "y"):
+        return better if kind == "x" else worse
+    if kind == "equivalent":
         return f"equivalent within +-{margin:g}"
     return (f"inconclusive: neither a difference (rank test p = {rank_p:.2f}) nor equivalence within +-{margin:g} "
             f"(exact interval [{shift.lo:.4g}, {shift.hi:.4g}])")
+
+
+@functools.lru_cache(maxsize=32)
+def _splits(n: int, k: int) -> np.ndarray:
+    """Every k-subset of ``range(n)``, one per row: (C(n, k), k)."""
+    return np.array(list(itertools.combinations(range(n), k)), dtype=np.intp).reshape(-1, k)
+
+
+def permutation_rank_p(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
+    """The two-sided p of the Mann-Whitney test of `x` against `y` over its exact permutation distribution: the
+    rank sum of x (mid-ranks for ties) over every one of the ``C(nx + ny, nx)`` equally likely splits of the
+    pooled values, ``p = min(1, 2 min(P(S >= s), P(S <= s)))``. Without ties this is the exact Mann-Whitney test;
+    with ties the permutation test that accounts for them: the value of ``growlib.stats.rank_test_p(x, y,
+    exact=True)`` (scipy's) in a few microseconds a split, which :func:`kept_with_more_seeds` needs hundreds of
+    times. 1.0 with fewer than 2 values a side."""
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if xa.size < 2 or ya.size < 2:
+        return 1.0
+    ranks = scipy.stats.rankdata(np.concatenate([xa, ya]))
+    sums = ranks[_splits(ranks.size, xa.size)].sum(axis=1)
+    s, tol = ranks[:xa.size].sum(), 1e-9  # mid-ranks are halves: the sums compare exactly up to rounding
+    return float(min(1.0, 2.0 * min(np.mean(sums >= s - tol), np.mean(sums <= s + tol))))
+
+
+def predictive_draws(x: npt.ArrayLike, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """Values of `shape` drawn from the Student-t predictive distribution of a next value of the sample `x` (n >=
+    2): ``mean + sd * sqrt(1 + 1/n) * T``, T ~ t(n - 1), the distribution of the next draw from a normal population
+    of unknown mean and variance given `x` (the one behind the t prediction interval); heavy-tailed at n = 3."""
+    xa = np.asarray(x, float).ravel()
+    if xa.size < 2:
+        raise ValueError(f"predictive_draws needs 2 values, got {xa.size}")
+    scale = xa.std(ddof=1) * np.sqrt(1.0 + 1.0 / xa.size)
+    return xa.mean() + scale * rng.standard_t(xa.size - 1, size=shape)
+
+
+def kept_with_more_seeds(x: npt.ArrayLike, y: npt.ArrayLike, margin: float, rng: np.random.Generator,
+                         more: int = MORE_SEEDS, n_draws: int = 2000) -> float:
+    """The probability that the verdict on `x` against `y` (its kind, :func:`verdict_kind`) stays the same when
+    each arm gains `more` seeds, each drawn from that arm's Student-t predictive distribution
+    (:func:`predictive_draws`): the share of `n_draws` such draws (from `rng`) whose verdict, computed as the
+    verdict itself is (:func:`permutation_rank_p`, :func:`hodges_lehmann`), is of the same kind.
+
+    What "a verdict that would change with two more seeds is not a finding" asks of the observed seeds. Drawing
+    the new seeds from the observed values themselves could never break a clean sweep (a 3 vs 5 sweep at p = 0.036
+    would be kept always); the worst case (two seeds beyond the other arm's best) undoes every verdict at 5 vs 5.
+    NaN with fewer than 2 seeds a side."""
+    xa, ya = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if min(xa.size, ya.size) < 2:
+        return np.nan
+
+    def kind(a: np.ndarray, b: np.ndarray) -> str:
+        return verdict_kind(permutation_rank_p(a, b), hodges_lehmann(a, b), margin)
+
+    now = kind(xa, ya)
+    new_x, new_y = predictive_draws(xa, (n_draws, more), rng), predictive_draws(ya, (n_draws, more), rng)
+    return float(np.mean([kind(np.concatenate([xa, nx]), np.concatenate([ya, ny])) == now
+                          for nx, ny in zip(new_x, new_y, strict=True)]))
+
+
+def is_finding(verdict_kind_now: str, kept: float) -> bool:
+    """Whether a verdict is a finding: a difference or an equivalence (not ``inconclusive``) that
+    :func:`kept_with_more_seeds` keeps in at least :data:`KEPT_SHARE` of the draws."""
+    return verdict_kind_now != "inconclusive" and bool(kept >= KEPT_SHARE)

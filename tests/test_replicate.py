@@ -350,6 +350,7 @@ def test_headline_table_on_known_scores():
         "mean_diff_bootstrap_t_hi"]
     assert row["p_improvement_share_of_pairs"] == 1.0 and row["rank_test_p_exact"] == pytest.approx(2 / 252)
     assert row["verdict"] == "replicated" and row["margin"] == 100.0 and row["seeds"] == "5 vs 5"
+    assert row["kept_with_2_more_seeds"] == 1.0 and row["finding"]  # no plausible seed closes a gap of 1,000
     assert row["improvement_pct_of_means"] == pytest.approx(100 * (2021 - 1021) / 1021) and row["no_ratio"] == ""
     # the thesis's derived difference, 1875 - 1090 = 785 (+72%), lies outside [970, 1030]
     assert row["thesis_difference"] == 785.0 and row["thesis_improvement_pct"] == pytest.approx(100 * 785 / 1090)
@@ -378,6 +379,8 @@ def test_headline_table_on_known_scores():
     assert three["rank_test_p_exact"] == pytest.approx(0.1) and three["hl_exact_lo"] == -np.inf
     assert three["grown_iqm_is"] == "mean of all 3" and three["thesis_within_hl_exact_ci"] is True
     assert three["verdict"].startswith("inconclusive: neither a difference (rank test p = 0.10)"), three["verdict"]
+    # ... which two more seeds would change: most draws make it a 5 vs 5 clean sweep, a difference
+    assert three["kept_with_2_more_seeds"] < 0.5 and not three["finding"]
 
 
 def test_forward_progress_table_is_judged_where_recorded_and_says_so_where_not():
@@ -427,6 +430,7 @@ def test_factorial_table_on_known_scores():
     hp = rows.loc[("static-d4@grown-d4 vs static-d4", "return")]
     assert (hp["hl_shift"], hp["hl_exact_lo"], hp["hl_exact_hi"]) == pytest.approx((-2, -32, 28))
     assert hp["verdict"] == "equivalent within +-100" and hp["held_fixed"] == "static-d4's schedule"
+    assert hp["kept_with_2_more_seeds"] > 0.95 and hp["finding"]  # sd 16 against a margin of 100
     assert rows.loc[("grown-d4@static-d4 vs static-d4", "return"), "verdict"] == "not run yet"
     assert rows.loc[("grown-d4 vs grown-d4@static-d4", "forward"), "verdict"] == "not run yet"
     assert rows.loc[("grown-d4 vs static-d4@grown-d4", "forward"), "verdict"] == replicate_analysis.NOT_RECORDED

@@ -426,6 +426,56 @@ def test_studentized_difference_ci_covers_at_five_seeds() -> None:
     assert 0.91 <= np.mean(hits) <= 0.98, np.mean(hits)
 
 
+def test_permutation_rank_p_is_the_exact_rank_test() -> None:
+    """The fast exact test of kept_with_more_seeds gives rank_test_p(exact=True)'s value (scipy's), ties or not."""
+    rng = gen(5)
+    cases = [([4.0, 5.0, 6.0], [1.0, 2.0, 3.0]), ([0.0, 1.0], [1.0, 2.0]), ([1.0], [0.0, 2.0])]
+    cases += [(rng.integers(0, 4, nx).astype(float), rng.integers(0, 4, ny).astype(float)) for nx, ny in
+              rng.integers(2, 8, (40, 2))]  # ties within and across the samples
+    cases += [(rng.normal(0.5, 1.0, nx), rng.normal(0.0, 1.0, ny)) for nx, ny in rng.integers(2, 8, (40, 2))]
+    for x, y in cases:
+        assert fewseeds.permutation_rank_p(x, y) == pytest.approx(stats.rank_test_p(x, y, exact=True), abs=1e-12)
+    assert fewseeds.permutation_rank_p([4.0, 5.0, 6.0], [1.0, 2.0, 3.0]) == pytest.approx(2 / 20)
+
+
+def test_predictive_draws_are_the_t_predictive_distribution() -> None:
+    x = np.array([1.0, 2.0, 4.0, 7.0, 11.0])
+    d = fewseeds.predictive_draws(x, (20000,), gen(2))
+    z = (d - x.mean()) / (x.std(ddof=1) * np.sqrt(1 + 1 / 5))
+    assert scipy.stats.kstest(z, scipy.stats.t(4).cdf).pvalue > 0.001
+    assert scipy.stats.kstest(z, scipy.stats.norm.cdf).pvalue < 0.001  # the t's tails, not a normal's
+    with pytest.raises(ValueError, match="2 values"):
+        fewseeds.predictive_draws([1.0], (3,), gen())
+
+
+def test_kept_with_more_seeds() -> None:
+    far_x, far_y = np.arange(5.0) + 100, np.arange(5.0)
+    assert fewseeds.kept_with_more_seeds(far_x, far_y, 1.0, gen()) == 1.0  # no plausible seed closes a gap of 96
+    # 3 vs 3, a clean sweep (p = 0.10, inconclusive): two more seeds per arm make most draws a 5 vs 5 difference
+    sweep = fewseeds.kept_with_more_seeds([4.0, 5.0, 6.0], [1.0, 2.0, 3.0], 0.5, gen())
+    assert sweep < 0.5
+    # 5 vs 5 at p = 0.032 (two pairs of 25 lost): a difference, but one that two more seeds undo in ~13% of draws
+    x, y = np.array([3.5, 3.8, 6.0, 7.0, 8.0]), np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    assert stats.rank_test_p(x, y, exact=True) == pytest.approx(8 / 252)
+    edge = fewseeds.kept_with_more_seeds(x, y, 0.5, gen())
+    assert 0.6 < edge < 0.93 and not fewseeds.is_finding("x", edge)
+    assert edge == fewseeds.kept_with_more_seeds(x, y, 0.5, gen())  # seeded: the table is reproducible
+    assert np.isnan(fewseeds.kept_with_more_seeds([1.0], [0.0, 2.0], 0.5, gen()))
+    assert fewseeds.is_finding("x", 0.96) and fewseeds.is_finding("equivalent", 1.0)
+    assert not fewseeds.is_finding("inconclusive", 1.0)
+
+
+def test_verdict_kind_is_the_kind_of_difference_verdict() -> None:
+    shift = fewseeds.hodges_lehmann(np.arange(5.0) + 10, np.arange(5.0))
+    assert fewseeds.verdict_kind(0.01, shift, 1.0) == "x"
+    assert fewseeds.difference_verdict(0.01, shift, 5, 1.0, "grown", "static") == "grown"
+    flat = fewseeds.ShiftEstimate(-0.1, -0.4, 0.3, 0.968)
+    assert fewseeds.verdict_kind(0.6, flat, 0.5) == "equivalent"
+    assert fewseeds.difference_verdict(0.6, flat, 5, 0.5, "grown", "static") == "equivalent within +-0.5"
+    assert fewseeds.verdict_kind(0.6, flat, 0.2) == "inconclusive"
+    assert fewseeds.verdict_kind(0.01, fewseeds.ShiftEstimate(-3.0, -5.0, -1.0, 0.968), 0.2) == "y"
+
+
 def test_relative_change_takes_no_ratio_near_zero_or_across_signs() -> None:
     assert verdicts.relative_change(2.0, 1.0, 0.1) == 100.0
     assert verdicts.relative_change(-1500.0, -1000.0, 100.0) == -50.0
