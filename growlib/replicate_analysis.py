@@ -333,3 +333,26 @@ def falling_table(evals: pd.DataFrame, window: tuple[int, int]) -> pd.DataFrame:
                      "unhealthy_share": df["fell"].mean(), "unhealthy_lo": per_point["fell"].min(),
                      "unhealthy_hi": per_point["fell"].max(), "mean_return": df["return"].mean()})
     return pd.DataFrame(rows, columns=columns)
+
+
+def cost_table(manifests: list[dict[str, Any]]) -> pd.DataFrame:
+    """What each arm's shipped, current runs cost where they were trained (`manifests`:
+    :func:`growlib.archive.run_manifests`, the stale ones left out): per setting and arm ``runs``, ``core_hours``
+    (the mean over runs of ``wall_s * torch_threads / 3600``; the time spent training and evaluating, an interrupted
+    run's pause not counted) with its ``core_hours_lo`` / ``core_hours_hi`` (least and largest run) and
+    ``core_hours_total``, ``env_steps_per_s`` (training env steps per wall-clock second, the mean over runs) and the
+    ``cpu`` kinds they ran on. A description of this machine's cost, no estimate: shared and loaded, its speed varies
+    from day to day."""
+    columns = ["setting", "arm", "runs", "core_hours", "core_hours_lo", "core_hours_hi", "core_hours_total",
+               "env_steps_per_s", "cpu"]
+    runs = pd.DataFrame([{"setting": m["setting"], "arm": m.get("arm", m["approach"]),
+                          "core_hours": m["wall_s"] * m["torch_threads"] / 3600.0,
+                          "env_steps_per_s": m["env_steps"] / m["wall_s"], "cpu": m["machine"]["cpu"]}
+                         for m in manifests if not m["stale"]])
+    if runs.empty:
+        return pd.DataFrame(columns=columns)
+    table = runs.groupby(["setting", "arm"], sort=True).agg(
+        runs=("core_hours", "size"), core_hours=("core_hours", "mean"), core_hours_lo=("core_hours", "min"),
+        core_hours_hi=("core_hours", "max"), core_hours_total=("core_hours", "sum"),
+        env_steps_per_s=("env_steps_per_s", "mean"), cpu=("cpu", lambda c: ", ".join(sorted(set(c)))))
+    return table.reset_index()[columns]

@@ -103,6 +103,20 @@ for key, rep in replications.REPLICATIONS.items():
 plt.show()
 
 # %% [markdown]
+# ## What each arm cost here
+# Core-hours per shipped run (wall-clock seconds x torch threads, training and evaluation, pauses not counted), on
+# this shared 2-core VM beside other work: a description of the cost here, not a benchmark.
+
+# %%
+for key, rep in replications.REPLICATIONS.items():
+    cost = replicate_analysis.cost_table(archive.run_manifests(replication, exp=key))
+    if cost.empty:
+        continue
+    plots.table_to_files(cost, out / f"tab_{rep.stem}_cost", caption=f"{rep.description}: core-hours per shipped "
+                         f"run here, per arm ({replication_scale} length; wall-clock x torch threads)")
+    display(cost)
+
+# %% [markdown]
 # ## Action size (Fig 5.17's quantity, Ant): mean squared action norm per step, per approach
 
 # %%

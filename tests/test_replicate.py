@@ -524,3 +524,21 @@ def test_growth_table_on_known_curves():
     assert drop["change"] == pytest.approx(-310.0) and drop["agrees"] == "no (a drop beyond the margin)"
     one = replicate_analysis.growth_table(evals({1: 30.0}))
     assert one.set_index(["setting", "approach"]).loc[("a", "grown-d8"), "agrees"] == "1 seed: no CI"
+
+
+def test_cost_table_on_known_manifests():
+    """Core-hours are wall seconds x torch threads / 3600 per run, summarised per arm; stale runs are left out."""
+    def manifest(arm, seed, wall_s, threads=1, cpu="AMD EPYC", stale=False):
+        return {"setting": "a", "approach": arm.split("@")[0], "arm": arm, "seed": seed, "wall_s": wall_s,
+                "torch_threads": threads, "env_steps": 2_007_040, "machine": {"cpu": cpu}, "stale": stale}
+    table = replicate_analysis.cost_table([
+        manifest("grown-d4", 0, 3600.0), manifest("grown-d4", 1, 7200.0, cpu="Intel Xeon"),
+        manifest("static-d4@grown-d4", 0, 1800.0, threads=2), manifest("grown-d4", 2, 1e9, stale=True)])
+    rows = table.set_index(["setting", "arm"])
+    grown = rows.loc[("a", "grown-d4")]
+    assert (grown["runs"], grown["core_hours"], grown["core_hours_lo"], grown["core_hours_hi"],
+            grown["core_hours_total"]) == (2, 1.5, 1.0, 2.0, 3.0)
+    assert grown["env_steps_per_s"] == pytest.approx((2_007_040 / 3600 + 2_007_040 / 7200) / 2)
+    assert grown["cpu"] == "AMD EPYC, Intel Xeon"
+    assert rows.loc[("a", "static-d4@grown-d4"), "core_hours"] == 1.0
+    assert replicate_analysis.cost_table([]).empty
