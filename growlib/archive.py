@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from growlib import paths, shipping
+from growlib import paths, shipping, snapshots
 from growlib.checkpoints import read_sidecars, snapshot_of
 from growlib.experiments import ScaleProfile, experiment
 from growlib.hpo_store import finished_hpo, hpo_trials, stop_unpromoted
@@ -216,8 +216,9 @@ def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "
     """One row per run of replication `exp` at `study`'s scale, in campaign order: ``label``, ``run_key``, ``state``
     (``shipped``, ``stale``: shipped with another key, or ``missing``), ``stages`` (its stage count), ``banked`` (the
     stages of a run not shipped that are finished in this machine's runs folder, which a rerun resumes after; 0 for a
-    shipped run), ``snapshot_stage`` / ``snapshot_at`` (the stage in training whose snapshot a rerun resumes, and
-    the snapshot's UTC time; None if none), and the shipped run's ``commit`` and ``wall_s`` (`check`: every shipped
+    shipped run), ``steps`` (the run's env steps), ``snapshot_stage`` / ``snapshot_step`` / ``snapshot_at`` (the
+    stage in training whose snapshot a rerun resumes, the env step and UTC time it was taken at; None if none or,
+    the step, if unreadable), and the shipped run's ``commit`` and ``wall_s`` (`check`: every shipped
     file verified against its MANIFEST)."""
     shipped_runs = {m["label"]: m for m in run_manifests(study, check, exp)}
     rows = []
@@ -227,12 +228,15 @@ def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "
         banked = 0 if state == "shipped" else len(read_sidecars(study.runs_dir, r.spec.key, len(r.spec.stages)))
         snap = None if state == "shipped" else snapshot_of(study.runs_dir, r.spec.key, len(r.spec.stages))
         rows.append({"label": r.label, "run_key": r.spec.key, "state": state, "stages": len(r.spec.stages),
-                     "banked": banked, "snapshot_stage": None if snap is None else snap[0],
+                     "steps": sum(s.steps for s in r.spec.stages), "banked": banked,
+                     "snapshot_stage": None if snap is None else snap[0],
+                     "snapshot_step": None if snap is None else snapshots.step_of(snap[1]),
                      "snapshot_at": None if snap is None else datetime.fromtimestamp(
                          snap[1].stat().st_mtime, UTC).strftime("%Y-%m-%d %H:%M UTC"),
                      "commit": None if m is None else m["commit"], "wall_s": np.nan if m is None else m["wall_s"]})
-    return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "banked", "snapshot_stage",
-                                       "snapshot_at", "commit", "wall_s"]).astype({"snapshot_stage": "Int64"})
+    return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "steps", "banked", "snapshot_stage",
+                                       "snapshot_step", "snapshot_at", "commit", "wall_s"]).astype(
+        {"snapshot_stage": "Int64", "snapshot_step": "Int64"})
 
 
 def nothing_shipped(study: Study, exp: str = "ant") -> str:

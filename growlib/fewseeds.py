@@ -29,6 +29,13 @@ KEPT_SHARE = 0.95
 """The share of the draws of :data:`MORE_SEEDS` more seeds per arm that must keep a verdict for it to be a finding
 (:func:`is_finding`): a verdict that would change with two more seeds is not one."""
 
+DRAWS = 2000
+"""How many draws of :data:`MORE_SEEDS` more seeds per arm :func:`kept_with_more_seeds` makes (Monte Carlo: a
+share of 0.95 has a binomial sd of 0.005 at this many)."""
+
+KEPT_COLUMN = f"kept_with_{MORE_SEEDS}_more_seeds"
+"""The contrast tables' column of :func:`kept_with_more_seeds` (named by :data:`MORE_SEEDS`)."""
+
 
 def iqm_description(n: int) -> str:
     """What :func:`growlib.stats.iqm` is of `n` values, in words: ``mean of all 3`` (n < 4), ``mean of the middle 3
@@ -199,11 +206,12 @@ def predictive_draws(x: npt.ArrayLike, shape: tuple[int, ...], rng: np.random.Ge
 
 
 def kept_with_more_seeds(x: npt.ArrayLike, y: npt.ArrayLike, margin: float, rng: np.random.Generator,
-                         more: int = MORE_SEEDS, n_draws: int = 2000) -> float:
+                         more: int = MORE_SEEDS, n_draws: int = DRAWS, now: str | None = None) -> float:
     """The probability that the verdict on `x` against `y` (its kind, :func:`verdict_kind`) stays the same when
     each arm gains `more` seeds, each drawn from that arm's Student-t predictive distribution
     (:func:`predictive_draws`): the share of `n_draws` such draws (from `rng`) whose verdict, computed as the
-    verdict itself is (:func:`permutation_rank_p`, :func:`hodges_lehmann`), is of the same kind.
+    verdict itself is (:func:`permutation_rank_p`, :func:`hodges_lehmann`), is of the same kind. `now`: the
+    observed verdict's kind where the caller has it (else computed here).
 
     What "a verdict that would change with two more seeds is not a finding" asks of the observed seeds. Drawing
     the new seeds from the observed values themselves could never break a clean sweep (a 3 vs 5 sweep at p = 0.036
@@ -216,7 +224,7 @@ def kept_with_more_seeds(x: npt.ArrayLike, y: npt.ArrayLike, margin: float, rng:
     def kind(a: np.ndarray, b: np.ndarray) -> str:
         return verdict_kind(permutation_rank_p(a, b), hodges_lehmann(a, b), margin)
 
-    now = kind(xa, ya)
+    now = kind(xa, ya) if now is None else now
     new_x, new_y = predictive_draws(xa, (n_draws, more), rng), predictive_draws(ya, (n_draws, more), rng)
     return float(np.mean([kind(np.concatenate([xa, nx]), np.concatenate([ya, ny])) == now
                           for nx, ny in zip(new_x, new_y, strict=True)]))

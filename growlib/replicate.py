@@ -15,6 +15,8 @@ import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+import pandas as pd
+
 from growlib import checkpoints, shipping
 from growlib.archive import run_status
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
@@ -129,7 +131,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         for row in run_status(study, settings, exp).itertuples():
             banked = [f"{row.banked} of {row.stages} stages banked here"] if row.banked else []
-            banked += [f"stage {row.snapshot_stage} snapshotted at {row.snapshot_at}"] if row.snapshot_at else []
+            if not pd.isna(row.snapshot_stage):  # (pandas' str column holds NaN, which is truthy, for none)
+                step = "" if pd.isna(row.snapshot_step) else f" at step {row.snapshot_step:,} of {row.steps:,}"
+                banked += [f"stage {row.snapshot_stage} snapshotted{step} on {row.snapshot_at}"]
             banked = f" ({', '.join(banked)}; a rerun resumes)" if banked else ""
             print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
     return 0

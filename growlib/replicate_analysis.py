@@ -56,9 +56,10 @@ METHODS = ("mean: over seeds, Student's t 95% CI; IQM: scipy trim_mean(0.25) (na
            "exact Mann-Whitney CI (hl_exact_coverage: its exact coverage, >= 95%; unbounded where none is finite, "
            "e.g. 3 vs 3); rank_test_p_exact: exact two-sided Mann-Whitney; p_improvement_share_of_pairs: the share "
            "of seed pairs won, no interval; verdict: difference if p < 0.05, equivalent if the exact CI lies within "
-           "+-margin, else inconclusive; kept_with_2_more_seeds: the share of 2,000 draws of 2 more seeds per arm "
-           "(each from the arm's Student-t predictive distribution) that keep the verdict; finding: a difference or "
-           "equivalence kept in >= 95% of them")
+           "+-margin, else inconclusive; "
+           f"{fewseeds.KEPT_COLUMN}: the share of {fewseeds.DRAWS:,} draws of {fewseeds.MORE_SEEDS} more seeds per "
+           "arm (each from the arm's Student-t predictive distribution) that keep the verdict; finding: a difference "
+           f"or equivalence kept in >= {fewseeds.KEPT_SHARE:.0%} of them")
 """The methods of every contrast table's columns, in a line (their captions)."""
 
 
@@ -119,7 +120,8 @@ def contrast(x: np.ndarray, y: np.ndarray, margin: float, n_resamples: int, rng:
     ``inconclusive: ...`` (one seed: :data:`growlib.verdicts.ONE_SEED`), the probability that two more seeds per
     arm, drawn from its t predictive distribution after the bootstrap's draws, keep it
     (:func:`growlib.fewseeds.kept_with_more_seeds`) and whether it is a finding
-    (:func:`growlib.fewseeds.is_finding`: a difference or equivalence kept in >= 95% of those draws)."""
+    (:func:`growlib.fewseeds.is_finding`: a difference or equivalence kept in :data:`growlib.fewseeds.KEPT_SHARE` of
+    those draws)."""
     row: dict[str, Any] = {}
     for side, v in (("x", x), ("y", y)):
         m = stats.mean_t_ci(v)
@@ -128,12 +130,12 @@ def contrast(x: np.ndarray, y: np.ndarray, margin: float, n_resamples: int, rng:
     d = (fewseeds.studentized_difference_ci(x, y, n_resamples, rng=rng) if min(len(x), len(y)) >= 2 else
          stats.Estimate(float(x.mean() - y.mean()), np.nan, np.nan))
     hl, p, seeds = fewseeds.hodges_lehmann(x, y), stats.rank_test_p(x, y, exact=True), min(len(x), len(y))
-    kept = fewseeds.kept_with_more_seeds(x, y, margin, rng)
+    kind = fewseeds.verdict_kind(p, hl, margin)
+    kept = fewseeds.kept_with_more_seeds(x, y, margin, rng, now=kind)
     return row | {"mean_diff": d.point, "mean_diff_bootstrap_t_lo": d.lo, "mean_diff_bootstrap_t_hi": d.hi,
                   "hl_shift": hl.point, "hl_exact_lo": hl.lo, "hl_exact_hi": hl.hi, "hl_exact_coverage": hl.coverage,
                   "rank_test_p_exact": p, "p_improvement_share_of_pairs": stats.share_of_pairs(x, y),
-                  "kept_with_2_more_seeds": kept,
-                  "finding": seeds >= 2 and fewseeds.is_finding(fewseeds.verdict_kind(p, hl, margin), kept),
+                  fewseeds.KEPT_COLUMN: kept, "finding": seeds >= 2 and fewseeds.is_finding(kind, kept),
                   "verdict": fewseeds.difference_verdict(p, hl, seeds, margin, better, worse)}
 
 

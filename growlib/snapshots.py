@@ -92,6 +92,14 @@ def load(path: Path, key: str, stage: int, device: torch.device | str = "cpu") -
     return snap
 
 
+def step_of(path: Path) -> int | None:
+    """The env step at which the snapshot at `path` was taken (the run's timestep); None if it is unreadable."""
+    try:  # mmap: the tensors stay on disk, only the pickled structure is read
+        return int(torch.load(path, map_location="cpu", weights_only=False, mmap=True)["timestep"])
+    except Exception:  # truncated, foreign or from an incompatible version of a dependency
+        return None
+
+
 def restore(snap: Snapshot, model: PPO, venv: VecEnv, callback: StageCallback) -> None:
     """Put `model` (the stage's agent as built at its start, on `venv`), `venv` and `callback` where `snap` was
     taken; raises :class:`Mismatch` if a training env's replay arrives at another observation (then `venv` is spent:
@@ -125,19 +133,15 @@ class Snapshotter(BaseCallback):
     at the first rollout start `every_s` seconds after the last one (None: never); see the module docstring.
 
     `key` / `k` name the stage, `t0` is the ``time.perf_counter()`` of its start (less the seconds it trained before
-    an interruption), and `resumed` is the snapshot it resumes, if any. :attr:`stage`, the :class:`StageCallback` of
-    the same ``learn``, is set before training (and listed before this callback, so that a rollout start checks
-    divergence first: a diverged stage is not saved).
+    an interruption), `stage` the :class:`StageCallback` of the same ``learn`` (its evaluations and divergence
+    check; listed before this callback, so that a rollout start checks divergence first: a diverged stage is not
+    saved), and `resumed` the snapshot the stage resumes, if any.
     """
 
-    def __init__(self, path: Path, key: str, k: int, every_s: float | None, t0: float,
+    def __init__(self, path: Path, key: str, k: int, every_s: float | None, t0: float, stage: StageCallback,
                  resumed: Snapshot | None = None) -> None:
         super().__init__()
-        self.path, self.key, self.k, self.every_s, self.t0 = path, key, k, every_s, t0
-        self.resumed = resumed
-        """The snapshot the stage resumes (None: it starts from its start)."""
-        self.stage: StageCallback | None = None
-        """The stage's evaluations and divergence check (set before training)."""
+        self.path, self.key, self.k, self.every_s, self.t0, self.stage = path, key, k, every_s, t0, stage
         self.actions: list[list[Any]] = [list(a) for a in resumed["actions"]] if resumed else []
         """Per training env, the actions it took since its episode began."""
         self._saved_at = time.perf_counter()
@@ -161,7 +165,6 @@ class Snapshotter(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         now, t = time.perf_counter(), self.model.num_timesteps
-        assert self.stage is not None, "Snapshotter.stage is set before training"
         if self.every_s is None or self.stage.diverged or t == self._saved_step or now - self._saved_at < self.every_s:
             return
         save(self.path, self.snapshot())
@@ -170,7 +173,6 @@ class Snapshotter(BaseCallback):
     def snapshot(self) -> Snapshot:
         """The stage as it stands (between two rollouts)."""
         model, venv, stage = self.model, self.training_env, self.stage
-        assert stage is not None, "Snapshotter.stage is set before training"
         normalize = {name: getattr(venv, name) for name in _NORMALIZE} if isinstance(venv, VecNormalize) else None
         return {
             "version": VERSION, "key": self.key, "stage": self.k, "step_start": self._step_start,

@@ -26,10 +26,12 @@ configuration (non-finite parameters or a NaN distribution) ends the run with st
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -92,8 +94,8 @@ def _train_stage_from(
     venv = training_env(spec.stages[k].env, spec.params, spec.seed, stage=k)
     try:
         model, start, callback, diverged = _learn_stage(
-            spec, k, runs_root, prev, venv, bar, str(folder / "tb") if tensorboard else None, device,
-            snapshots.Snapshotter(path, spec.key, k, snapshot_every_s, t0, snap))
+            spec, k, runs_root, prev, venv, bar, str(folder / "tb") if tensorboard else None, device, snap,
+            functools.partial(snapshots.Snapshotter, path, spec.key, k, snapshot_every_s, t0, resumed=snap))
         final: list[EpisodeRecord] = []
         checkpoint, flops = None, None
         if not diverged:
@@ -108,25 +110,25 @@ def _train_stage_from(
 
 def _learn_stage(
     spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, venv: VecEnv, bar: tqdm, tb: str | None,
-    device: torch.device, saver: snapshots.Snapshotter,
+    device: torch.device, snap: snapshots.Snapshot | None,
+    snapshotter: Callable[[StageCallback], snapshots.Snapshotter],
 ) -> tuple[PPO, int, StageCallback, bool]:
-    """Build or load the stage's agent on `venv` (restored from the snapshot `saver` resumes, if any) and train it
-    with periodic evaluations (one at step 0 in stage 0) and `saver`'s snapshots; returns the agent, its timestep at
-    the stage's start, the callback (episodes, dormancy) and whether it diverged."""
+    """Build or load the stage's agent on `venv` (restored from `snap`, if any) and train it with periodic
+    evaluations (one at step 0 in stage 0) and the snapshots of ``snapshotter(callback)``; returns the agent, its
+    timestep at the stage's start, the callback (episodes, dormancy) and whether it diverged."""
     stage, every = spec.stages[k], spec.evaluation.every
     with Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes, normalizer(venv),
                    spec.evaluation.horizon) as evaluate:
         model = _stage_agent(spec, k, runs_root, prev, venv, tb, device)
         start = model.num_timesteps
         callback = StageCallback(evaluate, every, (start // every + 1) * every, bar)
-        if saver.resumed is not None:
-            snapshots.restore(saver.resumed, model, venv, callback)
+        if snap is not None:
+            snapshots.restore(snap, model, venv, callback)
             bar.update(model.num_timesteps - start)
         elif k == 0:
             callback.evaluate_now(model, 0)
-        saver.stage = callback
         bar.set_description(f"run {spec.key[:8]} stage {k + 1}/{len(spec.stages)}")
-        diverged = _learn(model, start + stage.steps - model.num_timesteps, k, callback, saver)
+        diverged = _learn(model, start + stage.steps - model.num_timesteps, k, callback, snapshotter(callback))
     return model, start, callback, diverged
 
 

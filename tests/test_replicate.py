@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from growlib import archive, checkpoints, paths, replicate, replicate_analysis, replications, ship, shipping
+from growlib import archive, checkpoints, paths, replicate, replicate_analysis, replications, ship, shipping, snapshots
 from growlib.experiments import experiment, get_profile
 from growlib.store import open_store
 from growlib.study import Study
@@ -244,9 +244,19 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
         "commit": "snapshotted attempt"}
     row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[fresh.label]
     assert (row["banked"], row["snapshot_stage"]) == (0, 0) and row["snapshot_at"].endswith("UTC"), row
+    assert pd.isna(row["snapshot_step"])  # an unreadable snapshot: no step (a rerun drops it)
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(fresh.label))
-    assert line.endswith(f"missing (stage 0 snapshotted at {row['snapshot_at']}; a rerun resumes)"), line
+    assert line.endswith(f"missing (stage 0 snapshotted on {row['snapshot_at']}; a rerun resumes)"), line
+    # a readable one: listed with the step it was taken at
+    snapshots.save(checkpoints.snapshot_path(paths.runs_dir("ci"), fresh.spec.key, 0), {"timestep": 1234})
+    row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[fresh.label]
+    assert (row["snapshot_step"], row["steps"]) == (1234, fresh.spec.stages[0].steps), row
+    assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    line = next(x for x in out if x.startswith(fresh.label))
+    assert f"stage 0 snapshotted at step 1,234 of {row['steps']:,} on {row['snapshot_at']}; a" in line, line
+    assert sum("snapshotted" in x for x in out) == 1, out  # the runs without a snapshot say nothing of one
     checkpoints.snapshot_path(paths.runs_dir("ci"), fresh.spec.key, 0).unlink()
 
     evals = archive.shipped_evaluations(Study.of("ci"), "room")
