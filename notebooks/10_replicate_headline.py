@@ -148,8 +148,8 @@ print("methods:", replicate_analysis.METHODS)
 # ## The headline tables: replicated, not replicated or inconclusive
 # Grown against static of the same size, on the final held-out return and (Ant) on forward progress: the forward
 # reward of Ant's reward components, recorded for runs trained since issue 29; the runs shipped before say "not
-# recorded". Until the control arms are shipped, a depth-4 "replicated" says that grown-d4's incumbent beats
-# static-d4's incumbent: growth and hyperparameters together. Every contrast table also says whether its verdict is
+# recorded". A depth-4 "replicated" says that grown-d4's incumbent beats static-d4's incumbent: growth and
+# hyperparameters together, which the 2 x 2 below separates. Every contrast table also says whether its verdict is
 # a **finding**: a difference or an equivalence that two more seeds per arm keep (`kept_with_2_more_seeds`, the share
 # of 2,000 draws of two more seeds from each arm's Student-t predictive distribution whose verdict is of the same
 # kind; a finding needs >= 95%, `growlib.fewseeds.KEPT_SHARE`).
