@@ -228,7 +228,7 @@ def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "
         banked = 0 if state == "shipped" else len(read_sidecars(study.runs_dir, r.spec.key, len(r.spec.stages)))
         snap = None if state == "shipped" else snapshot_of(study.runs_dir, r.spec.key, len(r.spec.stages))
         rows.append({"label": r.label, "run_key": r.spec.key, "state": state, "stages": len(r.spec.stages),
-                     "steps": sum(s.steps for s in r.spec.stages), "banked": banked,
+                     "steps": r.spec.total_steps, "banked": banked,
                      "snapshot_stage": None if snap is None else snap[0],
                      "snapshot_step": None if snap is None else snapshots.step_of(snap[1]),
                      "snapshot_at": None if snap is None else datetime.fromtimestamp(
@@ -242,7 +242,7 @@ def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "
 def nothing_shipped(study: Study, exp: str = "ant") -> str:
     """The line that says replication `exp` has nothing shipped at `study`'s scale, and what training it takes."""
     scale, todo = study.scale, runs(study.profile, exp=exp)
-    steps = sum(s.steps for r in todo for s in r.spec.stages)
+    steps = sum(r.spec.total_steps for r in todo)
     make = f"make replicate EXP={exp}" + ("" if scale == "full" else f" REPLICATE_SCALE={scale}")
     return (f"{replication(exp).name}: nothing shipped at scale={scale}; `{make}` trains its {len(todo)} runs "
             f"({steps:,} env steps of training" + (", a cluster job here" if scale == "full" else "") + ")")
