@@ -129,13 +129,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
         run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp)
     else:
-        for row in run_status(study, settings, exp).itertuples():
+        status = run_status(study, settings, exp)
+        width = max(map(len, status["label"]), default=0)
+        for row in status.itertuples():
             banked = [f"{row.banked} of {row.stages} stages banked here"] if row.banked else []
             if not pd.isna(row.snapshot_stage):  # (pandas' str column holds NaN, which is truthy, for none)
                 step = "" if pd.isna(row.snapshot_step) else f" at step {row.snapshot_step:,} of {row.steps:,}"
                 banked += [f"stage {row.snapshot_stage} snapshotted{step} on {row.snapshot_at}"]
             banked = f" ({', '.join(banked)}; a rerun resumes)" if banked else ""
-            print(f"{row.label:24} {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
+            print(f"{row.label:{width}}  {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
     return 0
 
 

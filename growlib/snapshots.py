@@ -25,6 +25,7 @@ import logging
 import os
 import random
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +57,30 @@ Snapshot = dict[str, Any]
 
 class Mismatch(RuntimeError):
     """A snapshot that cannot resume its stage exactly (a replay that arrives elsewhere, another stage start)."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How one stage in training is snapshotted: to `path`, every `every_s` seconds (None: never), resuming
+    `resumed` (None: from the stage's start). The one home of the snapshot a stage resumes: :func:`restore` and the
+    :class:`Snapshotter` of :meth:`snapshotter` both take it from here."""
+
+    path: Path
+    every_s: float | None
+    resumed: Snapshot | None = None
+
+    @property
+    def wall_s(self) -> float:
+        """Seconds the stage trained before the interruption it resumes from (0 from its start)."""
+        return float(self.resumed["wall_s"]) if self.resumed is not None else 0.0
+
+    def from_start(self) -> Plan:
+        """The same plan for a stage retrained from its start (its snapshot dropped)."""
+        return replace(self, resumed=None)
+
+    def snapshotter(self, key: str, k: int, t0: float, stage: StageCallback) -> Snapshotter:
+        """The :class:`Snapshotter` of stage `k` of run `key`, started at `t0`, beside `stage` in one ``learn``."""
+        return Snapshotter(self.path, key, k, self.every_s, t0, stage, resumed=self.resumed)
 
 
 def streams(venv: VecEnv) -> list[SeedStream]:

@@ -26,12 +26,10 @@ configuration (non-finite parameters or a NaN distribution) ends the run with st
 
 from __future__ import annotations
 
-import functools
 import json
 import logging
 import shutil
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -70,32 +68,31 @@ def _train_stage(
     evaluation and its checkpoint. A snapshot that cannot resume the stage exactly is dropped (said once) and the
     stage is retrained from its start."""
     path = checkpoints.snapshot_path(runs_root, spec.key, k)
-    snap = snapshots.load(path, spec.key, k, device)
+    plan = snapshots.Plan(path, snapshot_every_s, snapshots.load(path, spec.key, k, device))
     try:
-        return _train_stage_from(spec, k, runs_root, prev, bar, tensorboard, device, snapshot_every_s, path, snap)
+        return _train_stage_from(spec, k, runs_root, prev, bar, tensorboard, device, plan)
     except snapshots.Mismatch as e:
         log.error("run %s stage %d: snapshot %s cannot resume the stage (%s); retraining the stage from its start",
                   spec.key, k, path, e)
         path.unlink(missing_ok=True)
-        return _train_stage_from(spec, k, runs_root, prev, bar, tensorboard, device, snapshot_every_s, path, None)
+        return _train_stage_from(spec, k, runs_root, prev, bar, tensorboard, device, plan.from_start())
 
 
 def _train_stage_from(
     spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, bar: tqdm, tensorboard: bool,
-    device: torch.device, snapshot_every_s: float | None, path: Path, snap: snapshots.Snapshot | None,
+    device: torch.device, plan: snapshots.Plan,
 ) -> Finished:
-    """:func:`_train_stage` from the stage's start (`snap` None) or from `snap`, snapshotting to `path`; the training
-    env is closed whatever happens."""
+    """:func:`_train_stage` from the stage's start or from the snapshot `plan` resumes, snapshotting as `plan`
+    says; the training env is closed whatever happens."""
     folder = checkpoints.run_dir(runs_root, spec.key)
     folder.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter() - (snap["wall_s"] if snap is not None else 0.0)  # the stage's wall time goes on
+    t0 = time.perf_counter() - plan.wall_s  # the stage's wall time goes on
     set_random_seed(stage_seed(spec.seed, k))
     fast_numerics()
     venv = training_env(spec.stages[k].env, spec.params, spec.seed, stage=k)
     try:
         model, start, callback, diverged = _learn_stage(
-            spec, k, runs_root, prev, venv, bar, str(folder / "tb") if tensorboard else None, device, snap,
-            functools.partial(snapshots.Snapshotter, path, spec.key, k, snapshot_every_s, t0, resumed=snap))
+            spec, k, runs_root, prev, venv, bar, str(folder / "tb") if tensorboard else None, device, plan, t0)
         final: list[EpisodeRecord] = []
         checkpoint, flops = None, None
         if not diverged:
@@ -110,25 +107,26 @@ def _train_stage_from(
 
 def _learn_stage(
     spec: RunSpec, k: int, runs_root: Path, prev: StageRecord | None, venv: VecEnv, bar: tqdm, tb: str | None,
-    device: torch.device, snap: snapshots.Snapshot | None,
-    snapshotter: Callable[[StageCallback], snapshots.Snapshotter],
+    device: torch.device, plan: snapshots.Plan, t0: float,
 ) -> tuple[PPO, int, StageCallback, bool]:
-    """Build or load the stage's agent on `venv` (restored from `snap`, if any) and train it with periodic
-    evaluations (one at step 0 in stage 0) and the snapshots of ``snapshotter(callback)``; returns the agent, its
-    timestep at the stage's start, the callback (episodes, dormancy) and whether it diverged."""
+    """Build or load the stage's agent on `venv` (restored from the snapshot `plan` resumes, if any) and train it
+    with periodic evaluations (one at step 0 in stage 0) and `plan`'s snapshots (the stage started at `t0`);
+    returns the agent, its timestep at the stage's start, the callback (episodes, dormancy) and whether it
+    diverged."""
     stage, every = spec.stages[k], spec.evaluation.every
     with Evaluator(stage.env, "eval", spec.seed, k, spec.evaluation.episodes, normalizer(venv),
                    spec.evaluation.horizon) as evaluate:
         model = _stage_agent(spec, k, runs_root, prev, venv, tb, device)
         start = model.num_timesteps
         callback = StageCallback(evaluate, every, (start // every + 1) * every, bar)
-        if snap is not None:
-            snapshots.restore(snap, model, venv, callback)
+        if plan.resumed is not None:
+            snapshots.restore(plan.resumed, model, venv, callback)
             bar.update(model.num_timesteps - start)
         elif k == 0:
             callback.evaluate_now(model, 0)
         bar.set_description(f"run {spec.key[:8]} stage {k + 1}/{len(spec.stages)}")
-        diverged = _learn(model, start + stage.steps - model.num_timesteps, k, callback, snapshotter(callback))
+        diverged = _learn(model, start + stage.steps - model.num_timesteps, k, callback,
+                          plan.snapshotter(spec.key, k, t0, callback))
     return model, start, callback, diverged
 
 

@@ -150,9 +150,10 @@ print("methods:", replicate_analysis.METHODS)
 # reward of Ant's reward components, recorded for runs trained since issue 29; the runs shipped before say "not
 # recorded". A depth-4 "replicated" says that grown-d4's incumbent beats static-d4's incumbent: growth and
 # hyperparameters together, which the 2 x 2 below separates. Every contrast table also says whether its verdict is
-# a **finding**: a difference or an equivalence that two more seeds per arm keep (`kept_with_2_more_seeds`, the share
-# of 2,000 draws of two more seeds from each arm's Student-t predictive distribution whose verdict is of the same
-# kind; a finding needs >= 95%, `growlib.fewseeds.KEPT_SHARE`).
+# a **finding**: a difference or an equivalence that more seeds per arm keep (the `kept_with_..._more_seeds` column:
+# the share of `growlib.fewseeds.DRAWS` draws of `fewseeds.MORE_SEEDS` more seeds from each arm's Student-t
+# predictive distribution whose verdict is of the same kind; a finding needs at least `fewseeds.KEPT_SHARE`; the
+# methods line above prints the three numbers).
 
 # %%
 for key, rep in replications.REPLICATIONS.items():
