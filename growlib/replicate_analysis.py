@@ -14,6 +14,7 @@ denominator is within the margin of 0 or of the other sign."""
 
 from __future__ import annotations
 
+import zlib
 from typing import Any
 
 import numpy as np
@@ -63,22 +64,33 @@ METHODS = ("mean: over seeds, Student's t 95% CI; IQM: scipy trim_mean(0.25) (na
 """The methods of every contrast table's columns, in a line (their captions)."""
 
 
+def arm_stream(rng: np.random.Generator, setting: str, approach: str) -> np.random.Generator:
+    """The random stream of one arm's curve: derived from `rng`'s seed and the arm's name, not from what `rng` drew
+    before, so that a run shipped to one arm leaves every other arm's CI band as it was."""
+    seq = rng.bit_generator.seed_seq
+    assert isinstance(seq, np.random.SeedSequence), "rng must be seeded (np.random.default_rng(seed))"
+    name = zlib.crc32(f"{setting}/{approach}".encode())
+    return np.random.default_rng(np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, name)))
+
+
 def curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator) -> dict[tuple[str, str], pd.DataFrame]:
     """Per (setting, approach): the training curve (mean over seeds of the IQM of the periodic evaluation returns,
-    95% bootstrap CI over seeds, :func:`growlib.curves.training_curve`)."""
+    95% bootstrap CI over seeds, :func:`growlib.curves.training_curve`), each from its :func:`arm_stream`."""
     periodic = evals[evals["kind"] == "periodic"]
-    return {k: training_curve(df, n_resamples, rng=rng) for k, df in periodic.groupby(["setting", "approach"])}
+    return {(s, a): training_curve(df, n_resamples, rng=arm_stream(rng, s, a))
+            for (s, a), df in periodic.groupby(["setting", "approach"])}
 
 
 def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
                        ) -> dict[tuple[str, str], pd.DataFrame]:
     """Per (setting, approach): the mean squared action norm per step (Fig 5.17's quantity), the mean over seeds of
-    each seed's mean over its periodic evaluation episodes, with a 95% bootstrap CI over seeds."""
+    each seed's mean over its periodic evaluation episodes, with a 95% bootstrap CI over seeds (each from its
+    :func:`arm_stream`)."""
     periodic = evals[(evals["kind"] == "periodic") & evals["action_size"].notna()]
     out = {}
-    for k, df in periodic.groupby(["setting", "approach"]):
+    for (s, a), df in periodic.groupby(["setting", "approach"]):
         per_seed = df.groupby(["seed", "timestep"])["action_size"].mean().reset_index()
-        out[k] = mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, 0.95, rng)
+        out[s, a] = mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, 0.95, arm_stream(rng, s, a))
     return out
 
 

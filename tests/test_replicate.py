@@ -536,6 +536,30 @@ def test_growth_table_on_known_curves():
     assert one.set_index(["setting", "approach"]).loc[("a", "grown-d8"), "agrees"] == "1 seed: no CI"
 
 
+def test_a_run_shipped_to_one_arm_leaves_every_other_arm_s_curve_band_as_it_was():
+    """Each arm's bootstrap band draws from its own stream (``arm_stream``): adding seeds to a/grown-d8, the arm
+    drawn first, leaves the bands of a/static-d8, b/grown-d8 and b/static-d8 equal; the band of the arm that gained
+    seeds moves. A stream shared in sequence would move every arm drawn after it."""
+    rng = np.random.default_rng(7)
+
+    def evals(arms: dict[tuple[str, str], int]) -> pd.DataFrame:
+        return pd.DataFrame([{"setting": s, "approach": a, "seed": seed, "stage": 0, "kind": "periodic",
+                              "timestep": t, "episode": ep, "return": float(rng.normal(100 * seed, 50)),
+                              "action_size": float(rng.uniform())}
+                             for (s, a), n in arms.items() for seed in range(n) for t in (0, 10) for ep in range(3)])
+
+    arms = {("a", "grown-d8"): 3, ("a", "static-d8"): 3, ("b", "grown-d8"): 3, ("b", "static-d8"): 3}
+    before = evals(arms)
+    more = evals({("a", "grown-d8"): 5})
+    after = pd.concat([more, before[~((before.setting == "a") & (before.approach == "grown-d8"))]])
+    for fn in (replicate_analysis.curves, replicate_analysis.action_size_curves):
+        was, now = (fn(df, 200, np.random.default_rng(0)) for df in (before, after))
+        for arm in [k for k in arms if k != ("a", "grown-d8")]:
+            pd.testing.assert_frame_equal(was[arm], now[arm])
+        assert not was["a", "grown-d8"].equals(now["a", "grown-d8"])
+        again = fn(after, 200, np.random.default_rng(0))
+        assert all(again[k].equals(now[k]) for k in now)  # and a rerun draws the same
+
 def test_cost_table_on_known_manifests():
     """Core-hours are wall seconds x torch threads / 3600 per run, summarised per arm; stale runs are left out."""
     def manifest(arm, seed, wall_s, threads=1, cpu="AMD EPYC", stale=False):
