@@ -450,7 +450,7 @@ def test_a_known_tiny_run_is_unchanged_or_the_version_bumped(tmp_path):
     result = train(spec, tmp_path, progress=False, tensorboard=False)
     model = PPO.load(tmp_path / result.stages[-1].checkpoint, device="cpu")
     got = {"version": COMPUTATION_VERSION, "final_return": round(result.final_return, 4),
-           "param_sum": round(float(sum(p.double().sum() for p in model.policy.parameters())), 4)}
+           "param_sum": round(sum(p.detach().double().sum().item() for p in model.policy.parameters()), 4)}
     assert got == pinned, (
         f"a tiny run's result is {got}, pinned {pinned} for {cpu!r}: if this commit changes what runs compute, bump "
         "COMPUTATION_VERSION and update PINNED; if it should not, it is a regression")
