@@ -62,11 +62,15 @@ def html_page(title: str, body: str, css: str = PAGE_CSS) -> str:
 
 
 def notebook_html(executed: Path, back: str) -> str:
-    """An executed notebook as a plain page (nbconvert's ``basic`` template: no script, no CDN), images compacted."""
+    """An executed notebook as a plain page (nbconvert's ``basic`` template: no script, no CDN), images compacted and
+    cells numbered (``cell-<i>``: jupytext draws random cell ids at each conversion, which would change the page
+    at every build of the same notebook)."""
     from nbconvert import HTMLExporter
 
     nb = nbformat.read(executed, 4)
     compact_outputs(nb)
+    for i, cell in enumerate(nb.cells):
+        cell["id"] = f"cell-{i}"
     body, _ = HTMLExporter(template_name="basic").from_notebook_node(nb)
     css = PAGE_CSS + ".jp-InputPrompt,.jp-OutputPrompt{display:none}.jp-InputArea{border-left:3px solid #9ab}"
     return html_page(executed.stem, f'<p><a href="{back}">back to the report</a></p>\n{body}', css)

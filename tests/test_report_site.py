@@ -124,3 +124,17 @@ def test_links_of_html_and_markdown_and_the_missing_ones(tmp_path):
                                                    "https://arxiv.org/abs/2506.11706"]
     assert pages.missing_links(tmp_path / "index.html") == ["figures/b.png"]
     assert pages.missing_links(tmp_path / "README.md") == ["tables/t.csv"]
+
+
+def test_a_notebook_page_is_the_same_whatever_cell_ids_the_conversion_drew(tmp_path):
+    pages_ = []
+    for k, ids in enumerate((("3f2a9c1e", "b07d44aa"), ("c0ffee00", "d15ea5e5"))):
+        nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell("# a title"),
+                                             nbformat.v4.new_code_cell("x = 1")])
+        for cell, cell_id in zip(nb.cells, ids, strict=True):
+            cell["id"] = cell_id
+        path = tmp_path / f"nb{k}.ipynb"
+        nbformat.write(nb, path)
+        pages_.append(pages.notebook_html(path, "../index.html").replace(f"nb{k}", "nb"))
+    assert pages_[0] == pages_[1]
+    assert "cell-id=cell-0" in pages_[0] and "cell-id=cell-1" in pages_[0] and "3f2a9c1e" not in pages_[0]
