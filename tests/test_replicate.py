@@ -560,6 +560,7 @@ def test_a_run_shipped_to_one_arm_leaves_every_other_arm_s_curve_band_as_it_was(
         again = fn(after, 200, np.random.default_rng(0))
         assert all(again[k].equals(now[k]) for k in now)  # and a rerun draws the same
 
+
 def test_cost_table_on_known_manifests():
     """Core-hours are wall seconds x torch threads / 3600 per run, summarised per arm; stale runs are left out."""
     def manifest(arm, seed, wall_s, threads=1, cpu="AMD EPYC", stale=False):
