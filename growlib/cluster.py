@@ -11,15 +11,25 @@ from contextlib import contextmanager, nullcontext
 from typing import Any
 
 
+def local_cluster(n_workers: int, processes: bool = True) -> Any:
+    """A ``distributed.LocalCluster`` of `n_workers` single-thread workers (processes, or threads of this one) with
+    no dashboard; its scheduler's HTTP server (health and metrics routes, which ``distributed`` starts even without
+    a dashboard) listens on a free port, so that two clusters on one machine do not contend for 8787."""
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes, dashboard_address=None,
+                        scheduler_kwargs={"dashboard_address": ":0"})
+
+
 @contextmanager
 def dask_client(n_workers: int, client: Any | str | None = None) -> Iterator[Any]:
     """A ``distributed.Client``: `client` itself, a client of the scheduler at address `client`, or of a fresh
-    LocalCluster of `n_workers` single-thread processes (no dashboard); what is opened here is closed on exit."""
-    from distributed import Client, LocalCluster
+    :func:`local_cluster` of `n_workers` processes; what is opened here is closed on exit."""
+    from distributed import Client
 
     own: list[Any] = []
     if client is None:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = local_cluster(n_workers)
         client = Client(cluster)
         own = [client, cluster]
     elif isinstance(client, str):

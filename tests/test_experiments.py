@@ -9,6 +9,7 @@ import pytest
 
 from growlib import experiments as ex
 from growlib import paths, plans, runner, trials
+from growlib.cluster import local_cluster
 from growlib.nets import Arch
 from growlib.params import PPOParams
 from growlib.store import Store
@@ -255,7 +256,7 @@ def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(t
     may have more torch threads than a worker: the trial function sets RUN_THREADS either way)."""
     from dataclasses import replace
 
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     profile = replace(ex.get_profile("ci"), seeds=2)
     approach = ex.experiment("deeper-ant").approach("static-d2")
@@ -264,8 +265,7 @@ def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(t
 
     torch.set_num_threads(2)  # as a notebook kernel with OMP_NUM_THREADS=2 has
     serial = trials.TrialFunction(approach, profile, str(tmp_path / "serial"))(config, 1, 0)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with local_cluster(2) as cluster, Client(cluster) as client:
         fn = trials.TrialFunction(approach, profile, str(tmp_path / "dask"))
         parallel = client.submit(fn, config, 1, 0, pure=False).result()
         tasks = client.run_on_scheduler(lambda dask_scheduler: [k for k in dask_scheduler.task_prefixes])

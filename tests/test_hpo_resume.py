@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from growlib import archive, plans
+from growlib.cluster import local_cluster
 from growlib.experiments import experiment, get_profile
 from growlib.hpo import run_hpo
 from growlib.ids import config_id, plain_config
@@ -63,9 +64,9 @@ def test_a_rerun_of_a_finished_multi_fidelity_hpo_computes_nothing(tmp_path, n_w
     if n_workers == 1:
         again = run_hpo(counted, SPACE, s, tmp_path, "grown", progress=False)
     else:
-        from distributed import Client, LocalCluster
+        from distributed import Client
 
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        with local_cluster(2, processes=False) as cluster:
             with Client(cluster) as client:
                 again = run_hpo(counted, SPACE, s, tmp_path, "grown", n_workers=2, dask_client=client,
                                 progress=False)
