@@ -22,14 +22,15 @@ def local_cluster(n_workers: int, processes: bool = True) -> Any:
 
 
 @contextmanager
-def dask_client(n_workers: int, client: Any | str | None = None) -> Iterator[Any]:
+def dask_client(n_workers: int, client: Any | str | None = None, processes: bool = True) -> Iterator[Any]:
     """A ``distributed.Client``: `client` itself, a client of the scheduler at address `client`, or of a fresh
-    :func:`local_cluster` of `n_workers` processes; what is opened here is closed on exit."""
+    :func:`local_cluster` of `n_workers` workers (processes, or with `processes` False threads of this one: seconds
+    faster to start, for tests); what is opened here is closed on exit."""
     from distributed import Client
 
     own: list[Any] = []
     if client is None:
-        cluster = local_cluster(n_workers)
+        cluster = local_cluster(n_workers, processes)
         client = Client(cluster)
         own = [client, cluster]
     elif isinstance(client, str):

@@ -9,7 +9,7 @@ import pytest
 
 from growlib import experiments as ex
 from growlib import paths, plans, runner, trials
-from growlib.cluster import local_cluster
+from growlib.cluster import dask_client
 from growlib.nets import Arch
 from growlib.params import PPOParams
 from growlib.store import Store
@@ -256,8 +256,6 @@ def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(t
     may have more torch threads than a worker: the trial function sets RUN_THREADS either way)."""
     from dataclasses import replace
 
-    from distributed import Client
-
     profile = replace(ex.get_profile("ci"), seeds=2)
     approach = ex.experiment("deeper-ant").approach("static-d2")
     config = {"learning_rate": 0.001, "ent_coef": 0.01, "n_epochs": 5, "batch_size": 64}
@@ -265,7 +263,7 @@ def test_a_trial_on_dask_runs_its_seeds_as_tasks_and_returns_the_serial_result(t
 
     torch.set_num_threads(2)  # as a notebook kernel with OMP_NUM_THREADS=2 has
     serial = trials.TrialFunction(approach, profile, str(tmp_path / "serial"))(config, 1, 0)
-    with local_cluster(2) as cluster, Client(cluster) as client:
+    with dask_client(2) as client:
         fn = trials.TrialFunction(approach, profile, str(tmp_path / "dask"))
         parallel = client.submit(fn, config, 1, 0, pure=False).result()
         tasks = client.run_on_scheduler(lambda dask_scheduler: [k for k in dask_scheduler.task_prefixes])

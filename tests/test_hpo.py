@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from growlib.cluster import local_cluster
+from growlib.cluster import dask_client
 from growlib.hpo import run_hpo
 from growlib.ids import config_id
 from growlib.journal import JOURNAL_NAME
@@ -332,8 +332,6 @@ def uneven_target(cfg: dict, budget: int, seed: int) -> TrialResult:
 
 
 def test_two_dask_workers_give_the_same_trials_as_one(tmp_path):
-    from distributed import Client
-
     target = uneven_target
     running = _RUNNING
     s = settings(schedule=(6, 4, 2), min_trials=5, env_budget_per_seed=budget_for(12 + 4))
@@ -341,19 +339,18 @@ def test_two_dask_workers_give_the_same_trials_as_one(tmp_path):
     driver = threading.get_ident()
     callers: set[int] = set()
     # processes=False (threads): a LocalCluster of processes costs seconds to start on 2 cores; same code path
-    with local_cluster(2, processes=False) as cluster:
-        with Client(cluster) as client:
-            running[1] = 0
-            par = run_hpo(
-                target,
-                SPACE, s,
-                tmp_path / "two",
-                "grown",
-                n_workers=2,
-                dask_client=client,
-                on_trial=lambda r: callers.add(threading.get_ident()),
-                progress=False,
-            )
+    with dask_client(2, processes=False) as client:
+        running[1] = 0
+        par = run_hpo(
+            target,
+            SPACE, s,
+            tmp_path / "two",
+            "grown",
+            n_workers=2,
+            dask_client=client,
+            on_trial=lambda r: callers.add(threading.get_ident()),
+            progress=False,
+        )
     assert running[1] == 2  # trials really ran side by side
     assert callers == {driver}  # only the driver sees results
     assert [trial_key(r) for r in par.records] == [trial_key(r) for r in serial.records]
@@ -463,15 +460,13 @@ def test_a_static_batch_gives_the_same_trials_serial_on_dask_and_replayed(tmp_pa
     """A static baseline's ask batch is asked whole before it is told: serially, on two workers and when a rerun
     replays the journal, SMAC proposes the same configurations (before, a serial run told the first before it
     asked the second, and its own rerun then found SMAC asking another configuration)."""
-    from distributed import Client
 
     s = settings(facade="blackbox", max_trials=8, static_batch=2, env_budget_per_seed=budget_for(8))
     serial = run_hpo(uneven_target, SPACE, s, tmp_path / "one", "static", progress=False)
     replayed = run_hpo(uneven_target, SPACE, s, tmp_path / "one", "static", progress=False)
-    with local_cluster(2, processes=False) as cluster:
-        with Client(cluster) as client:
-            par = run_hpo(uneven_target, SPACE, s, tmp_path / "two", "static", n_workers=2, dask_client=client,
-                          progress=False)
+    with dask_client(2, processes=False) as client:
+        par = run_hpo(uneven_target, SPACE, s, tmp_path / "two", "static", n_workers=2, dask_client=client,
+                      progress=False)
     keys = [trial_key(r) for r in serial.records]
     assert len(keys) == 8 and all(r.replayed for r in replayed.records)
     assert [trial_key(r) for r in replayed.records] == keys == [trial_key(r) for r in par.records]

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from growlib import archive, plans
-from growlib.cluster import local_cluster
+from growlib.cluster import dask_client
 from growlib.experiments import experiment, get_profile
 from growlib.hpo import run_hpo
 from growlib.ids import config_id, plain_config
@@ -64,12 +64,8 @@ def test_a_rerun_of_a_finished_multi_fidelity_hpo_computes_nothing(tmp_path, n_w
     if n_workers == 1:
         again = run_hpo(counted, SPACE, s, tmp_path, "grown", progress=False)
     else:
-        from distributed import Client
-
-        with local_cluster(2, processes=False) as cluster:
-            with Client(cluster) as client:
-                again = run_hpo(counted, SPACE, s, tmp_path, "grown", n_workers=2, dask_client=client,
-                                progress=False)
+        with dask_client(2, processes=False) as client:
+            again = run_hpo(counted, SPACE, s, tmp_path, "grown", n_workers=2, dask_client=client, progress=False)
     assert _CALLS == []
     assert "proposes other configurations" not in capsys.readouterr().out
     assert [r.replayed for r in again.records] == [True] * 9
