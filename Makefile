@@ -17,7 +17,7 @@ LIB := $(sort $(wildcard growlib/*.py growlib/*/*.py))
 export OMP_NUM_THREADS ?= 2
 export PYTHONWARNINGS ?= ignore::DeprecationWarning
 
-.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate ship figures verify report
+.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate probe ship figures verify report
 .DEFAULT_GOAL := help
 
 help:  ## list targets
@@ -115,7 +115,7 @@ $(ANALYSIS): $(HPO)
 
 # The replication notebook also reads the shipped replication runs (every replication's): a newly shipped run
 # reruns it.
-$(EXEC)/10_replicate_headline.ipynb: $(wildcard results/replicate-*/*/*/*/*/MANIFEST.json)
+$(EXEC)/10_replicate_headline.ipynb: $(wildcard results/replicate-*/*/*/*/*/MANIFEST.json) $(wildcard results/replicate-*/*/probes/*/*/*/MANIFEST.json)
 
 # Every other notebook: its source, its own imports, .venv.
 $(foreach nb,$(filter-out 02_run_hpo,$(NOTEBOOKS)),$(eval $(EXEC)/$(nb).ipynb: $(NB_DEPS_$(nb))))
@@ -211,6 +211,11 @@ replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|roo
 verify-replicate: $(STAMP)  ## retrain the shipped run of EXP=ant|room cheapest to retrain (this CPU kind's first), its first STAGES stage(s) or only its first STEPS env steps, and compare bit for bit
 	$(PY) -m growlib.ship verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1) \
 	  $(if $(STEPS),--steps $(STEPS))
+
+probe: $(STAMP)  ## play the final policy of each shipped Room run whose checkpoint is here by its argmax, by sampling and against the uniform policy; ship it (RUNS=a/static-d4/seed0,...)
+	$(PY) -m growlib.probes run --exp $(if $(filter file,$(origin EXP)),room,$(EXP)) --scale $(REPLICATE_SCALE) \
+	  $(if $(RUNS),--labels $(RUNS))
+	$(PY) -m growlib.probes table --exp $(if $(filter file,$(origin EXP)),room,$(EXP)) --scale $(REPLICATE_SCALE)
 
 benchmark: $(STAMP)  ## throughput benchmarks: one PPO config vs machine limits, then the real HPO trial loop (BASELINE=rev, QUICK=1)
 	$(PY) benchmarks/throughput.py $(if $(QUICK),--quick)

@@ -1,9 +1,11 @@
 """Evaluating an agent during and after a stage: deterministic-policy episodes, dormancy, divergence.
 
 :class:`Evaluator` plays a fixed set of episodes (one env per episode, batched) with the policy's
-deterministic action; :func:`dormancy` measures the extractor's dormant units on what the policy saw;
-:class:`StageCallback` runs both periodically inside SB3's ``learn`` and stops a stage whose parameters
-stop being finite. Nothing here knows about run specs: :mod:`growlib.train` passes plain values.
+deterministic action, as every recorded evaluation does (SB3's ``EvalCallback`` default and the thesis authors'
+code), or with another :data:`Actor` (:func:`policy_actor` sampling from the policy, :func:`uniform_actor`);
+:func:`dormancy` measures the extractor's dormant units on what the policy saw; :class:`StageCallback` runs both
+periodically inside SB3's ``learn`` and stops a stage whose parameters stop being finite. Nothing here knows
+about run specs: :mod:`growlib.train` passes plain values.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ ctrl); the contact cost is off (the thesis's reward), so they sum to the step's 
 
 Normalize = Callable[[np.ndarray], np.ndarray]
 """Maps a batch of raw observations to what the policy sees."""
+Actor = Callable[[np.ndarray], np.ndarray]
+"""Maps a batch of observations (as the policy sees them) to a batch of actions."""
 
 
 def episode_limit(env_name: str, horizon: int | None = None) -> int:
@@ -99,6 +103,10 @@ class Evaluator:
     def __call__(self, model: PPO, kind: str, timestep: int) -> list[EpisodeRecord]:
         """Play one episode in every env with `model`'s deterministic policy; records them as `kind` at
         `timestep`."""
+        return self.play(policy_actor(model), kind, timestep)
+
+    def play(self, act: Actor, kind: str, timestep: int) -> list[EpisodeRecord]:
+        """Play one episode in every env, each step's actions from `act`; records them as `kind` at `timestep`."""
         n = len(self.envs)
         resets = [env.reset() for env in self.envs]
         obs = [o for o, _ in resets]
@@ -111,16 +119,11 @@ class Evaluator:
         x_start = np.array([float(info.get("x_position", np.nan)) for _, info in resets])
         x_end = x_start.copy()
         space = self.envs[0].action_space
-        policy = model.policy
-        policy.set_training_mode(False)
         while (active := [i for i in range(n) if status[i] is None]):
-            # the policy's deterministic action, as SB3's predict() computes it, without its per-call overhead
             seen = np.stack([obs[i] for i in active])
             if self.normalize is not None:
                 seen = self.normalize(seen)
-            with torch.no_grad():
-                batch, _ = policy.obs_to_tensor(seen)
-                actions = policy.get_distribution(batch).get_actions(deterministic=True).cpu().numpy()
+            actions = act(seen)
             if continuous:
                 actions = np.clip(actions, space.low, space.high)
             if len(self.observations) < DORMANT_OBS:
@@ -156,6 +159,52 @@ class Evaluator:
                  trace: TracebackType | None) -> None:
         """Close the envs (also when the block raised)."""
         self.close()
+
+
+def policy_actor(model: PPO, generator: torch.Generator | None = None) -> Actor:
+    """`model`'s policy as an :data:`Actor`, in evaluation mode: its deterministic action (the distribution's mode,
+    as SB3's ``predict(deterministic=True)`` computes it, without its per-call overhead), or with `generator` an
+    action drawn from the distribution (the policy PPO acts by in training), every draw from `generator`."""
+    policy = model.policy
+    policy.set_training_mode(False)
+
+    def act(seen: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            batch, _ = policy.obs_to_tensor(seen)
+            dist = policy.get_distribution(batch)
+            actions = dist.get_actions(deterministic=True) if generator is None else _draw(dist.distribution,
+                                                                                            generator)
+        return actions.cpu().numpy()
+
+    return act
+
+
+def _draw(dist: torch.distributions.Distribution, generator: torch.Generator) -> torch.Tensor:
+    """One action per row of `dist` (SB3's categorical or diagonal Gaussian), drawn with `generator`."""
+    if isinstance(dist, torch.distributions.Categorical):
+        return torch.multinomial(dist.probs, 1, generator=generator).squeeze(-1)  # (batch,)
+    if isinstance(dist, torch.distributions.Normal):
+        return dist.loc + dist.scale * torch.randn(dist.loc.shape, generator=generator, dtype=dist.loc.dtype)
+    raise TypeError(f"cannot draw actions from a {type(dist).__name__} policy (categorical or Gaussian only)")
+
+
+def uniform_actor(space: gym.Space, rng: np.random.Generator) -> Actor:
+    """The uniform random policy over `space` (discrete, or a box), every draw from `rng`: what a policy that has
+    learned nothing does."""
+    if isinstance(space, gym.spaces.Discrete):
+        return lambda seen: space.start + rng.integers(int(space.n), size=len(seen))
+    if isinstance(space, gym.spaces.Box):
+        return lambda seen: rng.uniform(space.low, space.high, size=(len(seen), *space.shape)).astype(space.dtype)
+    raise TypeError(f"no uniform policy over a {type(space).__name__} action space (discrete or box only)")
+
+
+def policy_entropy(model: PPO, observations: list[np.ndarray] | np.ndarray) -> float:
+    """Mean entropy (nats) of `model`'s action distribution on `observations` (as the policy sees them; a list of
+    them, or a batch)."""
+    policy = model.policy
+    with torch.no_grad():
+        batch, _ = policy.obs_to_tensor(np.stack(observations))
+        return float(policy.get_distribution(batch).entropy().mean())
 
 
 def dormancy(model: PPO, observations: list[np.ndarray], timestep: int) -> list[DormantRecord]:

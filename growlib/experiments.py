@@ -70,6 +70,9 @@ class ScaleProfile:
     static_batch: int = 2
     """Static baselines: configurations SMAC proposes before it is told their results (they can run in
     parallel; results depend on this, never on the number of workers)."""
+    probe_levels: int = 100
+    """Held-out levels a probe of a finished MiniHack run plays in each mode (:mod:`growlib.probes`; not part of
+    any run)."""
 
     @property
     def rollout(self) -> int:
@@ -109,7 +112,7 @@ PROFILES: dict[str, ScaleProfile] = {
                    eval_horizon=300, width_divisor=4, bootstrap=2000),
     "ci": ScaleProfile(name="ci", step_divisor=1000, n_steps=64, n_envs=2, seeds=1, n0=3, min_trials=3,
                 budget_per_seed=4096, eval_every=512, eval_episodes=2, final_episodes=3,
-                eval_horizon=200, width_divisor=16, bootstrap=200),
+                eval_horizon=200, width_divisor=16, bootstrap=200, probe_levels=6),
 }
 """The scale profiles (docs/scales.md says what each reproduces and how long it takes)."""
 

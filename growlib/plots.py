@@ -361,6 +361,31 @@ def death_share(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
     return ax
 
 
+def policy_modes(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
+    """Share of held-out levels solved by each run's final policy, per way of playing it, with its interval.
+
+    `df` is :func:`growlib.probes.table` output (columns ``label, mode, solved_share, solved_wilson_lo,
+    solved_wilson_hi``; shares in 0..1, shown in percent): one row of points per run, one marker per mode (in the
+    order the modes first appear), horizontal bars for the intervals.
+    """
+    _require(df, ["label", "mode", "solved_share", "solved_wilson_lo", "solved_wilson_hi"], "policy_modes")
+    labels, modes = list(dict.fromkeys(df["label"])), list(dict.fromkeys(df["mode"]))
+    ax = _axes(ax, figsize=(6.0, 1.0 + 0.55 * len(labels) * len(modes) / 2))
+    for j, (mode, color) in enumerate(zip(modes, palette(len(modes)), strict=True)):
+        rows = df[df["mode"] == mode].set_index("label").reindex(labels)
+        y = np.arange(len(labels)) + (j - (len(modes) - 1) / 2) * 0.22
+        share = rows["solved_share"].to_numpy(float)
+        err = [share - rows["solved_wilson_lo"].to_numpy(float), rows["solved_wilson_hi"].to_numpy(float) - share]
+        ax.errorbar(share, y, xerr=err, fmt="o", color=color, label=str(mode), capsize=2, markersize=4)
+    ax.set_yticks(np.arange(len(labels)), labels)
+    ax.invert_yaxis()
+    _style(ax, "Held-out levels solved", "", x_engineering=False)
+    ax.xaxis.set_major_formatter(PercentFormatter(xmax=1.0))
+    ax.set_xlim(0.0, 1.0)
+    ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    return ax
+
+
 def save(fig_or_ax: Figure | Axes, path: str | Path, scale: str, dpi: int = 200) -> list[Path]:
     """Write the figure as ``path.png`` and ``path.pdf`` with a small "scale=<scale>" stamp.
 

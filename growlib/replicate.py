@@ -2,7 +2,8 @@
 
 What a replication is, its settings, arms and runs, is :mod:`growlib.replications`'s (pure data); this module
 trains the runs that are missing (:func:`run_missing`) and ships each the moment it finishes
-(:func:`growlib.ship.ship_run`; :mod:`growlib.archive` reads them back and says every run's state,
+(:func:`growlib.ship.ship_run`, and a MiniHack run's probe while its final checkpoint is on this machine:
+:func:`growlib.probes.ship_probe`; :mod:`growlib.archive` reads them back and says every run's state,
 :func:`growlib.ship.verify_runs` retrains one and compares it bit for bit). Every function takes the replication
 by its key (``exp``, default ``ant``); ``python -m growlib.replicate run|list`` is its command line (:func:`main`).
 """
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from growlib import checkpoints, shipping
+from growlib import checkpoints, probes, shipping
 from growlib.archive import run_status
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.perf import RUN_THREADS, configure_torch
@@ -51,6 +52,13 @@ def _train_one(spec: RunSpec, runs_root: str) -> RunResult:
     return train(spec, runs_root, progress=False)
 
 
+def _probe(run: ReplicationRun, study: Study) -> None:
+    """Ship the probe of a just shipped MiniHack run (:mod:`growlib.probes`): only now is its final checkpoint
+    surely on this machine."""
+    if probes.applies(run):
+        probes.ship_probe(run, study)
+
+
 def missing(study: Study, settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
     """Replication `exp`'s runs not finished in the runs folder of `study` (the replication's scale), in campaign
     order."""
@@ -66,7 +74,8 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
     and shipping each as soon as it finishes, before the next one starts on its worker. Returns the runs finished by
     this call."""
     runs_root, store = study.runs_dir, study.store
-    ship_finished(study, settings, exp)
+    for run in ship_finished(study, settings, exp):
+        _probe(run, study)
     todo = missing(study, settings, exp)
     if labels is not None:
         wanted = set(labels)
@@ -98,6 +107,7 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
                 result = fut.result()
                 record(store, run.spec, result)
                 ship_run(run, study)
+                _probe(run, study)
                 done.append(run)
                 if progress:
                     print(f"[replicate] done {run.label}: final return {result.stages[-1].final_return:.1f} "

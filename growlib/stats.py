@@ -259,6 +259,25 @@ def mean_t_ci(x: npt.ArrayLike, confidence: float = 0.95) -> Estimate:
     return Estimate(mean, mean - half, mean + half)
 
 
+def share_wilson_ci(successes: npt.ArrayLike, confidence: float = 0.95) -> Estimate:
+    """The share of true values of `successes` (one per independent trial) with its Wilson score interval."""
+    xa = np.asarray(successes, bool).ravel()
+    if xa.size == 0:
+        raise ValueError("share_wilson_ci of an empty sample")
+    ci = scipy.stats.binomtest(int(xa.sum()), int(xa.size)).proportion_ci(check_confidence(confidence), "wilson")
+    return Estimate(float(xa.mean()), float(ci.low), float(ci.high))
+
+
+def mcnemar_exact_p(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
+    """Two-sided exact McNemar test of paired binary outcomes `x`, `y` (one pair per unit, e.g. per level): the
+    binomial test of the discordant pairs (x without y against y without x) at 1/2; 1.0 where none is discordant."""
+    xa, ya = np.asarray(x, bool).ravel(), np.asarray(y, bool).ravel()
+    if xa.shape != ya.shape:
+        raise ValueError(f"mcnemar_exact_p needs paired outcomes, got {xa.size} and {ya.size}")
+    only_x, only_y = int((xa & ~ya).sum()), int((ya & ~xa).sum())
+    return 1.0 if only_x + only_y == 0 else float(scipy.stats.binomtest(only_x, only_x + only_y).pvalue)
+
+
 def share_of_pairs(x: npt.ArrayLike, y: npt.ArrayLike) -> float:
     """P(improvement) as a point value: the share of the ``nx * ny`` (x_i, y_j) seed pairs with x_i > y_j, ties
     counted half (Mann-Whitney U / (nx * ny); :func:`probability_of_improvement`'s point). No interval: at 3-5

@@ -24,7 +24,8 @@
 # where it has shipped runs (Ant only: MiniHack has no action size), and always (rows not run yet say so):
 # `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
 # `tab_<stem>_2x2` (growth x hyperparameters from the control arms), `tab_<stem>_growth` (the return across growth)
-# and `tab_<stem>_falling` (Ant: the episodes of the early dip). A replication with nothing shipped gets one line
+# and `tab_<stem>_falling` (Ant: the episodes of the early dip); where probes are shipped
+# (`results/replicate-<exp>/<scale>/probes/`), `tab_<stem>_policy_modes` and `<stem>_policy_modes.{png,pdf}`. A replication with nothing shipped gets one line
 # saying what training it takes.
 #
 # No HPO: each approach with the thesis's incumbent configuration, evaluated as the protocol says (10 episodes
@@ -65,7 +66,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from IPython.display import display
 
-from growlib import archive, plots, replicate_analysis, replications
+from growlib import archive, plots, probes, replicate_analysis, replications
 from growlib.study import Study
 
 replication = Study.of(replication_scale)  # the replications' scale, not the notebooks' `scale`
@@ -193,6 +194,32 @@ for key, rep in replications.REPLICATIONS.items():
     plots.table_to_files(reference, out / f"tab_{rep.stem}_reference", caption=f"{rep.description}: the reference "
                          f"arm against every other arm ({replication_scale} length). {replicate_analysis.METHODS}")
     display(reference)
+
+# %% [markdown]
+# ## What the deterministic evaluation leaves out: each final policy played three ways (`growlib.probes`)
+# Every evaluation above plays the policy's argmax, as SB3's `EvalCallback` and the thesis authors' code do; PPO
+# trains and acts by the policy's distribution. Where a run's probe is shipped (it needs the run's final checkpoint,
+# which only the machine that trained it has), its final policy played 100 held-out levels, one episode each, by its
+# argmax (`deterministic`: the first 10 levels must replay the recorded final rows bit for bit, `matches_record`),
+# by drawing from its distribution (`stochastic`) and by the uniform random policy (`uniform`: what a policy that
+# learned nothing does on the same levels). Per run and mode: the share of levels solved with its Wilson 95%
+# interval, the exact McNemar test (paired by level) against `uniform` and against `deterministic`, and the mean
+# entropy of the policy's distribution on the states each mode visited (the uniform policy's: ln 8 = 2.08 nats).
+# Each row is one run (one seed): a description of that run's final policy, not an estimate over seeds.
+
+# %%
+for key, rep in replications.REPLICATIONS.items():
+    modes = probes.table(replication, key)
+    if modes.empty:
+        continue
+    plots.table_to_files(modes, out / f"tab_{rep.stem}_policy_modes", caption=f"{rep.env}: each probed run's "
+                         "final policy on 100 held-out levels by its argmax, by sampling and against the uniform "
+                         "policy (Wilson 95% intervals; exact McNemar tests paired by level)", float_format=".3g")
+    display(modes)
+    ax = plots.policy_modes(modes)
+    ax.set_title(f"{rep.env}: held-out levels solved by each run's final policy (Wilson 95%)", fontsize=9)
+    plots.save(ax, out / f"{rep.stem}_policy_modes", replication_scale)
+plt.show()
 
 # %% [markdown]
 # ## The return across growth (the thesis: Net2Deeper "almost no drop in performance")

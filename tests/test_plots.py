@@ -186,6 +186,19 @@ def test_death_share_one_line_per_approach() -> None:
     assert ax.get_ylim() == (0.0, 1.0)
 
 
+def test_policy_modes_one_point_per_run_and_mode_at_its_share() -> None:
+    rows = [("run a", "deterministic", 0.1), ("run a", "uniform", 0.6), ("run b", "deterministic", 0.3),
+            ("run b", "uniform", 0.6)]
+    df = pd.DataFrame([(lbl, mode, x, x - 0.05, x + 0.05) for lbl, mode, x in rows],
+                      columns=["label", "mode", "solved_share", "solved_wilson_lo", "solved_wilson_hi"])
+    ax = plots.policy_modes(df)
+    points = {c.get_label(): c.lines[0].get_xdata().tolist() for c in ax.containers}
+    assert points == {"deterministic": [0.1, 0.3], "uniform": [0.6, 0.6]}, points
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["run a", "run b"] and ax.get_xlim() == (0.0, 1.0)
+    with pytest.raises(ValueError, match="solved_wilson_hi"):
+        plots.policy_modes(df.drop(columns="solved_wilson_hi"))
+
+
 def test_save_writes_png_and_pdf_with_one_stamp(tmp_path: Path) -> None:
     ax = plots.training_process({"grown": curve()}, growth_steps=[1_000_000])
     target = tmp_path / "sub" / "fig_5_3"

@@ -14,7 +14,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from growlib import archive, checkpoints, paths, replicate, replicate_analysis, replications, ship, shipping, snapshots
+from growlib import (
+    archive,
+    checkpoints,
+    paths,
+    probes,
+    replicate,
+    replicate_analysis,
+    replications,
+    ship,
+    shipping,
+    snapshots,
+)
+from growlib.evaluation import Evaluator
 from growlib.experiments import experiment, get_profile
 from growlib.store import open_store
 from growlib.study import Study
@@ -293,6 +305,54 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
         "replicate-ant: nothing shipped at scale=ci; `make replicate EXP=ant REPLICATE_SCALE=ci` trains its 8 runs")
 
 
+def test_the_campaign_ships_a_probe_of_each_room_run_on_levels_every_mode_shares(shipped_room_ci, tmp_path,
+                                                                                 monkeypatch, capsys):
+    monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
+    study, levels = Study.of("ci"), get_profile("ci").probe_levels
+    a_runs = {r.label: r for r in replications.runs(get_profile("ci"), ["a"], "room")}
+    ms = {m["label"]: m for m in probes.probe_manifests(study, "room")}
+    assert set(ms) == {"a/grown-d4/seed0", "a/static-d4/seed0"}, ms  # shipped by `replicate run` with each run
+    for label, m in ms.items():
+        spec = a_runs[label].spec
+        assert (m["run_key"], m["levels"], m["matches_record"], m["stale"]) == (spec.key, levels, True, False), m
+        df = pd.read_csv(Path(m["path"]) / "levels.csv")
+        assert len(df) == levels * len(probes.MODES)
+        # every mode played the same levels: those a fresh held-out evaluation's first episodes play
+        seeds = df.pivot(index="level", columns="mode", values="level_seed")
+        k = len(spec.stages) - 1
+        with Evaluator(spec.stages[k].env, "heldout", spec.seed, k, levels) as fresh:
+            for env in fresh.envs:
+                env.reset()
+            first = [env.episode_seed for env in fresh.envs]
+        assert all(list(seeds[mode]) == first for mode in probes.MODES), seeds
+        assert 0 <= m["entropy"]["stochastic"] <= m["uniform_entropy"] == pytest.approx(np.log(8))
+    table = probes.table(study, "room")
+    assert len(table) == 2 * len(probes.MODES) and table["matches_record"].all()
+    assert table["solved_wilson_lo"].le(table["solved_share"]).all() and table["solved_share"].le(
+        table["solved_wilson_hi"]).all()
+    uniform = table[table["mode"] == "uniform"]
+    assert uniform["solved_share"].nunique() == 1 and uniform["mcnemar_p_vs_uniform"].isna().all()  # fixed levels
+    # the record check notices a checkpoint that is not the run's: static-d4's policy probed as grown-d4's
+    other = probes.final_policy(a_runs["a/static-d4/seed0"], study)
+    monkeypatch.setattr(probes, "final_policy", lambda run, st: other)
+    assert probes.probe(a_runs["a/grown-d4/seed0"], study)[1]["matches_record"] is False
+    monkeypatch.undo()
+    # one line for what cannot be probed; a probe of a key that is not the run's is stale and left out
+    monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
+    assert probes.main(["run", "--exp", "ant", "--scale", "ci"]) == 2
+    assert "not a MiniHack replication" in capsys.readouterr().err
+    assert probes.main(["run", "--scale", "ci", "--labels", "a/grown-d9/seed0"]) == 2
+    assert probes.main(["run", "--scale", "ci", "--labels", "a/grown-d2/seed0"]) == 2  # not shipped
+    assert capsys.readouterr().err.count("error:") == 2
+    shutil.copytree(shipped_room_ci / "results", tmp_path / "results")  # results without the runs' checkpoints
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    assert probes.main(["run", "--scale", "ci", "--labels", "a/grown-d4/seed0"]) == 1
+    assert "no final checkpoint" in capsys.readouterr().err
+    manifest = probes.probe_dir(Study.of("ci"), "room", "a/grown-d4/seed0") / shipping.MANIFEST
+    manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "run_key": "0" * 16}))
+    assert set(probes.table(Study.of("ci"), "room")["label"]) == {"a/static-d4/seed0"}
+
+
 @pytest.mark.notebook
 @pytest.mark.parametrize("which", ["shipped", "nothing shipped", "room shipped"])
 def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeypatch, which):
@@ -323,8 +383,11 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeyp
     if which == "room shipped":
         assert (figures / "replicate_room_training_a_grown-d4.png").is_file()
         assert room["verdict"].iloc[0].startswith("inconclusive: 1 seed")
+        modes = pd.read_csv(figures / "tab_replicate_room_policy_modes.csv")  # the runs' probes, shipped with them
+        assert list(modes["mode"]) == list(probes.MODES) * 2 and (figures / "replicate_room_policy_modes.png").is_file()
     else:
         assert set(room["verdict"]) == {"not run yet"}
+        assert not list(figures.glob("*policy_modes*"))  # no probe shipped: no table, no figure
     growth = pd.read_csv(figures / "tab_replicate_ant_growth.csv")
     assert list(growth["approach"]) == ["grown-d8", "grown-d4", "grown-d8"]
     assert not list(figures.glob("replicate_room_action_size_*"))  # MiniHack has no action size: no figure
