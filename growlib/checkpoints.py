@@ -5,7 +5,8 @@ atomically; with the training ``VecNormalize`` statistics where the env normaliz
 atomically after it, ``stage_<k>.json``: the stage record, its evaluation episodes and dormancy. A
 stage is finished exactly when its sidecar exists. Nothing here knows about run specs: functions take
 the run key and its stage count (:mod:`growlib.train` passes them). A finished run's final extractor weights are
-read from its last checkpoint here too (:func:`extractor_weights`: heatmaps, shipped ``weights.npz``).
+read from its last checkpoint here too (:func:`extractor_weights`: heatmaps, shipped ``weights.npz``), and what SB3
+logged of each PPO update to the folder's TensorBoard logs (:func:`update_log`: shipped ``updates.csv``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
@@ -103,6 +105,36 @@ def final_weights(runs_root: Path, stages: Iterable[StageRecord], run_key: str) 
     if last is None:
         raise ValueError(f"run {run_key} has no checkpoint: its weights cannot be shipped")
     return extractor_weights(last)
+
+
+UPDATE_PREFIX = "train/"
+"""The TensorBoard tag prefix of what SB3's PPO logs once per update (entropy, KL, clip fraction, losses, ...)."""
+
+
+def update_log(runs_root: Path, key: str) -> pd.DataFrame:
+    """What SB3 logged of the PPO updates of run `key` to its TensorBoard logs (``tb/stage_<k>_<n>/``): one row per
+    update, ``stage``, ``timestep`` and one column per ``train/`` scalar, sorted by stage and timestep.
+
+    SB3 writes a rollout's log before that rollout's update, so the row at ``timestep`` T holds the update made
+    after the rollout that ended one rollout (``n_steps x n_envs`` env steps) before T, and a stage's last update is
+    in no row (a stage of R rollouts has R - 1 rows). A stage resumed from a snapshot logs the updates after the
+    snapshot again, in another event file; a resumed stage is bit-identical, so the rows of one (stage, timestep)
+    are one (the last written kept), and the update right before the snapshot can be missing. Empty where the run
+    logged nothing (trained without TensorBoard)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    rows: dict[tuple[int, int], dict[str, float]] = {}
+    for folder in sorted((run_dir(runs_root, key) / "tb").glob("stage_*_*")):
+        stage = int(folder.name.split("_")[1])
+        for events in sorted(folder.glob("events.out.tfevents.*"), key=lambda p: p.stat().st_mtime):
+            acc = EventAccumulator(str(events), size_guidance={"scalars": 0})  # 0: keep every value
+            acc.Reload()
+            for tag in acc.Tags()["scalars"]:
+                if tag.startswith(UPDATE_PREFIX):
+                    for e in acc.Scalars(tag):
+                        rows.setdefault((stage, int(e.step)), {})[tag.removeprefix(UPDATE_PREFIX)] = float(e.value)
+    df = pd.DataFrame([{"stage": k, "timestep": t, **v} for (k, t), v in sorted(rows.items())])
+    return df if not df.empty else pd.DataFrame(columns=["stage", "timestep"])
 
 
 def save_checkpoint(model: PPO, venv: VecEnv, path: Path) -> Path:

@@ -29,7 +29,7 @@ import pandas as pd
 import torch
 
 from growlib import archive, shipping
-from growlib.checkpoints import final_weights
+from growlib.checkpoints import final_weights, update_log
 from growlib.experiments import ScaleProfile, experiment
 from growlib.hpo_store import hpo_trials, incumbent_row
 from growlib.perf import RUN_THREADS, configure_torch
@@ -90,9 +90,10 @@ def ship_hpos(study: Study) -> list[str]:
 
 def ship_run(run: ReplicationRun, study: Study) -> Path:
     """Export one finished replication run, recorded in the store of `study` (the replication's scale), to
-    :func:`growlib.archive.shipped_dir`: ``evaluations.csv``, ``stages.csv``, ``weights.npz`` (the final extractor)
-    and the MANIFEST (commit, scale, machine, dates, wall time, env steps, sha256 per file; who trained it from the
-    run folder's ``provenance.json``)."""
+    :func:`growlib.archive.shipped_dir`: ``evaluations.csv``, ``stages.csv``, ``weights.npz`` (the final extractor),
+    ``updates.csv`` where the run logged its PPO updates (:func:`growlib.checkpoints.update_log`: entropy, KL, clip
+    fraction, losses) and the MANIFEST (commit, scale, machine, dates, wall time, env steps, sha256 per file; who
+    trained it from the run folder's ``provenance.json``)."""
     scale, store = study.scale, study.store
     key = run.spec.key
     prov_path = store.runs_root / key / "provenance.json"
@@ -107,6 +108,9 @@ def ship_run(run: ReplicationRun, study: Study) -> Path:
         stages.to_csv(tmp / "stages.csv", index=False, float_format="%.17g")
         weights = final_weights(store.runs_root, store.stages(key).values(), key)
         np.savez_compressed(tmp / "weights.npz", **{f"layer{i}": w for i, w in enumerate(weights)})
+        updates = update_log(store.runs_root, key)
+        if not updates.empty:
+            updates.to_csv(tmp / "updates.csv", index=False, float_format="%.9g")  # float32 scalars: 9 digits
         return {
             "name": replication(run.exp).name, "scale": scale, "setting": run.setting, "approach": run.approach,
             "arm": run.arm, "hyperparameters_of": run.donor or run.approach, "seed": run.seed, "run_key": key,

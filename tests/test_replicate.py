@@ -223,6 +223,10 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert Path(m["path"]) == shipped_room_ci / "results" / "replicate-room" / "ci" / "a" / "grown-d4" / "seed0"
     assert m["spec"]["params"]["normalize_advantage"] is False
     assert len(np.load(Path(m["path"]) / "weights.npz").files) == 4  # grown to depth 4
+    updates = pd.read_csv(Path(m["path"]) / "updates.csv")  # SB3's log of every update but each stage's last
+    rollouts = m["env_steps"] // 4 // (m["spec"]["params"]["n_steps"] * m["spec"]["params"]["n_envs"])
+    assert updates.groupby("stage").size().to_dict() == {k: rollouts - 1 for k in range(4)}
+    assert "updates.csv" in m["files"] and {"approx_kl", "clip_fraction", "entropy_loss"} <= set(updates.columns)
     assert archive.run_manifests(Study.of("ci")) == []  # Ant's replication sees none of Room's runs
 
     assert replicate.main(["list", "--exp", "room", "--scale", "ci"]) == 0

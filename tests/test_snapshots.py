@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import shutil
 import subprocess
 import sys
@@ -159,3 +160,40 @@ def test_snapshots_are_taken_every_so_often_and_only_between_rollouts(tmp_path, 
     rollout = spec.params.n_steps * spec.params.n_envs
     assert taken == [(k, k * STEPS + j * rollout) for k in range(2) for j in range(1, STEPS // rollout)]
     assert not list((tmp_path / "a").rglob("*.snapshot.pt"))  # deleted as each stage finished
+
+
+def test_the_update_log_keeps_one_row_per_update_of_a_resumed_stage(tmp_path):
+    """Two event files of one stage (a stage resumed from its snapshot logs the updates after it again) give one row
+    per (stage, timestep), the later file's value kept; stages come from the folder names, rows sorted."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    folder = checkpoints.run_dir(tmp_path, "k")
+    logged = {("stage_0_0", "first"): {256: 0.1, 384: 0.2, 512: 0.3}, ("stage_0_0", "resumed"): {384: 0.25, 512: 0.35},
+              ("stage_1_0", "first"): {768: 0.9}}
+    for n, ((stage, _), values) in enumerate(logged.items()):
+        writer = SummaryWriter(str(folder / "tb" / stage), filename_suffix=f".{n}")
+        for step, v in values.items():
+            writer.add_scalar("train/clip_fraction", v, step)
+            writer.add_scalar("time/fps", 100.0, step)  # not an update's: left out
+        writer.close()
+        for events in (folder / "tb" / stage).glob(f"events.out.tfevents.*.{n}"):
+            os.utime(events, (1_000_000 + n, 1_000_000 + n))  # written in this order
+    log = checkpoints.update_log(tmp_path, "k")
+    assert list(log.columns) == ["stage", "timestep", "clip_fraction"]
+    assert log[["stage", "timestep"]].values.tolist() == [[0, 256], [0, 384], [0, 512], [1, 768]]
+    assert log["clip_fraction"].tolist() == pytest.approx([0.1, 0.25, 0.35, 0.9])  # float32 in the log
+    assert checkpoints.update_log(tmp_path, "none").empty
+
+
+def test_a_run_logs_every_update_but_each_stage_s_last(tmp_path):
+    """SB3 writes a rollout's log before that rollout's update: a stage of R rollouts has R - 1 rows, at the ends of
+    rollouts 2..R, each with what SB3's PPO logs of an update."""
+    spec = long_spec("room")
+    train(spec, tmp_path, progress=False, tensorboard=True, snapshot_every_s=None)
+    log = checkpoints.update_log(tmp_path, spec.key)
+    rollout = spec.params.n_steps * spec.params.n_envs
+    per_stage = STEPS // rollout
+    assert log.groupby("stage").size().to_dict() == {0: per_stage - 1, 1: per_stage - 1}
+    assert log["timestep"].tolist() == [k * STEPS + i * rollout for k in (0, 1) for i in range(2, per_stage + 1)]
+    assert {"entropy_loss", "approx_kl", "clip_fraction", "value_loss", "policy_gradient_loss"} <= set(log.columns)
+    assert log["entropy_loss"].lt(0).all() and log["clip_fraction"].between(0, 1).all()
