@@ -248,6 +248,18 @@ def nothing_shipped(study: Study, exp: str = "ant") -> str:
             f"({steps:,} env steps of training" + (", a cluster job here" if scale == "full" else "") + ")")
 
 
+def shipped_updates(study: Study, exp: str = "ant") -> pd.DataFrame:
+    """SB3's log of the PPO updates (``updates.csv``, :func:`growlib.checkpoints.update_log`) of every current,
+    checksum-verified shipped run of replication `exp` that has one, with ``setting``, ``approach`` and ``seed``
+    columns (runs shipped before it was recorded have none)."""
+    frames = [pd.read_csv(Path(m["path"]) / "updates.csv").assign(setting=m["setting"],
+                                                                   approach=m.get("arm", m["approach"]),
+                                                                   seed=m["seed"])
+              for m in run_manifests(study, check=True, exp=exp) if not m["stale"] and "updates.csv" in m["files"]]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
+        columns=["setting", "approach", "seed", "stage", "timestep"])
+
+
 def shipped_evaluations(study: Study, exp: str = "ant") -> pd.DataFrame:
     """The evaluation rows of every current (not stale), checksum-verified shipped run of replication `exp`, with
     ``setting``, ``approach`` and ``seed`` columns."""

@@ -386,6 +386,31 @@ def policy_modes(df: pd.DataFrame, ax: Axes | None = None) -> Axes:
     return ax
 
 
+def update_diagnostics(df: pd.DataFrame, columns: Sequence[tuple[str, str]] = (
+        ("entropy", "Policy entropy (nats)"), ("clip_fraction", "Clip fraction"), ("approx_kl", "Approx. KL")),
+        ) -> tuple[Figure, np.ndarray]:
+    """What SB3 logged of each PPO update over training, one panel per quantity of `columns` (column, label), one
+    line per run, its approach's colour and line style.
+
+    `df` is :func:`growlib.archive.shipped_updates` output with an ``entropy`` column added (minus SB3's
+    ``entropy_loss``): columns ``approach, seed, timestep`` and those of `columns`.
+    """
+    _require(df, ["approach", "seed", "timestep", *[c for c, _ in columns]], "update_diagnostics")
+    fig, axes = plt.subplots(1, len(columns), figsize=(3.6 * len(columns), 3.0), layout="constrained", squeeze=False)
+    runs = list(dict.fromkeys(zip(df["approach"].astype(str), df["seed"], strict=True)))
+    approaches = list(dict.fromkeys(a for a, _ in runs))
+    styles = dict(zip(approaches, _styles(approaches), strict=True))
+    for ax, (column, label) in zip(axes[0], columns, strict=True):
+        for approach, seed in runs:
+            rows = df[(df["approach"] == approach) & (df["seed"] == seed)].sort_values("timestep")
+            nth = [s for a, s in runs if a == approach].index(seed)  # an arm's seeds: its style, fainter
+            ax.plot(rows["timestep"], rows[column], label=f"{approach} seed {seed}", linewidth=1.0,
+                    alpha=0.9 ** (2 * nth), **styles[approach])
+        _style(ax, "Environment interactions (timesteps)", label)
+    axes[0, -1].legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    return fig, axes[0]
+
+
 def save(fig_or_ax: Figure | Axes, path: str | Path, scale: str, dpi: int = 200) -> list[Path]:
     """Write the figure as ``path.png`` and ``path.pdf`` with a small "scale=<scale>" stamp.
 

@@ -25,7 +25,8 @@
 # `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
 # `tab_<stem>_2x2` (growth x hyperparameters from the control arms), `tab_<stem>_growth` (the return across growth)
 # and `tab_<stem>_falling` (Ant: the episodes of the early dip); where probes are shipped
-# (`results/replicate-<exp>/<scale>/probes/`), `tab_<stem>_policy_modes` and `<stem>_policy_modes.{png,pdf}`. A replication with nothing shipped gets one line
+# (`results/replicate-<exp>/<scale>/probes/`), `tab_<stem>_policy_modes` and `<stem>_policy_modes.{png,pdf}`; where
+# runs shipped their PPO updates' log, `<stem>_updates.{png,pdf}`. A replication with nothing shipped gets one line
 # saying what training it takes.
 #
 # No HPO: each approach with the thesis's incumbent configuration, evaluated as the protocol says (10 episodes
@@ -219,6 +220,23 @@ for key, rep in replications.REPLICATIONS.items():
     ax = plots.policy_modes(modes)
     ax.set_title(f"{rep.env}: held-out levels solved by each run's final policy (Wilson 95%)", fontsize=9)
     plots.save(ax, out / f"{rep.stem}_policy_modes", replication_scale)
+plt.show()
+
+# %% [markdown]
+# ## What PPO's updates did: policy entropy, clip fraction and KL over training
+# SB3's log of every PPO update of the runs that shipped it (`updates.csv`, `growlib.checkpoints.update_log`; runs
+# shipped before it was recorded have none): the policy's entropy on the rollout (ln 8 = 2.08 nats is uniform over
+# MiniHack's 8 moves), the share of samples whose probability ratio PPO clipped, and the approximate KL between the
+# policy before and after the update. One line per run; a description of the shipped runs, no estimate.
+
+# %%
+for key, rep in replications.REPLICATIONS.items():
+    updates = archive.shipped_updates(replication, key)
+    if updates.empty:
+        continue
+    fig, axes = plots.update_diagnostics(updates.assign(entropy=-updates["entropy_loss"]))
+    fig.suptitle(f"{rep.env}: what SB3 logged of each PPO update", fontsize=9)
+    plots.save(fig, out / f"{rep.stem}_updates", replication_scale)
 plt.show()
 
 # %% [markdown]

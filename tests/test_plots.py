@@ -199,6 +199,21 @@ def test_policy_modes_one_point_per_run_and_mode_at_its_share() -> None:
         plots.policy_modes(df.drop(columns="solved_wilson_hi"))
 
 
+def test_update_diagnostics_one_panel_per_quantity_one_line_per_run() -> None:
+    rows = [(a, seed, t, 2.0 - t / 1e6, 0.1 * seed) for a, seed in [("grown-d4", 0), ("grown-d4", 1), ("static-d4", 0)]
+            for t in (10_240, 20_480, 30_720)]
+    df = pd.DataFrame(rows, columns=["approach", "seed", "timestep", "entropy", "clip_fraction"])
+    fig, axes = plots.update_diagnostics(df, columns=(("entropy", "Entropy"), ("clip_fraction", "Clip fraction")))
+    assert len(axes) == 2 and all(len(ax.lines) == 3 for ax in axes)
+    assert [line.get_label() for line in axes[1].lines] == ["grown-d4 seed 0", "grown-d4 seed 1", "static-d4 seed 0"]
+    assert axes[1].lines[1].get_ydata().tolist() == [0.1, 0.1, 0.1]
+    first, second, static = axes[0].lines
+    assert first.get_linestyle() == second.get_linestyle() != static.get_linestyle()  # the arm's style (colour: size)
+    assert second.get_alpha() < first.get_alpha()  # an arm's later seed fainter
+    with pytest.raises(ValueError, match="approx_kl"):
+        plots.update_diagnostics(df)  # the default panels need approx_kl
+
+
 def test_save_writes_png_and_pdf_with_one_stamp(tmp_path: Path) -> None:
     ax = plots.training_process({"grown": curve()}, growth_steps=[1_000_000])
     target = tmp_path / "sub" / "fig_5_3"

@@ -389,9 +389,11 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeyp
         assert room["verdict"].iloc[0].startswith("inconclusive: 1 seed")
         modes = pd.read_csv(figures / "tab_replicate_room_policy_modes.csv")  # the runs' probes, shipped with them
         assert list(modes["mode"]) == list(probes.MODES) * 2 and (figures / "replicate_room_policy_modes.png").is_file()
+        assert (figures / "replicate_room_updates.png").is_file()  # the runs' PPO update logs, shipped with them
     else:
         assert set(room["verdict"]) == {"not run yet"}
         assert not list(figures.glob("*policy_modes*"))  # no probe shipped: no table, no figure
+        assert not list(figures.glob("replicate_room_updates*"))
     growth = pd.read_csv(figures / "tab_replicate_ant_growth.csv")
     assert list(growth["approach"]) == ["grown-d8", "grown-d4", "grown-d8"]
     assert not list(figures.glob("replicate_room_action_size_*"))  # MiniHack has no action size: no figure
