@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch
@@ -95,13 +96,28 @@ def probe(run: ReplicationRun, study: Study, levels: int | None = None, seed: in
     levels = study.profile.probe_levels if levels is None else levels
     if levels < episodes:
         raise ValueError(f"a probe plays at least the {episodes} recorded held-out levels, got levels={levels}")
+    before = torch.get_num_threads()
     configure_torch(RUN_THREADS)
     fast_numerics()  # as in the training process that recorded the final evaluation
+    try:
+        df, entropy, space = _play_modes(run, study, levels, seed)
+    finally:
+        torch.set_num_threads(before)
+    n_actions = getattr(space, "n", None)
+    return df, {"stage": k, "entropy": entropy, "uniform_entropy": None if n_actions is None else
+                float(np.log(n_actions)), "matches_record": _matches_record(run, study, df, k, episodes)}
+
+
+def _play_modes(run: ReplicationRun, study: Study, levels: int, seed: int,
+                ) -> tuple[pd.DataFrame, dict[str, float], gym.Space]:
+    """:func:`probe`'s episodes: the rows, the mean policy entropy per mode, and the action space."""
+    spec = run.spec
+    k = len(spec.stages) - 1
     model, normalize, _ = final_policy(run, study)
     rows, entropy = [], {}
-    env = make_env(spec.stages[k].env)
-    space = env.action_space
-    env.close()
+    probe_env = make_env(spec.stages[k].env)
+    space = probe_env.action_space
+    probe_env.close()
     actors = {"deterministic": policy_actor(model),
               "stochastic": policy_actor(model, torch.Generator().manual_seed(seed)),
               "uniform": uniform_actor(space, np.random.default_rng(seed))}
@@ -116,12 +132,10 @@ def probe(run: ReplicationRun, study: Study, levels: int | None = None, seed: in
         entropy[mode] = sum(h * n for h, n in seen) / sum(n for _, n in seen)
         rows += [(mode, e.episode, s, e.ret, e.length, e.status) for e, s in zip(episodes_played, level_seeds,
                                                                                    strict=True)]
-    n_actions = getattr(space, "n", None)
     df = pd.DataFrame(rows, columns=list(LEVEL_COLUMNS))
     if df.groupby("level")["level_seed"].nunique().max() != 1:
         raise RuntimeError(f"{run.label}: the probe's modes played different levels")  # the pairing the tests need
-    return df, {"stage": k, "entropy": entropy, "uniform_entropy": None if n_actions is None else
-                float(np.log(n_actions)), "matches_record": _matches_record(run, study, df, k, episodes)}
+    return df, entropy, space
 
 
 def _measuring(act: Actor, model: PPO, seen: list[tuple[float, int]]) -> Actor:
