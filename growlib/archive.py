@@ -248,14 +248,19 @@ def nothing_shipped(study: Study, exp: str = "ant") -> str:
             f"({steps:,} env steps of training" + (", a cluster job here" if scale == "full" else "") + ")")
 
 
+def _shipped_rows(study: Study, exp: str, name: str) -> list[pd.DataFrame]:
+    """File `name` of every current (not stale), checksum-verified shipped run of replication `exp` that has it,
+    read exactly (floats round-trip), with ``setting``, ``approach`` and ``seed`` columns."""
+    return [pd.read_csv(Path(m["path"]) / name, float_precision="round_trip").assign(
+                setting=m["setting"], approach=m.get("arm", m["approach"]), seed=m["seed"])
+            for m in run_manifests(study, check=True, exp=exp) if not m["stale"] and name in m["files"]]
+
+
 def shipped_updates(study: Study, exp: str = "ant") -> pd.DataFrame:
     """SB3's log of the PPO updates (``updates.csv``, :func:`growlib.checkpoints.update_log`) of every current,
     checksum-verified shipped run of replication `exp` that has one, with ``setting``, ``approach`` and ``seed``
     columns (runs shipped before it was recorded have none)."""
-    frames = [pd.read_csv(Path(m["path"]) / "updates.csv").assign(setting=m["setting"],
-                                                                   approach=m.get("arm", m["approach"]),
-                                                                   seed=m["seed"])
-              for m in run_manifests(study, check=True, exp=exp) if not m["stale"] and "updates.csv" in m["files"]]
+    frames = _shipped_rows(study, exp, "updates.csv")
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
         columns=["setting", "approach", "seed", "stage", "timestep"])
 
@@ -263,12 +268,7 @@ def shipped_updates(study: Study, exp: str = "ant") -> pd.DataFrame:
 def shipped_evaluations(study: Study, exp: str = "ant") -> pd.DataFrame:
     """The evaluation rows of every current (not stale), checksum-verified shipped run of replication `exp`, with
     ``setting``, ``approach`` and ``seed`` columns."""
-    frames = []
-    for m in run_manifests(study, check=True, exp=exp):
-        if m["stale"]:
-            continue
-        df = pd.read_csv(Path(m["path"]) / "evaluations.csv", float_precision="round_trip")
-        frames.append(df.assign(setting=m["setting"], approach=m.get("arm", m["approach"]), seed=m["seed"]))
+    frames = _shipped_rows(study, exp, "evaluations.csv")
     cols = ["setting", "approach", "seed", "stage", "kind", "timestep", "episode", "return", "length", "status",
             "action_size", *EPISODE_COMPONENTS]
     # runs shipped before the reward components were recorded lack their columns: NaN there
