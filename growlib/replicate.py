@@ -60,9 +60,12 @@ def _probe(run: ReplicationRun, study: Study) -> None:
 
 
 def missing(study: Study, settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
-    """Replication `exp`'s runs not finished in the runs folder of `study` (the replication's scale), in campaign
-    order."""
-    return [r for r in runs(study.profile, settings, exp) if finished_run(r, study.runs_dir) is None]
+    """Replication `exp`'s runs still to train at `study`'s scale, in campaign order: neither shipped with their
+    current run key (a fresh machine's empty runs folder does not make a shipped run missing) nor finished in the
+    runs folder of `study`."""
+    shipped = set(run_status(study, settings, exp).query("state == 'shipped'")["label"])
+    return [r for r in runs(study.profile, settings, exp)
+            if r.label not in shipped and finished_run(r, study.runs_dir) is None]
 
 
 

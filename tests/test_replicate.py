@@ -216,6 +216,12 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
     assert [r.label for r in replicate.missing(Study.of("ci"), ["a"], "room")] == [
         "a/static-d1/seed0", "a/static-d4@grown-d4/seed0", "a/grown-d2/seed0", "a/static-d2/seed0"]
+    # a fresh machine (the shipped results, an empty runs folder) has the same runs to train: none shipped again
+    shutil.copytree(shipped_room_ci / "results", tmp_path / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    assert [r.label for r in replicate.missing(Study.of("ci"), ["a"], "room")] == [
+        "a/static-d1/seed0", "a/static-d4@grown-d4/seed0", "a/grown-d2/seed0", "a/static-d2/seed0"]
+    monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
     ms = {m["label"]: m for m in archive.run_manifests(Study.of("ci"), check=True, exp="room")}
     assert set(ms) == {"a/grown-d4/seed0", "a/static-d4/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d4/seed0"]
