@@ -217,8 +217,9 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert [r.label for r in replicate.missing(Study.of("ci"), ["a"], "room")] == [
         "a/static-d1/seed0", "a/static-d4@grown-d4/seed0", "a/grown-d2/seed0", "a/static-d2/seed0"]
     # a fresh machine (the shipped results, an empty runs folder) has the same runs to train: none shipped again
-    shutil.copytree(shipped_room_ci / "results", tmp_path / "results")
-    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    shutil.copytree(shipped_room_ci / "results", tmp_path / "fresh" / "results")
+    monkeypatch.setattr(paths, "ROOT", tmp_path / "fresh")
+    assert not paths.runs_dir("ci").exists()
     assert [r.label for r in replicate.missing(Study.of("ci"), ["a"], "room")] == [
         "a/static-d1/seed0", "a/static-d4@grown-d4/seed0", "a/grown-d2/seed0", "a/static-d2/seed0"]
     monkeypatch.setattr(paths, "ROOT", shipped_room_ci)
