@@ -203,9 +203,9 @@ ifneq ($(ARGS_REFUSED),)
 $(error $(ARGS_REFUSED))
 endif
 endif
-replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|room (SETTINGS=a,b LIMIT=n RUNS=a/grown-d8/seed1,... WORKERS=2)
+replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|room (SETTINGS=a,b LIMIT=n RUNS=a/grown-d8/seed1,... WORKERS=2 THREADS=1 per run)
 	$(PY) -m growlib.replicate run --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS) --workers $(WORKERS) \
-	  $(if $(LIMIT),--limit $(LIMIT)) $(if $(RUNS),--labels $(RUNS))
+	  $(if $(THREADS),--threads $(THREADS)) $(if $(LIMIT),--limit $(LIMIT)) $(if $(RUNS),--labels $(RUNS))
 	$(PY) -m growlib.replicate list --exp $(EXP) --scale $(REPLICATE_SCALE) --settings $(SETTINGS)
 
 verify-replicate: $(STAMP)  ## retrain the shipped run of EXP=ant|room cheapest to retrain (this CPU kind's first), its first STAGES stage(s) or only its first STEPS env steps, and compare bit for bit

@@ -32,6 +32,7 @@ from growlib import paths, shipping, snapshots
 from growlib.checkpoints import read_sidecars, snapshot_of
 from growlib.experiments import ScaleProfile, experiment
 from growlib.hpo_store import finished_hpo, hpo_trials, stop_unpromoted
+from growlib.perf import RUN_THREADS
 from growlib.plans import run_spec
 from growlib.replications import replication, runs
 from growlib.schema import EPISODE_COMPONENTS
@@ -209,6 +210,18 @@ def run_manifests(study: Study, check: bool = False, exp: str = "ant") -> list[d
         label = f"{m['setting']}/{m.get('arm', m['approach'])}/seed{m['seed']}"
         out.append({**m, "label": label, "stale": keys.get(label) != m["run_key"]})
     return out
+
+
+def run_threads(record: dict[str, Any]) -> int:
+    """The torch threads a run trained on, from its ``provenance.json`` or shipped MANIFEST (`record`): what a resume,
+    a verification and a probe must use to compute as it did (a matmul split over more threads can round otherwise).
+    :data:`growlib.perf.RUN_THREADS` for a record that names none (every run before the field)."""
+    return int(record.get("torch_threads", RUN_THREADS))
+
+
+def shipped_run_threads(study: Study, exp: str, label: str) -> int:
+    """:func:`run_threads` of shipped run `label` of replication `exp` (its MANIFEST, unchecked)."""
+    return run_threads(shipping.read_manifest(shipped_dir(study, exp) / label, False))
 
 
 def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "ant", check: bool = False,

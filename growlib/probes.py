@@ -40,7 +40,7 @@ from growlib.checkpoints import final_checkpoint, load_normalization
 from growlib.envs import is_minihack, make_env
 from growlib.evaluation import Actor, Evaluator, Normalize, normalizer, policy_actor, policy_entropy, uniform_actor
 from growlib.nets import training_env
-from growlib.perf import RUN_THREADS, configure_torch, fast_numerics
+from growlib.perf import configure_torch, fast_numerics
 from growlib.replications import ReplicationRun, replication, runs
 from growlib.ship import COMPARED, EVALUATION_ORDER
 from growlib.stats import mcnemar_exact_p, mean_t_ci, share_wilson_ci
@@ -96,8 +96,8 @@ def probe(run: ReplicationRun, study: Study, levels: int | None = None, seed: in
     levels = study.profile.probe_levels if levels is None else levels
     if levels < episodes:
         raise ValueError(f"a probe plays at least the {episodes} recorded held-out levels, got levels={levels}")
-    before = torch.get_num_threads()
-    configure_torch(RUN_THREADS)
+    before, threads = torch.get_num_threads(), archive.shipped_run_threads(study, run.exp, run.label)
+    configure_torch(threads)  # as the run trained
     fast_numerics()  # as in the training process that recorded the final evaluation
     try:
         df, entropy, space = _play_modes(run, study, levels, seed)
@@ -168,7 +168,8 @@ def ship_probe(run: ReplicationRun, study: Study, levels: int | None = None, see
         df.to_csv(tmp / "levels.csv", index=False, float_format="%.17g")
         return {"name": replication(run.exp).name, "scale": study.scale, "label": run.label, "run_key": run.spec.key,
                 "levels": int(df["level"].nunique()), "seed": seed, **meta, "commit": shipping.commit(),
-                "machine": shipping.machine(), "shipped": shipping.now(), "torch_threads": RUN_THREADS}
+                "machine": shipping.machine(), "shipped": shipping.now(),
+                "torch_threads": archive.shipped_run_threads(study, run.exp, run.label)}
 
     return shipping.write_folder(probe_dir(study, run.exp, run.label), fill)
 

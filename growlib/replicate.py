@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -19,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from growlib import checkpoints, probes, shipping
-from growlib.archive import run_status
+from growlib.archive import run_status, run_threads
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.perf import RUN_THREADS, configure_torch
 from growlib.replications import REPLICATIONS, ReplicationRun, replication, runs
@@ -31,24 +32,27 @@ from growlib.train import record, train
 # --------------------------------------------------------------------------------------------- running
 
 
-def _provenance(runs_root: Path, spec: RunSpec) -> None:
-    """Write who trains the run (commit, machine, start time) into its folder: once its first stage or snapshot is
-    banked it is kept across resumes; before that it is rewritten, so an attempt killed before it banked anything
-    does not name its commit and start time in the MANIFEST of the attempt that trained the run."""
+def _provenance(runs_root: Path, spec: RunSpec, threads: int) -> int:
+    """Write who trains the run (commit, machine, start time, torch threads) into its folder and return the threads
+    it trains on. Once its first stage or snapshot is banked the record is kept across resumes, and so are its
+    threads (a resumed stage computes as the stage began, whatever `threads` the rerun asks for); before that it is
+    rewritten, so an attempt killed before it banked anything does not name its commit, start time and threads in
+    the MANIFEST of the attempt that trained the run."""
     path = runs_root / spec.key / "provenance.json"
     n = len(spec.stages)
-    if not path.exists() or not (checkpoints.read_sidecars(runs_root, spec.key, n)
-                                 or checkpoints.snapshot_of(runs_root, spec.key, n)):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"commit": shipping.commit(), "machine": shipping.machine(),
-                                    "started": shipping.now()}, indent=1))
+    if path.exists() and (checkpoints.read_sidecars(runs_root, spec.key, n)
+                          or checkpoints.snapshot_of(runs_root, spec.key, n)):
+        return run_threads(json.loads(path.read_text()))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"commit": shipping.commit(), "machine": shipping.machine(),
+                                "started": shipping.now(), "torch_threads": threads}, indent=1))
+    return threads
 
 
-def _train_one(spec: RunSpec, runs_root: str) -> RunResult:
-    """Train one run where it is scheduled (resumes its finished stages), on :data:`growlib.perf.RUN_THREADS`
-    threads (as its MANIFEST says)."""
-    configure_torch(RUN_THREADS)
-    _provenance(Path(runs_root), spec)
+def _train_one(spec: RunSpec, runs_root: str, threads: int = RUN_THREADS) -> RunResult:
+    """Train one run where it is scheduled (resumes its finished stages) on `threads` torch threads, or on those it
+    began with if it resumes (:func:`_provenance`; its MANIFEST says which)."""
+    configure_torch(_provenance(Path(runs_root), spec, threads))
     return train(spec, runs_root, progress=False)
 
 
@@ -71,11 +75,15 @@ def missing(study: Study, settings: Iterable[str] | None = None, exp: str = "ant
 
 def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: int = 1,
                 limit: int | None = None, progress: bool = True, labels: Iterable[str] | None = None,
-                exp: str = "ant") -> list[ReplicationRun]:
+                exp: str = "ant", threads: int = RUN_THREADS) -> list[ReplicationRun]:
     """Train replication `exp`'s unfinished runs (only those of `labels` if given; at most `limit`, in campaign
-    order) on `n_workers` Dask workers (one torch thread each; 1: in this process, one after the other), recording
-    and shipping each as soon as it finishes, before the next one starts on its worker. Returns the runs finished by
-    this call."""
+    order) on `n_workers` Dask workers (1: in this process, one after the other), each run on `threads` torch
+    threads (a run that resumes keeps those it began with), recording and shipping each as soon as it finishes,
+    before the next one starts on its worker. Returns the runs finished by this call.
+
+    Two runs on one thread each train twice as many env steps per second as one run on two threads here (a 2-thread
+    static-d4 run is ~1.4x faster than a 1-thread one, a batch-32 grown-d4 one ~1.15x); a run on two threads is for
+    finishing one run within a window shorter than its one-thread time (a 3-hour session on a fresh machine)."""
     runs_root, store = study.runs_dir, study.store
     for run in ship_finished(study, settings, exp):
         _probe(run, study)
@@ -101,7 +109,7 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
             # at once would train them all before the first is shipped
             while queue and len(pending) < max(1, n_workers):
                 run = queue.pop(0)
-                pending[executor.submit(_train_one, run.spec, str(runs_root))] = run
+                pending[executor.submit(_train_one, run.spec, str(runs_root), threads)] = run
 
         submit_more()
         while pending:
@@ -128,6 +136,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--scale", default="full")
     ap.add_argument("--settings", default="a,b", help="comma-separated settings, in campaign order")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=RUN_THREADS,
+                    help=f"torch threads per run (default {RUN_THREADS}; a resumed run keeps its own)")
     ap.add_argument("--limit", type=int, default=None, help="train at most this many runs")
     ap.add_argument("--labels", default=None, help="comma-separated runs to train, e.g. a/grown-d8/seed1")
     args = ap.parse_args(argv)
@@ -135,12 +145,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         study = Study.of(args.scale)
         runs(study.profile, settings, exp)  # one line for an unknown replication, scale or setting
+        if args.threads < 1 or args.workers < 1:
+            raise ValueError(f"--workers and --threads must be >= 1, got {args.workers} and {args.threads}")
+        if args.workers * args.threads > (cores := os.cpu_count() or 1):
+            raise ValueError(f"--workers {args.workers} x --threads {args.threads} needs {args.workers * args.threads}"
+                             f" cores; this machine has {cores}")
     except ValueError as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
     if args.action == "run":
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
-        run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp)
+        run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp, threads=args.threads)
     else:
         status = run_status(study, settings, exp)
         width = max(map(len, status["label"]), default=0)

@@ -32,7 +32,7 @@ from growlib import archive, shipping
 from growlib.checkpoints import final_weights, update_log
 from growlib.experiments import ScaleProfile, experiment
 from growlib.hpo_store import hpo_trials, incumbent_row
-from growlib.perf import RUN_THREADS, configure_torch
+from growlib.perf import configure_torch
 from growlib.replications import ReplicationRun, replication, runs
 from growlib.specs import COMPUTATION_VERSION, RunResult, RunSpec
 from growlib.study import Study
@@ -116,7 +116,7 @@ def ship_run(run: ReplicationRun, study: Study) -> Path:
             "arm": run.arm, "hyperparameters_of": run.donor or run.approach, "seed": run.seed, "run_key": key,
             "computation_version": COMPUTATION_VERSION,
             "spec": json.loads(run.spec.to_json()), "commit": prov["commit"], "machine": prov["machine"],
-            "started": prov.get("started"), "shipped": shipping.now(), "torch_threads": RUN_THREADS,
+            "started": prov.get("started"), "shipped": shipping.now(), "torch_threads": archive.run_threads(prov),
             "wall_s": float(stages["wall_s"].sum()), "env_steps": int(stages["step_end"].max()),
             "eval_env_steps": int(evals["length"].sum()),
         }
@@ -302,7 +302,7 @@ def verify_runs(study: Study, labels: Sequence[str] | None = None, stages: int |
                 continue
             spec, n = (prefix_spec(run.spec, steps), 1) if steps is not None else (run.spec, upto(run))
             before = torch.get_num_threads()
-            configure_torch(RUN_THREADS)
+            configure_torch(archive.run_threads(m))  # as the run trained
             try:
                 result = train(spec, tmp, upto=n, progress=False, tensorboard=False)
             finally:

@@ -18,6 +18,7 @@ from growlib import (
     archive,
     checkpoints,
     paths,
+    perf,
     probes,
     replicate,
     replicate_analysis,
@@ -123,6 +124,16 @@ def test_unknown_replication_is_one_clear_error(capsys):
     assert err.count("\n") == 1 and "unknown replication 'monster'; valid: ant, room" in err, err
 
 
+def test_more_threads_than_cores_is_one_clear_error(capsys, monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    for argv, says in ((["--workers", "2", "--threads", "2"], "--workers 2 x --threads 2 needs 4 cores; this "
+                                                               "machine has 2"),
+                       (["--threads", "0"], "--workers and --threads must be >= 1, got 2 and 0")):
+        assert replicate.main(["run", "--exp", "room", "--scale", "ci", *argv]) == 2  # before anything trains
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and says in err, err
+
+
 @pytest.fixture(scope="module")
 def shipped_ci(tmp_path_factory) -> Path:
     """A GROWLIB_ROOT where the ci replication's first two runs (setting a, grown-d8 and static-d8, seed 0) were
@@ -140,12 +151,13 @@ def shipped_ci(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def shipped_room_ci(tmp_path_factory) -> Path:
     """A GROWLIB_ROOT where the ci Room replication's first two runs (setting a, grown-d4 and static-d4, seed 0)
-    were trained, recorded and shipped by ``python -m growlib.replicate run --exp room`` (a child process)."""
+    were trained on two torch threads each, recorded and shipped by ``python -m growlib.replicate run --exp room``
+    (a child process)."""
     root = tmp_path_factory.mktemp("replicate_room_ci")
     env = {**os.environ, "GROWLIB_ROOT": str(root), "OMP_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-m", "growlib.replicate", "run", "--exp", "room", "--scale", "ci",
-                          "--settings", "a", "--limit", "2", "--workers", "1"], env=env, cwd=REPO, check=True,
-                         timeout=900, capture_output=True, text=True).stdout
+                          "--settings", "a", "--limit", "2", "--workers", "1", "--threads", "2"], env=env, cwd=REPO,
+                         check=True, timeout=900, capture_output=True, text=True).stdout
     assert "done a/grown-d4/seed0" in out and "done a/static-d4/seed0" in out, out
     return root
 
@@ -226,7 +238,7 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     ms = {m["label"]: m for m in archive.run_manifests(Study.of("ci"), check=True, exp="room")}
     assert set(ms) == {"a/grown-d4/seed0", "a/static-d4/seed0"} and not any(m["stale"] for m in ms.values())
     m = ms["a/grown-d4/seed0"]
-    assert m["name"] == "replicate-room" and m["env_steps"] == 2048
+    assert m["name"] == "replicate-room" and m["env_steps"] == 2048 and m["torch_threads"] == 2
     assert Path(m["path"]) == shipped_room_ci / "results" / "replicate-room" / "ci" / "a" / "grown-d4" / "seed0"
     assert m["spec"]["params"]["normalize_advantage"] is False
     assert len(np.load(Path(m["path"]) / "weights.npz").files) == 4  # grown to depth 4
@@ -254,17 +266,19 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     for run in (partial, fresh):
         (paths.runs_dir("ci") / run.spec.key).mkdir(parents=True, exist_ok=True)
         (paths.runs_dir("ci") / run.spec.key / "provenance.json").write_text('{"commit": "earlier attempt"}')
-        replicate._provenance(paths.runs_dir("ci"), run.spec)
+        # the threads it trains on: a resumed run's own (none recorded: one), a fresh attempt's those asked for
+        assert replicate._provenance(paths.runs_dir("ci"), run.spec, 2) == (1 if run is partial else 2)
     prov = [json.loads((paths.runs_dir("ci") / r.spec.key / "provenance.json").read_text())
             for r in (partial, fresh)]
     assert prov[0] == {"commit": "earlier attempt"} and prov[1]["commit"] != "earlier attempt", prov
-    assert set(prov[1]) == {"commit", "machine", "started"}
+    assert set(prov[1]) == {"commit", "machine", "started", "torch_threads"} and prov[1]["torch_threads"] == 2
     # a static run (one stage) with a mid-stage snapshot: listed with it, and who trains it is kept
     checkpoints.snapshot_path(paths.runs_dir("ci"), fresh.spec.key, 0).write_bytes(b"a snapshot")
-    (paths.runs_dir("ci") / fresh.spec.key / "provenance.json").write_text('{"commit": "snapshotted attempt"}')
-    replicate._provenance(paths.runs_dir("ci"), fresh.spec)
+    (paths.runs_dir("ci") / fresh.spec.key / "provenance.json").write_text(
+        '{"commit": "snapshotted attempt", "torch_threads": 2}')
+    assert replicate._provenance(paths.runs_dir("ci"), fresh.spec, 1) == 2  # resumes on the threads it began with
     assert json.loads((paths.runs_dir("ci") / fresh.spec.key / "provenance.json").read_text()) == {
-        "commit": "snapshotted attempt"}
+        "commit": "snapshotted attempt", "torch_threads": 2}
     row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[fresh.label]
     assert (row["banked"], row["snapshot_stage"]) == (0, 0) and row["snapshot_at"].endswith("UTC"), row
     assert pd.isna(row["snapshot_step"])  # an unreadable snapshot: no step (a rerun drops it)
@@ -293,7 +307,10 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     assert np.isnan(row["thesis_improvement_pct"]) and row["thesis_difference"] == pytest.approx(0.99)
     assert set(table["verdict"].iloc[1:]) == {"not run yet"}
 
+    threads = []  # a verification retrains on the threads the run trained on (its MANIFEST's)
+    monkeypatch.setattr(ship, "configure_torch", lambda n: (threads.append(n), perf.configure_torch(n)))
     ok = ship.verify_runs(Study.of("ci"), ["a/grown-d4/seed0"], stages=None, scratch=tmp_path, exp="room")
+    assert threads == [2], threads
     assert len(ok) == 1 and ok[0].startswith("OK a/grown-d4/seed0:") and "of 4 stage(s) bit-identical" in ok[0], ok
     # a prefix (CI's check of a Room run): the first 1,000 env steps, rounded up to whole rollouts of 2 x 64
     assert ship.prefix_spec(a_runs["a/static-d4/seed0"].spec, 1000).stages[0].steps == 1024
@@ -326,6 +343,7 @@ def test_the_campaign_ships_a_probe_of_each_room_run_on_levels_every_mode_shares
     for label, m in ms.items():
         spec = a_runs[label].spec
         assert (m["run_key"], m["levels"], m["matches_record"], m["stale"]) == (spec.key, levels, True, False), m
+        assert m["torch_threads"] == 2  # played on the threads the run trained on
         df = pd.read_csv(Path(m["path"]) / "levels.csv")
         assert len(df) == levels * len(probes.MODES)
         # every mode played the same levels: those a fresh held-out evaluation's first episodes play
