@@ -81,9 +81,10 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
     threads (a run that resumes keeps those it began with), recording and shipping each as soon as it finishes,
     before the next one starts on its worker. Returns the runs finished by this call.
 
-    Two runs on one thread each train twice as many env steps per second as one run on two threads here (a 2-thread
-    static-d4 run is ~1.4x faster than a 1-thread one, a batch-32 grown-d4 one ~1.15x); a run on two threads is for
-    finishing one run within a window shorter than its one-thread time (a 3-hour session on a fresh machine)."""
+    Two 1-thread runs side by side train more env steps per second than one 2-thread run: at full width a 2-thread
+    Room run is 1.38x as fast as a 1-thread one for static-d4, 1.15x for grown-d4 at depth 4 (batch 32) and 1.05x for
+    static-d1 (2026-12-24, AMD EPYC). Two threads are for finishing one run within a window shorter than its
+    one-thread time (a static-d4 run within a 3-hour session on a fresh machine)."""
     runs_root, store = study.runs_dir, study.store
     for run in ship_finished(study, settings, exp):
         _probe(run, study)
