@@ -123,10 +123,11 @@ class _Tm(ctypes.Structure):  # C's struct tm, as glibc lays it out
 
 
 def _c_localtime(t: float) -> _Tm:
-    """The C library's localtime(), which NetHack calls (and which rereads TZ, as Python's does not)."""
+    """The C library's localtime(), which NetHack calls (and which rereads TZ, as Python's does not), copied out of
+    the C library's one static struct (which the next localtime() of anyone, Python's included, overwrites)."""
     libc = ctypes.CDLL(None)
     libc.localtime.restype = ctypes.POINTER(_Tm)
-    return libc.localtime(ctypes.byref(ctypes.c_long(int(t)))).contents
+    return _Tm.from_buffer_copy(libc.localtime(ctypes.byref(ctypes.c_long(int(t)))).contents)
 
 
 def test_the_pinned_clock_is_a_plain_weekday_daytime():
