@@ -72,14 +72,23 @@ def missing(study: Study, settings: Iterable[str] | None = None, exp: str = "ant
             if r.label not in shipped and finished_run(r, study.runs_dir) is None]
 
 
+def resume_first(study: Study, todo: Sequence[ReplicationRun], exp: str = "ant") -> list[ReplicationRun]:
+    """`todo` with the runs a rerun resumes first, the furthest along first (``steps_done`` of
+    :func:`growlib.archive.run_status`), then the rest in their order: an interrupted campaign finishes what it began
+    before it starts more, so a session stop on a machine that is replaced loses as little as it can."""
+    done = run_status(study, exp=exp).set_index("label")["steps_done"].to_dict()
+    return sorted(todo, key=lambda r: -done.get(r.label, 0))  # stable: campaign order among equals
+
+
 
 def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: int = 1,
                 limit: int | None = None, progress: bool = True, labels: Iterable[str] | None = None,
                 exp: str = "ant", threads: int = RUN_THREADS) -> list[ReplicationRun]:
-    """Train replication `exp`'s unfinished runs (only those of `labels` if given; at most `limit`, in campaign
-    order) on `n_workers` Dask workers (1: in this process, one after the other), each run on `threads` torch
-    threads (a run that resumes keeps those it began with), recording and shipping each as soon as it finishes,
-    before the next one starts on its worker. Returns the runs finished by this call.
+    """Train replication `exp`'s unfinished runs (only those of `labels` if given; at most `limit`; those a rerun
+    resumes first, the furthest along first (:func:`resume_first`), then in campaign order) on `n_workers` Dask
+    workers (1: in this process, one after the other), each run on `threads` torch threads (a run that resumes keeps
+    those it began with), recording and shipping each as soon as it finishes, before the next one starts on its
+    worker. Returns the runs finished by this call.
 
     Two 1-thread runs side by side train more env steps per second than one 2-thread run: at full width a 2-thread
     Room run is 1.38x as fast as a 1-thread one for static-d4, 1.15x for grown-d4 at depth 4 (batch 32) and 1.05x for
@@ -96,7 +105,7 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
             raise ValueError(f"no {replication(exp).name} run {sorted(unknown)}; "
                              f"`python -m growlib.replicate list --exp {exp}` names them")
         todo = [r for r in todo if r.label in wanted]
-    todo = todo[:limit]
+    todo = resume_first(study, todo, exp)[:limit]
     if progress:
         print(f"[replicate] {replication(exp).name} scale={study.scale}: {len(todo)} run(s) to train on {n_workers} "
               f"worker(s)", flush=True)
