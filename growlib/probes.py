@@ -90,7 +90,7 @@ def probe(run: ReplicationRun, study: Study, levels: int | None = None, seed: in
     ``probe_levels``) in every mode of :data:`MODES` (draws seeded by `seed`); the rows (:data:`LEVEL_COLUMNS`) and
     what the MANIFEST records: the stage, the mean entropy of the policy (nats) on every observation each mode acted
     on, the uniform policy's (ln of the action count), and whether the deterministic mode gave the recorded final
-    rows again."""
+    rows again, and the torch threads it played on (the run's)."""
     spec = run.spec
     k, episodes = len(spec.stages) - 1, spec.evaluation.final_episodes
     levels = study.profile.probe_levels if levels is None else levels
@@ -105,7 +105,8 @@ def probe(run: ReplicationRun, study: Study, levels: int | None = None, seed: in
         torch.set_num_threads(before)
     n_actions = getattr(space, "n", None)
     return df, {"stage": k, "entropy": entropy, "uniform_entropy": None if n_actions is None else
-                float(np.log(n_actions)), "matches_record": _matches_record(run, study, df, k, episodes)}
+                float(np.log(n_actions)), "matches_record": _matches_record(run, study, df, k, episodes),
+                "torch_threads": threads}
 
 
 def _play_modes(run: ReplicationRun, study: Study, levels: int, seed: int,
@@ -168,8 +169,7 @@ def ship_probe(run: ReplicationRun, study: Study, levels: int | None = None, see
         df.to_csv(tmp / "levels.csv", index=False, float_format="%.17g")
         return {"name": replication(run.exp).name, "scale": study.scale, "label": run.label, "run_key": run.spec.key,
                 "levels": int(df["level"].nunique()), "seed": seed, **meta, "commit": shipping.commit(),
-                "machine": shipping.machine(), "shipped": shipping.now(),
-                "torch_threads": archive.shipped_run_threads(study, run.exp, run.label)}
+                "machine": shipping.machine(), "shipped": shipping.now()}
 
     return shipping.write_folder(probe_dir(study, run.exp, run.label), fill)
 
