@@ -64,28 +64,22 @@ def _probe(run: ReplicationRun, study: Study) -> None:
 
 
 def missing(study: Study, settings: Iterable[str] | None = None, exp: str = "ant") -> list[ReplicationRun]:
-    """Replication `exp`'s runs still to train at `study`'s scale, in campaign order: neither shipped with their
-    current run key (a fresh machine's empty runs folder does not make a shipped run missing) nor finished in the
-    runs folder of `study`."""
-    shipped = set(run_status(study, settings, exp).query("state == 'shipped'")["label"])
-    return [r for r in runs(study.profile, settings, exp)
-            if r.label not in shipped and finished_run(r, study.runs_dir) is None]
-
-
-def resume_first(study: Study, todo: Sequence[ReplicationRun], exp: str = "ant") -> list[ReplicationRun]:
-    """`todo` with the runs a rerun resumes first, the furthest along first (``steps_done`` of
-    :func:`growlib.archive.run_status`), then the rest in their order: an interrupted campaign finishes what it began
-    before it starts more, so a session stop on a machine that is replaced loses as little as it can."""
-    done = run_status(study, exp=exp).set_index("label")["steps_done"].to_dict()
-    return sorted(todo, key=lambda r: -done.get(r.label, 0))  # stable: campaign order among equals
-
+    """Replication `exp`'s runs still to train at `study`'s scale: neither shipped with their current run key (a fresh
+    machine's empty runs folder does not make a shipped run missing) nor finished in the runs folder of `study`. In the
+    order a rerun trains them: those it resumes first, the furthest along first (``steps_done`` of
+    :func:`growlib.archive.run_status`), then the rest in campaign order; an interrupted campaign finishes what it
+    began before it starts more, so a session stop on a machine that is replaced loses as little as it can."""
+    status = run_status(study, settings, exp).set_index("label")
+    todo = [r for r in runs(study.profile, settings, exp)
+            if status.at[r.label, "state"] != "shipped" and finished_run(r, study.runs_dir) is None]
+    return sorted(todo, key=lambda r: -status.at[r.label, "steps_done"])  # stable: campaign order among equals
 
 
 def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: int = 1,
                 limit: int | None = None, progress: bool = True, labels: Iterable[str] | None = None,
                 exp: str = "ant", threads: int = RUN_THREADS) -> list[ReplicationRun]:
     """Train replication `exp`'s unfinished runs (only those of `labels` if given; at most `limit`; those a rerun
-    resumes first, the furthest along first (:func:`resume_first`), then in campaign order) on `n_workers` Dask
+    resumes first, the furthest along first, then in campaign order: :func:`missing`) on `n_workers` Dask
     workers (1: in this process, one after the other), each run on `threads` torch threads (a run that resumes keeps
     those it began with), recording and shipping each as soon as it finishes, before the next one starts on its
     worker. Returns the runs finished by this call.
@@ -105,7 +99,7 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
             raise ValueError(f"no {replication(exp).name} run {sorted(unknown)}; "
                              f"`python -m growlib.replicate list --exp {exp}` names them")
         todo = [r for r in todo if r.label in wanted]
-    todo = resume_first(study, todo, exp)[:limit]
+    todo = todo[:limit]
     if progress:
         print(f"[replicate] {replication(exp).name} scale={study.scale}: {len(todo)} run(s) to train on {n_workers} "
               f"worker(s)", flush=True)

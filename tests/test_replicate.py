@@ -298,8 +298,7 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     status = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label")["steps_done"]
     assert (status[fresh.label], status[partial.label]) == (1234, partial.spec.stages[0].steps) and 1234 > status[
         partial.label] and status["a/static-d1/seed0"] == 0 and status["a/grown-d4/seed0"] == 0  # shipped
-    todo = replicate.missing(Study.of("ci"), ["a"], "room")
-    assert [r.label for r in replicate.resume_first(Study.of("ci"), todo, "room")] == [
+    assert [r.label for r in replicate.missing(Study.of("ci"), ["a"], "room")] == [
         fresh.label, partial.label, "a/static-d1/seed0", "a/static-d4@grown-d4/seed0"]
     checkpoints.snapshot_path(paths.runs_dir("ci"), fresh.spec.key, 0).unlink()
 
