@@ -124,9 +124,12 @@ def studentized_difference_ci(x: npt.ArrayLike, y: npt.ArrayLike, n_resamples: i
         raise ValueError(f"studentized_difference_ci needs 2 values per side, got {xa.size} and {ya.size}")
     alpha = 1.0 - check_confidence(confidence)
 
+    def var(a: np.ndarray) -> np.ndarray:  # exactly 0 for equal values: float sums give 3 x -0.191 a var of 1e-33
+        return np.where(np.ptp(a, axis=-1) == 0, 0.0, a.var(axis=-1, ddof=1))
+
     def diff_se(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d = a.mean(axis=-1) - b.mean(axis=-1)
-        return d, np.sqrt(a.var(axis=-1, ddof=1) / a.shape[-1] + b.var(axis=-1, ddof=1) / b.shape[-1])
+        return d, np.sqrt(var(a) / a.shape[-1] + var(b) / b.shape[-1])
 
     d, se = (float(v[0]) for v in diff_se(xa[None], ya[None]))
     if se == 0.0:

@@ -410,6 +410,12 @@ def test_studentized_difference_ci() -> None:
     # [2, 2] (+inf): more than 2.5% on each side, so the interval is unbounded on both
     est = fewseeds.studentized_difference_ci([0.0, 2.0], [0.0, 0.0], 2000, rng=gen())
     assert est.point == 1.0 and (est.lo, est.hi) == (-np.inf, np.inf)
+    # equal values whose float variance is not 0 (3 x -0.191: 1.2e-33) count as equal: a constant x* with y* = [0, 0]
+    # or [1, 1] is +-inf, not a t* of 1e16 that made a finite bound of 6.5e15 (Room's static-d1 vs grown-d4, 3 vs 2)
+    assert np.var([-0.191] * 3, ddof=1) > 0
+    est = fewseeds.studentized_difference_ci([-0.191] * 3, [0.0, 1.0], 2000, rng=gen())
+    assert (est.lo, est.hi) == (-np.inf, np.inf), est
+    assert tuple(fewseeds.studentized_difference_ci([-0.191] * 3, [0.1] * 2, 50, rng=gen())) == (-0.291,) * 3
     x, y = np.array([5.0, 7.0, 6.0, 9.0, 8.0]), np.array([1.0, 3.0, 2.0, 2.5, 4.0])
     a = fewseeds.studentized_difference_ci(x, y, 4000, rng=gen(1))
     assert a == fewseeds.studentized_difference_ci(x, y, 4000, rng=gen(1)) and a.lo < a.point == 4.5 < a.hi
