@@ -20,7 +20,8 @@
 # against its MANIFEST's sha256, and runs whose key is not what this code would run are reported stale and left
 # out). **Writes** to `growlib.paths.figures_dir(replication_scale)` (`figures/` for the full-length runs, whatever
 # `scale` make runs it at), per replication `<stem>` (`replicate_ant`,
-# `replicate_room`): `<stem>_training_<setting>_<grown>.{png,pdf}` and `<stem>_action_size_<setting>.{png,pdf}`
+# `replicate_room`): `<stem>_training_<setting>_<grown>.{png,pdf}` (the pair, with its setting's reference arms beside
+# it, as the thesis's Fig 5.3 and A.1 draw the depth-1 baseline) and `<stem>_action_size_<setting>.{png,pdf}`
 # where it has shipped runs (Ant only: MiniHack has no action size), and always (rows not run yet say so):
 # `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
 # `tab_<stem>_2x2` (growth x hyperparameters from the control arms), `tab_<stem>_growth` (the return across growth)
@@ -90,17 +91,19 @@ for key, rep in replications.REPLICATIONS.items():
     verdicts = verdicts.set_index(["setting", "pair"])
     for setting in rep.settings.values():
         for grown, static in setting.pairs:
-            pair = {a: curves[(setting.name, a)] for a in (grown, static) if (setting.name, a) in curves}
-            if not pair:
+            arms = (grown, static, *setting.references)  # Room's static-d1 beside each pair: Fig 5.3, A.1's form
+            drawn = {a: curves[(setting.name, a)] for a in arms if (setting.name, a) in curves}
+            if not any(a in drawn for a in (grown, static)):
                 continue
             said = verdicts.loc[(setting.name, f"{grown} vs {static}")]
             p = f"exact rank test p = {said['rank_test_p_exact']:.3f}, " if "rank_test_p_exact" in said and np.isfinite(
                 said["rank_test_p_exact"]) else ""
-            ax = plots.training_process(pair, {grown: replications.growth_steps(grown, replication.profile, key)})
+            ax = plots.training_process(drawn, {grown: replications.growth_steps(grown, replication.profile, key)})
             ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-            ax.set_title(f"{rep.env}, setting {setting.name} ({setting.description}): {grown} vs {static}\n"
-                         f"final held-out return: {said['verdict'].split(':')[0]} ({p}{said['seeds']} seeds)",
-                         fontsize=9)
+            refs = "".join(f" ({a}: reference)" for a in setting.references if a in drawn)
+            ax.set_title(f"{rep.env}, setting {setting.name} ({setting.description}): {grown} vs {static}{refs}\n"
+                         f"final held-out return of the pair: {said['verdict'].split(':')[0]} ({p}{said['seeds']} "
+                         "seeds)", fontsize=9)
             plots.save(ax, out / f"{rep.stem}_training_{setting.name}_{grown}", replication_scale)
 plt.show()
 
