@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.stats
 
-from growlib.stats import Estimate, check_confidence
+from growlib.stats import Estimate, check_confidence, sample_var
 from growlib.verdicts import ALPHA, ONE_SEED
 
 MORE_SEEDS = 2
@@ -124,12 +124,9 @@ def studentized_difference_ci(x: npt.ArrayLike, y: npt.ArrayLike, n_resamples: i
         raise ValueError(f"studentized_difference_ci needs 2 values per side, got {xa.size} and {ya.size}")
     alpha = 1.0 - check_confidence(confidence)
 
-    def var(a: np.ndarray) -> np.ndarray:  # exactly 0 for equal values: float sums give 3 x -0.191 a var of 1e-33
-        return np.where(np.ptp(a, axis=-1) == 0, 0.0, a.var(axis=-1, ddof=1))
-
     def diff_se(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d = a.mean(axis=-1) - b.mean(axis=-1)
-        return d, np.sqrt(var(a) / a.shape[-1] + var(b) / b.shape[-1])
+        return d, np.sqrt(sample_var(a) / a.shape[-1] + sample_var(b) / b.shape[-1])
 
     d, se = (float(v[0]) for v in diff_se(xa[None], ya[None]))
     if se == 0.0:
@@ -204,8 +201,9 @@ def predictive_draws(x: npt.ArrayLike, shape: tuple[int, ...], rng: np.random.Ge
     xa = np.asarray(x, float).ravel()
     if xa.size < 2:
         raise ValueError(f"predictive_draws needs 2 values, got {xa.size}")
-    scale = xa.std(ddof=1) * np.sqrt(1.0 + 1.0 / xa.size)
-    return xa.mean() + scale * rng.standard_t(xa.size - 1, size=shape)
+    scale, t = float(np.sqrt(sample_var(xa))) * np.sqrt(1.0 + 1.0 / xa.size), rng.standard_t(xa.size - 1, size=shape)
+    # a constant sample predicts its own value, tied with it (its float mean may be 1 ulp off); `rng` moves the same
+    return np.full(shape, xa[0]) if scale == 0.0 else xa.mean() + scale * t
 
 
 def kept_with_more_seeds(x: npt.ArrayLike, y: npt.ArrayLike, margin: float, rng: np.random.Generator,

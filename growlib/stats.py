@@ -242,6 +242,16 @@ def rank_test_p(x: npt.ArrayLike, y: npt.ArrayLike, exact: bool = False) -> floa
 # studentized bootstrap and verdict, are valid at that n.
 
 
+def sample_var(x: npt.ArrayLike, axis: int = -1) -> np.ndarray:
+    """The sample variance (``ddof=1``) along `axis`, exactly 0 where the values are all equal: numpy's float sums
+    give three copies of -0.191 a variance of 1.2e-33, whose square root, divided into a difference, made a
+    bootstrap-t statistic of 1e16 instead of an infinite one, and a constant sample's predictive draws values 1e-17
+    apart (no longer tied with it in a rank test). Elsewhere numpy's own variance, bit for bit (its ``std`` is this
+    one's square root)."""
+    xa = np.asarray(x, float)
+    return np.where(np.ptp(xa, axis=axis) == 0, 0.0, xa.var(axis=axis, ddof=1))
+
+
 def mean_t_ci(x: npt.ArrayLike, confidence: float = 0.95) -> Estimate:
     """The mean of `x` with Student's t interval, ``mean +- t(1 - a/2, n - 1) * sd / sqrt(n)``.
 
@@ -254,7 +264,7 @@ def mean_t_ci(x: npt.ArrayLike, confidence: float = 0.95) -> Estimate:
     mean = float(xa.mean())
     if xa.size < 2:
         return Estimate(mean, np.nan, np.nan)
-    half = float(scipy.stats.t.ppf(0.5 + check_confidence(confidence) / 2, xa.size - 1) * xa.std(ddof=1)
+    half = float(scipy.stats.t.ppf(0.5 + check_confidence(confidence) / 2, xa.size - 1) * np.sqrt(sample_var(xa))
                  / np.sqrt(xa.size))
     return Estimate(mean, mean - half, mean + half)
 

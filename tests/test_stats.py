@@ -337,6 +337,8 @@ def test_mean_t_ci_known_answers() -> None:
     assert est.point == 2.0 and (est.lo, est.hi) == pytest.approx((2 - 4.302652729911275 / np.sqrt(3),
                                                                     2 + 4.302652729911275 / np.sqrt(3)))
     assert tuple(stats.mean_t_ci([4.0, 4.0])) == (4.0, 4.0, 4.0)
+    est = stats.mean_t_ci([-0.191] * 3)  # equal values whose float sd is not 0: a zero-width interval all the same
+    assert est.lo == est.point == est.hi, est
     one = stats.mean_t_ci([7.0])
     assert one.point == 7.0 and np.isnan(one.lo) and np.isnan(one.hi)
 
@@ -452,6 +454,17 @@ def test_predictive_draws_are_the_t_predictive_distribution() -> None:
     assert scipy.stats.kstest(z, scipy.stats.norm.cdf).pvalue < 0.001  # the t's tails, not a normal's
     with pytest.raises(ValueError, match="2 values"):
         fewseeds.predictive_draws([1.0], (3,), gen())
+    # a constant sample predicts its own value exactly (tied with it in a rank test), drawing as much from the stream
+    rng = gen(3)
+    assert (fewseeds.predictive_draws([-0.191] * 3, (4, 2), rng) == -0.191).all()
+    assert rng.standard_t(2) == (lambda r: (r.standard_t(2, size=(4, 2)), r.standard_t(2))[1])(gen(3))
+
+
+def test_sample_var_is_zero_for_equal_values_and_numpys_elsewhere() -> None:
+    assert np.var([-0.191] * 3, ddof=1) > 0 and stats.sample_var([-0.191] * 3) == 0.0
+    x = np.random.default_rng(0).normal(size=(3, 5))
+    np.testing.assert_array_equal(stats.sample_var(np.vstack([x, [0.1] * 5])), [*x.var(axis=1, ddof=1), 0.0])
+    assert np.sqrt(stats.sample_var(x[0])) == x[0].std(ddof=1)
 
 
 def test_kept_with_more_seeds() -> None:
