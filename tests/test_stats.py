@@ -455,9 +455,10 @@ def test_predictive_draws_are_the_t_predictive_distribution() -> None:
     with pytest.raises(ValueError, match="2 values"):
         fewseeds.predictive_draws([1.0], (3,), gen())
     # a constant sample predicts its own value exactly (tied with it in a rank test), drawing as much from the stream
-    rng = gen(3)
+    rng, same = gen(3), gen(3)
     assert (fewseeds.predictive_draws([-0.191] * 3, (4, 2), rng) == -0.191).all()
-    assert rng.standard_t(2) == (lambda r: (r.standard_t(2, size=(4, 2)), r.standard_t(2))[1])(gen(3))
+    same.standard_t(2, size=(4, 2))  # what a non-constant sample draws
+    assert rng.standard_t(2) == same.standard_t(2)
 
 
 def test_sample_var_is_zero_for_equal_values_and_numpys_elsewhere() -> None:
