@@ -4,7 +4,9 @@ read back.
 A PNG is flattened on white and reduced to 256 colours (:func:`compact_png`); a page is plain HTML with no script and
 no external resource (:func:`html_page`), an executed notebook one such page (:func:`notebook_html`, its images
 compacted); a table is an HTML table (:func:`html_table`) or Markdown cells (:func:`md_cell`). :func:`links` reads
-back every link and image an HTML or Markdown page references, :func:`missing_links` those whose file is missing.
+back every link and image an HTML or Markdown page references, :func:`missing_links` those whose file is missing,
+:func:`anchors` the anchors a Markdown page's headings get, and :func:`broken_anchors` the links whose ``#anchor``
+names no heading of the Markdown page they point to.
 """
 
 from __future__ import annotations
@@ -127,3 +129,51 @@ def missing_links(path: Path) -> list[str]:
     whose file does not exist beside it."""
     local = [u.split("#", 1)[0] for u in links(path) if not re.match(r"^(https?:|mailto:|data:|#)", u)]
     return [u for u in dict.fromkeys(local) if u and not (path.parent / u).exists()]
+
+
+_HEADING = re.compile(r"^ {0,3}(#{1,6})[ \t]+(.+?)(?:[ \t]+#+)?[ \t]*$")
+_FENCE = re.compile(r"^ {0,3}(```|~~~)")
+_HTML_ID = re.compile(r"""<a\s[^>]*\b(?:id|name)=["']([^"']+)["']""")
+
+
+def anchor(heading: str) -> str:
+    """The anchor GitHub gives a Markdown heading: its text as rendered (a link or image by its text, code ticks and
+    emphasis stars dropped), lower-cased, every character but letters, digits, ``_``, ``-`` and spaces removed, and
+    each space a ``-`` (``What the small study found`` -> ``what-the-small-study-found``; ``thesis's`` ->
+    ``thesiss``)."""
+    text = re.sub(r"!?\[([^\]]*)\]\([^)]*\)", r"\1", heading)
+    text = re.sub(r"[`*]", "", text).strip().lower()
+    return re.sub(r"[^\w\- ]", "", text).replace(" ", "-")
+
+
+def anchors(path: Path) -> set[str]:
+    """The anchors of Markdown page `path`: each heading's (:func:`anchor`; outside fenced code; a repeated one as
+    GitHub numbers it, ``-1``, ``-2``, ...) and each HTML ``<a id=..>`` / ``<a name=..>``."""
+    out: set[str] = set()
+    seen: dict[str, int] = {}
+    fenced = False
+    for line in path.read_text().splitlines():
+        if _FENCE.match(line):
+            fenced = not fenced
+            continue
+        m = None if fenced else _HEADING.match(line)
+        if m:
+            slug = anchor(m.group(2))
+            out.add(slug if slug not in seen else f"{slug}-{seen[slug]}")
+            seen[slug] = seen.get(slug, 0) + 1
+        out.update(_HTML_ID.findall(line))
+    return out
+
+
+def broken_anchors(path: Path) -> list[str]:
+    """The links of `path` (:func:`links`) to ``page.md#anchor`` or to ``#anchor`` of a Markdown `path` whose page
+    exists but has no such anchor (:func:`anchors`)."""
+    out = []
+    for u in dict.fromkeys(links(path)):
+        if "#" not in u or re.match(r"^(https?:|mailto:|data:)", u):
+            continue
+        page, frag = u.split("#", 1)
+        target = path if not page else path.parent / page
+        if target.suffix == ".md" and target.is_file() and frag not in anchors(target):
+            out.append(u)
+    return out

@@ -371,7 +371,7 @@ def build(out: Path | None = None, dpi: int = DPI, batches: Sequence[Batch] = BA
 
 def main(argv: Iterable[str] | None = None) -> int:
     """``python -m growlib.site build [--dpi N] [--out DIR]`` writes the report; ``check`` prints what makes the
-    committed one stale (a shipped result changed, a link broken) and exits 1 if anything does."""
+    committed one stale (a shipped result changed, a link to a missing file or heading) and exits 1 if anything does."""
     parser = argparse.ArgumentParser(prog="python -m growlib.site", description=__doc__.split("\n", 1)[0])
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="write report/ from the built figures, tables and executed notebooks")
@@ -385,6 +385,7 @@ def main(argv: Iterable[str] | None = None) -> int:
     problems = stale_sources(read_sources(), manifest_hashes())
     problems += [f"{page}: {u} does not exist" for page in ("index.html", "README.md")
                  for u in pages.missing_links(report_dir() / page)]
+    problems += [f"README.md: {u} names no heading" for u in pages.broken_anchors(report_dir() / "README.md")]
     print("\n".join(problems) or "report/ is current")
     return 1 if problems else 0
 

@@ -126,6 +126,21 @@ def test_links_of_html_and_markdown_and_the_missing_ones(tmp_path):
     assert pages.missing_links(tmp_path / "README.md") == ["tables/t.csv"]
 
 
+def test_heading_anchors_are_github_s_and_a_link_to_a_missing_one_is_caught(tmp_path):
+    assert pages.anchor("The Ant headline, replicated with the thesis's own incumbents") == (
+        "the-ant-headline-replicated-with-the-thesiss-own-incumbents")
+    assert pages.anchor("MiniHack Room ([docs/results.md](docs/results.md#x)), `a/static-d1` **5 seeds**") == (
+        "minihack-room-docsresultsmd-astatic-d1-5-seeds")
+    assert pages.anchor("growlib — growing PPO") == "growlib--growing-ppo"
+    (tmp_path / "a.md").write_text("# Top\n## Same\n```\n# not a heading\n```\n## Same ##\n<a id=\"here\"></a>\n"
+                                   "[ok](#same-1) [bad](#not-a-heading) [ok](b.md#b) [bad](b.md#c) [ok](#here)\n"
+                                   "[not md](t.csv#c) [gone](gone.md#x) [web](https://x.org/a.md#y)\n")
+    (tmp_path / "b.md").write_text("### B\n")
+    assert pages.anchors(tmp_path / "a.md") == {"top", "same", "same-1", "here"}
+    assert pages.broken_anchors(tmp_path / "a.md") == ["#not-a-heading", "b.md#c"]
+    assert pages.missing_links(tmp_path / "a.md") == ["t.csv", "gone.md"]
+
+
 def test_a_notebook_page_is_the_same_whatever_cell_ids_the_conversion_drew(tmp_path):
     pages_ = []
     for k, ids in enumerate((("3f2a9c1e", "b07d44aa"), ("c0ffee00", "d15ea5e5"))):
