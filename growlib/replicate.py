@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from growlib import checkpoints, probes, shipping
+from growlib import archive, checkpoints, probes, replicate_analysis, shipping
 from growlib.archive import run_status, run_threads
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.perf import RUN_THREADS, configure_torch
@@ -132,10 +132,11 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m growlib.replicate run|list [--exp ant|room]``: train what is missing (shipping each run), or list
-    every run's state (shipping and verifying by hand: ``python -m growlib.ship ship|verify --exp ant|room``)."""
+    """``python -m growlib.replicate run|list|runs [--exp ant|room]``: train what is missing (shipping each run), list
+    every run's state (shipping and verifying by hand: ``python -m growlib.ship ship|verify --exp ant|room``), or
+    print what each shipped run did as the README's Markdown table (:func:`growlib.replicate_analysis.run_line`)."""
     ap = argparse.ArgumentParser(prog="python -m growlib.replicate", description=__doc__.splitlines()[0])
-    ap.add_argument("action", choices=["run", "list"])
+    ap.add_argument("action", choices=["run", "list", "runs"])
     ap.add_argument("--exp", default="ant", help=f"the replication: {' | '.join(REPLICATIONS)}")
     ap.add_argument("--scale", default="full")
     ap.add_argument("--settings", default="a,b", help="comma-separated settings, in campaign order")
@@ -160,6 +161,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.action == "run":
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
         run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp, threads=args.threads)
+    elif args.action == "runs":
+        each = replicate_analysis.run_table(archive.shipped_evaluations(study, exp),
+                                            archive.run_manifests(study, exp=exp), exp)
+        print("\n".join([replicate_analysis.RUN_LINE_HEADER, *map(replicate_analysis.run_line,
+                                                                  each[each["setting"].isin(settings)].itertuples())]))
     else:
         status = run_status(study, settings, exp)
         width = max(map(len, status["label"]), default=0)

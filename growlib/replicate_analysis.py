@@ -370,3 +370,70 @@ def cost_table(manifests: list[dict[str, Any]]) -> pd.DataFrame:
         core_hours_hi=("core_hours", "max"), core_hours_total=("core_hours", "sum"),
         env_steps_per_s=("env_steps_per_s", "mean"), cpu=("cpu", lambda c: ", ".join(sorted(set(c)))))
     return table.reset_index()[columns]
+
+
+RUN_LINE_HEADER = ("| run | final held-out return | held-out levels solved | best periodic return (step) "
+                   "| periodic episodes reaching the goal | core-hours |\n|---|---|---|---|---|---|")
+"""The head of the table of :func:`run_line` rows (the README's table of the Room runs)."""
+
+
+def run_table(evals: pd.DataFrame, manifests: list[dict[str, Any]], exp: str = "ant") -> pd.DataFrame:
+    """What each shipped, current run did: one seed each, a description, no estimate. One row per run of `evals`
+    (:func:`growlib.archive.shipped_evaluations`) with a finished last stage, in (setting, approach, seed) order:
+    ``label``; ``final_return`` (:func:`final_scores`: the mean over its last stage's held-out episodes);
+    ``final_episodes``, and where the replication has :data:`SUCCESS` (:data:`METRICS`; NaN elsewhere)
+    ``final_solved`` (of them, those that reach the goal) and ``periodic_success`` (the share of its periodic
+    evaluation episodes that do); ``stage_final_returns`` (each stage's held-out mean, for a run of several stages);
+    of its periodic evaluations' mean returns ``periodic_first`` (at step 0), ``periodic_best`` with
+    ``periodic_best_step`` (the first step it is reached at) and ``periodic_last``; ``core_hours`` (``wall_s x
+    torch_threads / 3600`` of its MANIFEST among `manifests`, :func:`growlib.archive.run_manifests`), ``commit`` (its
+    first 7 characters) and ``cpu``."""
+    columns = ["setting", "approach", "seed", "label", "final_return", "final_episodes", "final_solved",
+               "stage_final_returns", "periodic_first", "periodic_best", "periodic_best_step", "periodic_last",
+               "periodic_success", "core_hours", "commit", "cpu"]
+    by_run = {(m["setting"], m.get("arm", m["approach"]), m["seed"]): m for m in manifests if not m["stale"]}
+    has_success = SUCCESS in METRICS[exp]
+    rows = []
+    for score in final_scores(evals).itertuples(index=False):
+        run = evals[(evals["setting"] == score.setting) & (evals["approach"] == score.approach)
+                    & (evals["seed"] == score.seed)]
+        final, periodic = run[run["kind"] == "final"], run[run["kind"] == "periodic"]
+        last = final[final["stage"] == final["stage"].max()]
+        curve = periodic.groupby("timestep")["return"].mean()
+        stages = final.groupby("stage")["return"].mean()
+        m = by_run.get((score.setting, score.approach, score.seed))
+        rows.append({"setting": score.setting, "approach": score.approach, "seed": score.seed,
+                     "label": f"{score.setting}/{score.approach}/seed{score.seed}", "final_return": score.score,
+                     "final_episodes": len(last),
+                     "final_solved": int((last["status"] == SUCCESS).sum()) if has_success else np.nan,
+                     "stage_final_returns": ", ".join(f"{r:.2f}" for r in stages) if len(stages) > 1 else "",
+                     "periodic_first": curve.iloc[0] if len(curve) else np.nan,
+                     "periodic_best": curve.max() if len(curve) else np.nan,
+                     "periodic_best_step": int(curve.idxmax()) if len(curve) else np.nan,
+                     "periodic_last": curve.iloc[-1] if len(curve) else np.nan,
+                     "periodic_success": (periodic["status"] == SUCCESS).mean() if has_success and len(periodic)
+                     else np.nan,
+                     "core_hours": np.nan if m is None else m["wall_s"] * m["torch_threads"] / 3600.0,
+                     "commit": "" if m is None else m["commit"][:7], "cpu": "" if m is None else m["machine"]["cpu"]})
+    return pd.DataFrame(rows, columns=columns)
+
+
+def _signed(x: float, digits: int) -> str:
+    """`x` to `digits` decimals with a typographic minus (the README's)."""
+    return f"{x:.{digits}f}".replace("-", "\u2212")
+
+
+def _steps(step: int) -> str:
+    """An env step count as the README writes it: 525k, 1M, 1.95M."""
+    return f"{step / 1e6:g}M" if step >= 1_000_000 else f"{step / 1e3:g}k"
+
+
+def run_line(row: Any) -> str:
+    """One row of :func:`run_table` as a row of the README's table of runs (:data:`RUN_LINE_HEADER`): the label,
+    the final held-out return, the held-out levels solved, the best periodic return with its first step, the share
+    of periodic episodes that reach the goal and the core-hours (``--`` where a run has none of them)."""
+    solved = "--" if pd.isna(row.final_solved) else f"{int(row.final_solved)} of {row.final_episodes}"
+    best = "--" if pd.isna(row.periodic_best) else f"{_signed(row.periodic_best, 2)} ({_steps(row.periodic_best_step)})"
+    share = "--" if pd.isna(row.periodic_success) else f"{row.periodic_success:.0%}"
+    hours = "--" if pd.isna(row.core_hours) else f"{row.core_hours:.1f}"
+    return f"| `{row.label}` | {_signed(row.final_return, 3)} | {solved} | {best} | {share} | {hours} |"

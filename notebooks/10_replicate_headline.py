@@ -25,7 +25,8 @@
 # where it has shipped runs (Ant only: MiniHack has no action size), and always (rows not run yet say so):
 # `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
 # `tab_<stem>_2x2` (growth x hyperparameters from the control arms), `tab_<stem>_growth` (the return across growth)
-# and `tab_<stem>_falling` (Ant: the episodes of the early dip); where probes are shipped
+# and `tab_<stem>_falling` (Ant: the episodes of the early dip); where runs are shipped, `tab_<stem>_cost` (each
+# arm's core-hours here) and `tab_<stem>_runs` (what each run did); where probes are shipped
 # (`results/replicate-<exp>/<scale>/probes/`), `tab_<stem>_policy_modes` and `<stem>_policy_modes.{png,pdf}`; where
 # runs shipped their PPO updates' log, `<stem>_updates.{png,pdf}`. A replication with nothing shipped gets one line
 # saying what training it takes.
@@ -120,6 +121,23 @@ for key, rep in replications.REPLICATIONS.items():
     plots.table_to_files(cost, out / f"tab_{rep.stem}_cost", caption=f"{rep.description}: core-hours per shipped "
                          f"run here, per arm ({replication_scale} length; wall-clock x torch threads)")
     display(cost)
+
+# %% [markdown]
+# ## Each run, one seed
+# What each shipped run did (`growlib.replicate_analysis.run_table`): its final held-out return (and, on Room, the
+# held-out levels it solves), each stage's held-out return for a grown run, its periodic evaluations' mean return at
+# step 0, at best (the first step it is reached) and last, the share of its periodic episodes that reach the goal
+# (Room) and what it cost. A description of single runs, no estimate over seeds (the README's table of the Room runs
+# is these rows: `python -m growlib.replicate runs --exp room`).
+
+# %%
+for key, rep in replications.REPLICATIONS.items():
+    each = replicate_analysis.run_table(evals[key], archive.run_manifests(replication, exp=key), exp=key)
+    if each.empty:
+        continue
+    plots.table_to_files(each, out / f"tab_{rep.stem}_runs", caption=f"{rep.description}: each shipped run, one "
+                         f"seed ({replication_scale} length): a description, no estimate")
+    display(each)
 
 # %% [markdown]
 # ## Action size (Fig 5.17's quantity, Ant): mean squared action norm per step, per approach

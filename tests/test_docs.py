@@ -1,13 +1,18 @@
 """The project's own pages, as a reader follows them: in README.md, docs/*.md and the report's README every local
 link names a file that exists, and every ``#anchor`` into a Markdown page names one of its headings (GitHub's
-anchors: :func:`growlib.pages.anchor`). The checks can fail: tests/test_report_site.py feeds them broken links."""
+anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and the README's
+table of the Room runs is what the shipped runs did (fails when a run is shipped and the README not updated:
+``python -m growlib.replicate runs --exp room`` prints its rows)."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
-from growlib import pages
+from growlib import archive, pages, replicate_analysis
 from growlib.paths import ROOT, report_dir
+from growlib.study import Study
 
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), report_dir() / "README.md"]
 
@@ -22,3 +27,33 @@ def test_the_pages_link_into_each_other_by_anchor():
     """The anchor check above is not vacuous: the pages hold links to headings, local and across pages."""
     linked = [u for p in PAGES for u in pages.links(p) if "#" in u and not u.startswith(("http:", "https:"))]
     assert any(u.startswith("#") for u in linked) and any(".md#" in u for u in linked)
+
+
+def readme_run_rows(text: str) -> dict[str, str]:
+    """The rows of the README's table of runs (below :data:`growlib.replicate_analysis.RUN_LINE_HEADER`) by run
+    label, each with what follows the label in its first cell (``(reference arm)``) dropped."""
+    _, found, rest = text.partition(replicate_analysis.RUN_LINE_HEADER + "\n")
+    assert found, "README.md has no table of the Room runs"
+    rows = []
+    for line in rest.splitlines():
+        if not line.startswith("| `"):
+            break
+        rows.append(re.sub(r"^\| `([^`]+)`[^|]*\|", r"| `\1` |", line))
+    return {re.match(r"^\| `([^`]+)`", row).group(1): row for row in rows}
+
+
+def test_the_readme_s_room_runs_are_what_the_shipped_runs_did():
+    full = Study.of("full")
+    shipped = replicate_analysis.run_table(archive.shipped_evaluations(full, "room"),
+                                           archive.run_manifests(full, exp="room"), "room")
+    assert not shipped.empty
+    expected = {row.label: replicate_analysis.run_line(row) for row in shipped.itertuples()}
+    assert readme_run_rows((ROOT / "README.md").read_text()) == expected
+
+
+def test_a_readme_run_row_that_differs_from_its_run_is_caught():
+    """The check above can fail: a row's label annotation is dropped, a changed number is not."""
+    row = "| `a/static-d1/seed0` | −0.191 | 0 of 10 | 1.00 (750k) | 38% | 2.8 |"
+    text = f"x\n{replicate_analysis.RUN_LINE_HEADER}\n" + row.replace("` |", "` (reference arm) |", 1) + "\n\nmore\n"
+    assert readme_run_rows(text) == {"a/static-d1/seed0": row}
+    assert readme_run_rows(text.replace("38%", "39%")) != {"a/static-d1/seed0": row}

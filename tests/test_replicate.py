@@ -253,6 +253,10 @@ def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_
     keys = {r.label: r.spec.key for r in replications.runs(get_profile("ci"), exp="room")}
     assert [(lbl, key) for lbl, key, _ in listed] == list(keys.items())
     assert [state for *_, state in listed] == ["shipped"] * 2 + ["missing"] * 6
+    assert replicate.main(["runs", "--exp", "room", "--scale", "ci"]) == 0  # the README's table of the shipped runs
+    table = capsys.readouterr().out.splitlines()
+    assert "\n".join(table[:2]) == replicate_analysis.RUN_LINE_HEADER and [r.split("`")[1] for r in table[2:]] == [
+        "a/grown-d4/seed0", "a/static-d4/seed0"]
     # a run interrupted after its first stage is listed with what a rerun resumes from
     a_runs = {r.label: r for r in replications.runs(get_profile("ci"), ["a"], "room")}
     partial, fresh = a_runs["a/grown-d2/seed0"], a_runs["a/static-d2/seed0"]
@@ -421,10 +425,13 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeyp
         modes = pd.read_csv(figures / "tab_replicate_room_policy_modes.csv")  # the runs' probes, shipped with them
         assert list(modes["mode"]) == list(probes.MODES) * 2 and (figures / "replicate_room_policy_modes.png").is_file()
         assert (figures / "replicate_room_updates.png").is_file()  # the runs' PPO update logs, shipped with them
+        each = pd.read_csv(figures / "tab_replicate_room_runs.csv")  # what each shipped run did
+        assert list(each["label"]) == ["a/grown-d4/seed0", "a/static-d4/seed0"] and each["final_solved"].notna().all()
     else:
         assert set(room["verdict"]) == {"not run yet"}
         assert not list(figures.glob("*policy_modes*"))  # no probe shipped: no table, no figure
         assert not list(figures.glob("replicate_room_updates*"))
+        assert not list(figures.glob("tab_replicate_room_runs*"))  # no run shipped: no table of runs
     growth = pd.read_csv(figures / "tab_replicate_ant_growth.csv")
     assert list(growth["approach"]) == ["grown-d8", "grown-d4", "grown-d8"]
     assert not list(figures.glob("replicate_room_action_size_*"))  # MiniHack has no action size: no figure
@@ -677,3 +684,40 @@ def test_cost_table_on_known_manifests():
     assert grown["cpu"] == "AMD EPYC, Intel Xeon"
     assert rows.loc[("a", "static-d4@grown-d4"), "core_hours"] == 1.0
     assert replicate_analysis.cost_table([]).empty
+
+
+def test_run_table_on_known_episodes():
+    """One grown run of two stages: periodic mean returns -1.5 (step 0), 1.0 (steps 10 and 30: the first is the
+    best's step), 0.5 (step 40, the last); its stages' held-out means 0.25 and 0.8 (the last: 4 of 5 episodes at 1.0
+    reach the goal, one times out at 0.0); 5 of its 8 periodic episodes reach the goal. Its MANIFEST: 7,200 s on 2
+    threads = 4 core-hours. A run without a finished last stage has no row; on Ant there is no success."""
+    rows = [{"setting": "a", "approach": "grown-d4", "seed": 3, "stage": 0 if t < 30 else 1, "kind": "periodic",
+             "timestep": t, "episode": ep, "return": r, "length": 10, "status": s}
+            for t, pair in ((0, ((-1.0, "timeout"), (-2.0, "timeout"))), (10, ((1.0, "success"), (1.0, "success"))),
+                            (30, ((1.0, "success"), (1.0, "success"))), (40, ((1.0, "success"), (0.0, "timeout"))))
+            for ep, (r, s) in enumerate(pair)]
+    rows += [{"setting": "a", "approach": "grown-d4", "seed": 3, "stage": 0, "kind": "final", "timestep": 30,
+              "episode": ep, "return": r, "length": 10, "status": "success" if r == 1.0 else "timeout"}
+             for ep, r in enumerate((0.0, 0.5))]
+    rows += [{"setting": "a", "approach": "grown-d4", "seed": 3, "stage": 1, "kind": "final", "timestep": 50,
+              "episode": ep, "return": r, "length": 10, "status": "success" if r == 1.0 else "timeout"}
+             for ep, r in enumerate((1.0, 1.0, 0.0, 1.0, 1.0))]
+    rows += [{"setting": "a", "approach": "static-d4", "seed": 0, "stage": 0, "kind": "periodic", "timestep": 0,
+              "episode": 0, "return": 0.0, "length": 10, "status": "timeout"}]  # no held-out episodes: unfinished
+    manifests = [{"setting": "a", "approach": "grown-d4", "arm": "grown-d4", "seed": 3, "wall_s": 7200.0,
+                  "torch_threads": 2, "commit": "0123456789abcdef", "machine": {"cpu": "AMD EPYC"}, "stale": False}]
+    table = replicate_analysis.run_table(pd.DataFrame(rows), manifests, exp="room")
+    assert len(table) == 1
+    row = table.iloc[0]
+    assert row["label"] == "a/grown-d4/seed3" and row["stage_final_returns"] == "0.25, 0.80"
+    assert (row["final_return"], row["final_episodes"], row["final_solved"]) == (0.8, 5, 4)
+    assert (row["periodic_first"], row["periodic_best"], row["periodic_best_step"], row["periodic_last"]) == (
+        -1.5, 1.0, 10, 0.5)
+    assert (row["periodic_success"], row["core_hours"], row["commit"], row["cpu"]) == (5 / 8, 4.0, "0123456",
+                                                                                     "AMD EPYC")
+    assert replicate_analysis.run_line(next(table.itertuples())) == (
+        "| `a/grown-d4/seed3` | 0.800 | 4 of 5 | 1.00 (0.01k) | 62% | 4.0 |")
+    ant = replicate_analysis.run_table(pd.DataFrame(rows), [], exp="ant")
+    assert ant[["final_solved", "periodic_success", "core_hours"]].isna().all(axis=None)
+    assert replicate_analysis.run_line(next(ant.itertuples())) == (
+        "| `a/grown-d4/seed3` | 0.800 | -- | 1.00 (0.01k) | -- | -- |")
