@@ -418,22 +418,27 @@ def run_table(evals: pd.DataFrame, manifests: list[dict[str, Any]], exp: str = "
     return pd.DataFrame(rows, columns=columns)
 
 
-def _signed(x: float, digits: int) -> str:
-    """`x` to `digits` decimals with a typographic minus (the README's)."""
-    return f"{x:.{digits}f}".replace("-", "\u2212")
+def run_cells(row: Any) -> dict[str, str]:
+    """One row of :func:`run_table` as the pages write its numbers: ``final`` (the final held-out return, 3
+    decimals), ``solved`` (``k of n`` held-out levels), ``first``, ``best`` (with its first step: ``1.00 (525k)``)
+    and ``last`` of its periodic curve (2 decimals), ``share`` (of periodic episodes reaching the goal, in %) and
+    ``hours`` (core-hours); ``--`` where a run has none of them."""
+    def signed(x: float, digits: int) -> str:
+        return "--" if pd.isna(x) else f"{x:.{digits}f}".replace("-", "\u2212")  # the pages' typographic minus
 
-
-def _steps(step: int) -> str:
-    """An env step count as the README writes it: 525k, 1M, 1.95M."""
-    return f"{step / 1e6:g}M" if step >= 1_000_000 else f"{step / 1e3:g}k"
+    step = row.periodic_best_step
+    return {"final": signed(row.final_return, 3),
+            "solved": "--" if pd.isna(row.final_solved) else f"{int(row.final_solved)} of {row.final_episodes}",
+            "first": signed(row.periodic_first, 2), "last": signed(row.periodic_last, 2),
+            "best": "--" if pd.isna(row.periodic_best) else f"{signed(row.periodic_best, 2)} ("
+            + (f"{step / 1e6:g}M" if step >= 1_000_000 else f"{step / 1e3:g}k") + ")",
+            "share": "--" if pd.isna(row.periodic_success) else f"{row.periodic_success:.0%}",
+            "hours": "--" if pd.isna(row.core_hours) else f"{row.core_hours:.1f}"}
 
 
 def run_line(row: Any) -> str:
     """One row of :func:`run_table` as a row of the README's table of runs (:data:`RUN_LINE_HEADER`): the label,
     the final held-out return, the held-out levels solved, the best periodic return with its first step, the share
-    of periodic episodes that reach the goal and the core-hours (``--`` where a run has none of them)."""
-    solved = "--" if pd.isna(row.final_solved) else f"{int(row.final_solved)} of {row.final_episodes}"
-    best = "--" if pd.isna(row.periodic_best) else f"{_signed(row.periodic_best, 2)} ({_steps(row.periodic_best_step)})"
-    share = "--" if pd.isna(row.periodic_success) else f"{row.periodic_success:.0%}"
-    hours = "--" if pd.isna(row.core_hours) else f"{row.core_hours:.1f}"
-    return f"| `{row.label}` | {_signed(row.final_return, 3)} | {solved} | {best} | {share} | {hours} |"
+    of periodic episodes that reach the goal and the core-hours (:func:`run_cells`)."""
+    c = run_cells(row)
+    return f"| `{row.label}` | {c['final']} | {c['solved']} | {c['best']} | {c['share']} | {c['hours']} |"

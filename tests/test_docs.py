@@ -1,8 +1,9 @@
 """The project's own pages, as a reader follows them: in README.md, docs/*.md and the report's README every local
 link names a file that exists, and every ``#anchor`` into a Markdown page names one of its headings (GitHub's
-anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and the README's
-table of the Room runs is what the shipped runs did (fails when a run is shipped and the README not updated:
-``python -m growlib.replicate runs --exp room`` prints its rows)."""
+anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and the tables of
+the Room runs in the README and in docs/results.md, and the count of shipped runs beside them, are what the shipped
+runs did (fails when a run is shipped and a page not updated: ``python -m growlib.replicate runs --exp room`` prints
+the README's rows)."""
 
 from __future__ import annotations
 
@@ -42,13 +43,44 @@ def readme_run_rows(text: str) -> dict[str, str]:
     return {re.match(r"^\| `([^`]+)`", row).group(1): row for row in rows}
 
 
-def test_the_readme_s_room_runs_are_what_the_shipped_runs_did():
+RESULTS_RUN_HEADER = ("| run | commit; wall time recorded | final held-out return, levels solved "
+                      "| periodic return: step 0, best (first step), last | periodic episodes reaching the goal "
+                      "| what it did |")
+"""The head of docs/results.md's table of the Room runs."""
+
+
+@pytest.fixture(scope="module")
+def shipped_room_runs():
     full = Study.of("full")
-    shipped = replicate_analysis.run_table(archive.shipped_evaluations(full, "room"),
-                                           archive.run_manifests(full, exp="room"), "room")
-    assert not shipped.empty
-    expected = {row.label: replicate_analysis.run_line(row) for row in shipped.itertuples()}
-    assert readme_run_rows((ROOT / "README.md").read_text()) == expected
+    table = replicate_analysis.run_table(archive.shipped_evaluations(full, "room"),
+                                         archive.run_manifests(full, exp="room"), "room")
+    assert not table.empty
+    return table
+
+
+def test_the_readme_s_room_runs_are_what_the_shipped_runs_did(shipped_room_runs):
+    expected = {row.label: replicate_analysis.run_line(row) for row in shipped_room_runs.itertuples()}
+    text = (ROOT / "README.md").read_text()
+    assert readme_run_rows(text) == expected
+    assert f"{len(expected)} of its 30 setting-`a` runs are shipped" in text
+
+
+def test_the_results_page_s_room_runs_are_what_the_shipped_runs_did(shipped_room_runs):
+    text = (ROOT / "docs" / "results.md").read_text()
+    _, found, rest = text.partition(RESULTS_RUN_HEADER + "\n")
+    assert found, "docs/results.md has no table of the Room runs"
+    rows = {}
+    for line in rest.splitlines()[1:]:  # below the |---| line
+        if not line.startswith("| `"):
+            break
+        cells = [c.strip() for c in line.strip("|").split(" | ")]
+        rows[cells[0].split("`")[1]] = cells
+    assert set(rows) == set(shipped_room_runs["label"])
+    for row in shipped_room_runs.itertuples():
+        c, cells = replicate_analysis.run_cells(row), rows[row.label]
+        assert cells[2].startswith(f"{c['final']}, {c['solved']}"), (row.label, cells[2])
+        assert (cells[3], cells[4]) == (f"{c['first']}, {c['best']}, {c['last']}", c["share"]), row.label
+    assert f"**Shipped: {len(rows)} of 30**" in text
 
 
 def test_a_readme_run_row_that_differs_from_its_run_is_caught():
