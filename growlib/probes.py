@@ -214,10 +214,34 @@ def table(study: Study, exp: str = "room", confidence: float = 0.95) -> pd.DataF
     return pd.DataFrame(rows)
 
 
+PAGE_HEADER = ("| run | argmax: levels solved [Wilson 95%], mean return [t 95%] | sampled from the policy "
+               "| uniform random policy (the same levels) | policy entropy on the states visited (argmax / sampled; "
+               "uniform: ln 8 = 2.08 nats) |\n|---|---|---|---|---|")
+"""The head of the pages' table of probes (:func:`page_rows`; docs/results.md)."""
+
+
+def page_rows(probes: pd.DataFrame) -> dict[str, str]:
+    """The rows of :data:`PAGE_HEADER`'s table by run label, from :func:`table`: per mode the share of levels solved
+    with its Wilson interval (in %) and the mean return with its t interval, then the policy's entropy under the
+    argmax and sampled from (a typographic minus, as the pages write it)."""
+    def num(x: float) -> str:
+        return f"{x:.2f}".replace("-", "\u2212")
+
+    out = {}
+    for label, run in probes.groupby("label", sort=False):
+        by = run.set_index("mode")
+        cells = [f"{r.solved_share:.0%} [{100 * r.solved_wilson_lo:.1f}, {100 * r.solved_wilson_hi:.1f}], "
+                 f"{num(r.mean_return)} [{num(r.mean_return_t_lo)}, {num(r.mean_return_t_hi)}]"
+                 for r in (by.loc[mode] for mode in MODES)]
+        entropy = f"{by.loc['deterministic', 'policy_entropy']:.2f} / {by.loc['stochastic', 'policy_entropy']:.2f}"
+        out[label] = f"| `{label}` | {' | '.join(cells)} | {entropy} |"
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m growlib.probes run|table [--exp room] [--scale full] [--labels ...]``: probe and ship every
-    current shipped run whose final checkpoint is here and whose probe is missing or stale (or the `labels`), or
-    print the table of the shipped probes."""
+    """``python -m growlib.probes run|table [--exp room] [--scale full] [--labels ...] [--markdown]``: probe and ship
+    every current shipped run whose final checkpoint is here and whose probe is missing or stale (or the `labels`),
+    or print the table of the shipped probes (`--markdown`: as the pages' rows, :func:`page_rows`)."""
     ap = argparse.ArgumentParser(prog="python -m growlib.probes", description=__doc__.splitlines()[0])
     ap.add_argument("action", choices=["run", "table"])
     ap.add_argument("--exp", default="room", help="the replication: ant | room")
@@ -225,6 +249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--labels", default=None, help="comma-separated runs to probe (again), e.g. a/static-d4/seed0")
     ap.add_argument("--levels", type=int, default=None, help="held-out levels per mode (default: the scale's)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the stochastic and uniform draws")
+    ap.add_argument("--markdown", action="store_true", help="table: print the pages' Markdown rows")
     args = ap.parse_args(argv)
     try:
         study = Study.of(args.scale)
@@ -246,8 +271,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.action == "table":
         out = table(study, args.exp)
-        print(out.to_string(index=False) if not out.empty else f"[probes] no current probe of "
-              f"{replication(args.exp).name} at scale={study.scale}")
+        if out.empty:
+            print(f"[probes] no current probe of {replication(args.exp).name} at scale={study.scale}")
+        else:
+            print("\n".join([PAGE_HEADER, *page_rows(out).values()]) if args.markdown else out.to_string(index=False))
         return 0
     if labels is None:
         probed = {m["label"] for m in probe_manifests(study, args.exp) if not m["stale"]}

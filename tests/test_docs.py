@@ -1,9 +1,10 @@
 """The project's own pages, as a reader follows them: in README.md, docs/*.md and the report's README every local
 link names a file that exists, and every ``#anchor`` into a Markdown page names one of its headings (GitHub's
 anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and the tables of
-the Room runs in the README and in docs/results.md, and the count of shipped runs beside them, are what the shipped
-runs did (fails when a run is shipped and a page not updated: ``python -m growlib.replicate runs --exp room`` prints
-the README's rows)."""
+the Room runs in the README and in docs/results.md, the count of shipped runs beside them and docs/results.md's table
+of probes are what the shipped runs did (fails when a run is shipped and a page not updated:
+``python -m growlib.replicate runs --exp room`` prints the README's rows, ``python -m growlib.probes table
+--markdown`` the probes')."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import re
 
 import pytest
 
-from growlib import archive, pages, replicate_analysis
+from growlib import archive, pages, probes, replicate_analysis
 from growlib.paths import ROOT, report_dir
 from growlib.study import Study
 
@@ -89,3 +90,17 @@ def test_a_readme_run_row_that_differs_from_its_run_is_caught():
     text = f"x\n{replicate_analysis.RUN_LINE_HEADER}\n" + row.replace("` |", "` (reference arm) |", 1) + "\n\nmore\n"
     assert readme_run_rows(text) == {"a/static-d1/seed0": row}
     assert readme_run_rows(text.replace("38%", "39%")) != {"a/static-d1/seed0": row}
+
+
+def test_the_results_page_s_probes_are_the_shipped_probes():
+    table = probes.table(Study.of("full"), "room")
+    assert not table.empty
+    text = (ROOT / "docs" / "results.md").read_text()
+    _, found, rest = text.partition(probes.PAGE_HEADER + "\n")
+    assert found, "docs/results.md has no table of probes"
+    shown = {}
+    for line in rest.splitlines():
+        if not line.startswith("| `"):
+            break
+        shown[line.split("`")[1]] = line
+    assert shown == probes.page_rows(table)
