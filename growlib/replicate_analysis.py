@@ -349,6 +349,11 @@ def falling_table(evals: pd.DataFrame, window: tuple[int, int]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns)
 
 
+def core_hours(manifest: dict[str, Any]) -> float:
+    """What a shipped run cost where it was trained: ``wall_s x torch_threads / 3600`` of its MANIFEST."""
+    return manifest["wall_s"] * manifest["torch_threads"] / 3600.0
+
+
 def cost_table(manifests: list[dict[str, Any]]) -> pd.DataFrame:
     """What each arm's shipped, current runs cost where they were trained (`manifests`:
     :func:`growlib.archive.run_manifests`, the stale ones left out): per setting and arm ``runs``, ``core_hours``
@@ -360,7 +365,7 @@ def cost_table(manifests: list[dict[str, Any]]) -> pd.DataFrame:
     columns = ["setting", "arm", "runs", "core_hours", "core_hours_lo", "core_hours_hi", "core_hours_total",
                "env_steps_per_s", "cpu"]
     runs = pd.DataFrame([{"setting": m["setting"], "arm": m.get("arm", m["approach"]),
-                          "core_hours": m["wall_s"] * m["torch_threads"] / 3600.0,
+                          "core_hours": core_hours(m),
                           "env_steps_per_s": m["env_steps"] / m["wall_s"], "cpu": m["machine"]["cpu"]}
                          for m in manifests if not m["stale"]])
     if runs.empty:
@@ -385,8 +390,8 @@ def run_table(evals: pd.DataFrame, manifests: list[dict[str, Any]], exp: str = "
     ``final_solved`` (of them, those that reach the goal) and ``periodic_success`` (the share of its periodic
     evaluation episodes that do); ``stage_final_returns`` (each stage's held-out mean, for a run of several stages);
     of its periodic evaluations' mean returns ``periodic_first`` (at step 0), ``periodic_best`` with
-    ``periodic_best_step`` (the first step it is reached at) and ``periodic_last``; ``core_hours`` (``wall_s x
-    torch_threads / 3600`` of its MANIFEST among `manifests`, :func:`growlib.archive.run_manifests`), ``commit`` (its
+    ``periodic_best_step`` (the first step it is reached at) and ``periodic_last``; ``core_hours`` (:func:`core_hours`
+    of its MANIFEST among `manifests`, :func:`growlib.archive.run_manifests`), ``commit`` (its
     first 7 characters) and ``cpu``."""
     columns = ["setting", "approach", "seed", "label", "final_return", "final_episodes", "final_solved",
                "stage_final_returns", "periodic_first", "periodic_best", "periodic_best_step", "periodic_last",
@@ -413,7 +418,7 @@ def run_table(evals: pd.DataFrame, manifests: list[dict[str, Any]], exp: str = "
                      "periodic_last": curve.iloc[-1] if len(curve) else np.nan,
                      "periodic_success": (periodic["status"] == SUCCESS).mean() if has_success and len(periodic)
                      else np.nan,
-                     "core_hours": np.nan if m is None else m["wall_s"] * m["torch_threads"] / 3600.0,
+                     "core_hours": np.nan if m is None else core_hours(m),
                      "commit": "" if m is None else m["commit"][:7], "cpu": "" if m is None else m["machine"]["cpu"]})
     return pd.DataFrame(rows, columns=columns)
 
