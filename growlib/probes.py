@@ -238,6 +238,47 @@ def page_rows(probes: pd.DataFrame) -> dict[str, str]:
     return out
 
 
+def versus_uniform(probes: pd.DataFrame, alpha: float = 0.05) -> pd.DataFrame:
+    """Per run and policy mode (``deterministic``, ``stochastic``), how its levels solved compare with the uniform
+    random policy's on the same levels: ``fewer`` or ``more`` where the exact McNemar test (paired by level) gives
+    p < `alpha`, else ``not distinguishable``; with the share solved and the policy's entropy."""
+    uniform = probes[probes["mode"] == "uniform"].set_index("label")["solved_share"]
+    rows = []
+    for r in probes[probes["mode"] != "uniform"].itertuples():
+        side = "fewer" if r.solved_share < uniform[r.label] else "more"
+        rows.append({"label": r.label, "mode": r.mode, "solved_share": r.solved_share,
+                     "uniform_share": uniform[r.label], "policy_entropy": r.policy_entropy,
+                     "versus_uniform": side if r.mcnemar_p_vs_uniform < alpha else "not distinguishable"})
+    return pd.DataFrame(rows)
+
+
+def summary_line(probes: pd.DataFrame, alpha: float = 0.05) -> str:
+    """The pages' one-sentence account of :func:`table`: of the runs probed, how many solve fewer, more and not
+    distinguishably many levels than the uniform random policy (and its share, where the levels are the same for
+    every run), by their argmax and sampled from, and the range of the policy entropy of those whose argmax solves
+    fewer (``tests/test_docs.py`` checks the README holds it)."""
+    vs = versus_uniform(probes, alpha)
+    runs_probed, levels = vs["label"].nunique(), int(probes["levels"].iloc[0])
+
+    def n(mode: str) -> pd.Series:
+        return vs.loc[vs["mode"] == mode, "versus_uniform"].value_counts()
+
+    det, sto = n("deterministic"), n("stochastic")
+    worse = vs[(vs["mode"] == "deterministic") & (vs["versus_uniform"] == "fewer")]["policy_entropy"]
+    entropy = (f" The {len(worse)} whose argmax solves fewer act from distributions of entropy {worse.min():.2f}-"
+               f"{worse.max():.2f} nats (uniform: {probes['uniform_entropy'].iloc[0]:.2f})." if len(worse) else "")
+    uniform = probes.loc[probes["mode"] == "uniform", ["solved_share", "solved_wilson_lo", "solved_wilson_hi"]]
+    u = uniform.drop_duplicates().iloc[0]
+    chance = (f" (it solves {u.solved_share:.0%} [Wilson 95%: {100 * u.solved_wilson_lo:.1f}, "
+              f"{100 * u.solved_wilson_hi:.1f}] of them)" if len(uniform.drop_duplicates()) == 1 else "")
+    return (f"Of the {runs_probed} final policies probed on {levels} held-out levels each, by their argmax "
+            f"{det.get('fewer', 0)} solve fewer levels than the uniform random policy on the same levels{chance}, "
+            f"{det.get('more', 0)} more and {det.get('not distinguishable', 0)} are not distinguishable from it; "
+            f"sampled from, {sto.get('fewer', 0)} fewer, {sto.get('more', 0)} more and "
+            f"{sto.get('not distinguishable', 0)} not distinguishable (exact McNemar tests paired by level, "
+            f"p < {alpha:g}).{entropy}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m growlib.probes run|table [--exp room] [--scale full] [--labels ...] [--markdown]``: probe and ship
     every current shipped run whose final checkpoint is here and whose probe is missing or stale (or the `labels`),
@@ -249,7 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--labels", default=None, help="comma-separated runs to probe (again), e.g. a/static-d4/seed0")
     ap.add_argument("--levels", type=int, default=None, help="held-out levels per mode (default: the scale's)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the stochastic and uniform draws")
-    ap.add_argument("--markdown", action="store_true", help="table: print the pages' Markdown rows")
+    ap.add_argument("--markdown", action="store_true",
+                    help="table: print the pages' Markdown rows and their one-sentence summary")
     args = ap.parse_args(argv)
     try:
         study = Study.of(args.scale)
@@ -274,7 +316,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if out.empty:
             print(f"[probes] no current probe of {replication(args.exp).name} at scale={study.scale}")
         else:
-            print("\n".join([PAGE_HEADER, *page_rows(out).values()]) if args.markdown else out.to_string(index=False))
+            print("\n".join([PAGE_HEADER, *page_rows(out).values(), "", summary_line(out)]) if args.markdown
+                  else out.to_string(index=False))
         return 0
     if labels is None:
         probed = {m["label"] for m in probe_manifests(study, args.exp) if not m["stale"]}

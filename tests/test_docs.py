@@ -1,10 +1,10 @@
 """The project's own pages, as a reader follows them: in README.md, docs/*.md and the report's README every local
 link names a file that exists, and every ``#anchor`` into a Markdown page names one of its headings (GitHub's
 anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and the tables of
-the Room runs in the README and in docs/results.md, the count of shipped runs beside them and docs/results.md's table
-of probes are what the shipped runs did (fails when a run is shipped and a page not updated:
-``python -m growlib.replicate runs --exp room`` prints the README's rows, ``python -m growlib.probes table
---markdown`` the probes')."""
+the Room runs in the README and in docs/results.md, the count of shipped runs beside them, docs/results.md's table
+of probes and the probes' one-sentence summary on both pages are what the shipped runs did (fails when a run is
+shipped and a page not updated: ``python -m growlib.replicate runs --exp room`` prints the README's rows,
+``python -m growlib.probes table --markdown`` the probes' rows and summary)."""
 
 from __future__ import annotations
 
@@ -104,3 +104,9 @@ def test_the_results_page_s_probes_are_the_shipped_probes():
             break
         shown[line.split("`")[1]] = line
     assert shown == probes.page_rows(table)
+
+
+def test_the_pages_summary_of_the_probes_is_what_the_shipped_probes_say():
+    line = probes.summary_line(probes.table(Study.of("full"), "room"))
+    for page in (ROOT / "README.md", ROOT / "docs" / "results.md"):
+        assert line in page.read_text(), f"{page.name} lacks `python -m growlib.probes table --markdown`'s summary"

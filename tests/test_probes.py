@@ -1,13 +1,16 @@
-"""growlib.probes' parts: drawing from a policy, the uniform policy, and the two statistics its table uses (the
+"""growlib.probes' parts: drawing from a policy, the uniform policy, the two statistics its table uses and the pages'
+summary of it (the
 probe of a trained run, shipped by the campaign, is tested in tests/test_replicate.py)."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
+from growlib import probes
 from growlib.evaluation import _draw, uniform_actor
 from growlib.stats import mcnemar_exact_p, share_wilson_ci
 
@@ -75,3 +78,35 @@ def test_exact_mcnemar_test_on_known_answers():
     assert mcnemar_exact_p([1, 0], [1, 0]) == 1.0  # nothing discordant
     with pytest.raises(ValueError, match="paired"):
         mcnemar_exact_p([1, 0], [1])
+
+
+def _probe_rows(label: str, shares: dict[str, float], p: dict[str, float], entropy: float) -> list[dict]:
+    return [{"label": label, "mode": mode, "levels": 100, "solved_share": shares[mode], "solved_wilson_lo": 0.5,
+             "solved_wilson_hi": 0.7, "mcnemar_p_vs_uniform": p.get(mode, np.nan),
+             "policy_entropy": np.nan if mode == "uniform" else entropy, "uniform_entropy": 2.079442}
+            for mode in ("deterministic", "stochastic", "uniform")]
+
+
+def test_the_probes_summary_counts_each_policy_against_the_uniform_policy():
+    """Three runs on the same levels: one whose argmax solves fewer (p < 0.05), one more, one fewer but at p = 0.2
+    (not distinguishable); the entropy range is that of the one that solves fewer."""
+    t = pd.DataFrame(
+        _probe_rows("a/x/seed0", {"deterministic": 0.05, "stochastic": 0.7, "uniform": 0.6},
+                    {"deterministic": 1e-12, "stochastic": 0.01}, 1.9)
+        + _probe_rows("a/x/seed1", {"deterministic": 0.9, "stochastic": 0.95, "uniform": 0.6},
+                      {"deterministic": 1e-6, "stochastic": 1e-9}, 1.2)
+        + _probe_rows("a/y/seed0", {"deterministic": 0.5, "stochastic": 0.55, "uniform": 0.6},
+                      {"deterministic": 0.2, "stochastic": 0.6}, 2.0))
+    vs = probes.versus_uniform(t).set_index(["label", "mode"])["versus_uniform"]
+    assert vs.to_dict() == {("a/x/seed0", "deterministic"): "fewer", ("a/x/seed0", "stochastic"): "more",
+                            ("a/x/seed1", "deterministic"): "more", ("a/x/seed1", "stochastic"): "more",
+                            ("a/y/seed0", "deterministic"): "not distinguishable",
+                            ("a/y/seed0", "stochastic"): "not distinguishable"}
+    line = probes.summary_line(t)
+    assert line.startswith("Of the 3 final policies probed on 100 held-out levels each, by their argmax 1 solve "
+                           "fewer levels than the uniform random policy on the same levels (it solves 60% "
+                           "[Wilson 95%: 50.0, 70.0] of them), 1 more and 1 are not distinguishable from it; "
+                           "sampled from, 0 fewer, 2 more and 1 not distinguishable"), line
+    assert line.endswith("The 1 whose argmax solves fewer act from distributions of entropy 1.90-1.90 nats "
+                         "(uniform: 2.08)."), line
+    assert "entropy" not in probes.summary_line(t[t["label"] != "a/x/seed0"])
