@@ -35,7 +35,7 @@ import pandas as pd
 import torch
 from stable_baselines3 import PPO
 
-from growlib import archive, shipping
+from growlib import archive, prose, shipping
 from growlib.checkpoints import final_checkpoint, load_normalization
 from growlib.envs import is_minihack, make_env
 from growlib.evaluation import Actor, Evaluator, Normalize, normalizer, policy_actor, policy_entropy, uniform_actor
@@ -225,7 +225,7 @@ def page_rows(probes: pd.DataFrame) -> dict[str, str]:
     with its Wilson interval (in %) and the mean return with its t interval, then the policy's entropy under the
     argmax and sampled from (a typographic minus, as the pages write it)."""
     def num(x: float) -> str:
-        return f"{x:.2f}".replace("-", "\u2212")
+        return prose.number(x, 2)
 
     out = {}
     for label, run in probes.groupby("label", sort=False):

@@ -22,6 +22,7 @@ import pandas as pd
 from growlib import archive, checkpoints, probes, replicate_analysis, shipping
 from growlib.archive import run_status, run_threads
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
+from growlib.paths import report_dir
 from growlib.perf import RUN_THREADS, configure_torch
 from growlib.replications import REPLICATIONS, ReplicationRun, replication, runs
 from growlib.ship import finished_run, ship_finished, ship_run
@@ -132,11 +133,13 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m growlib.replicate run|list|runs [--exp ant|room]``: train what is missing (shipping each run), list
-    every run's state (shipping and verifying by hand: ``python -m growlib.ship ship|verify --exp ant|room``), or
-    print what each shipped run did as the README's Markdown table (:func:`growlib.replicate_analysis.run_line`)."""
+    """``python -m growlib.replicate run|list|runs|contrasts [--exp ant|room]``: train what is missing (shipping each
+    run), list every run's state (shipping and verifying by hand: ``python -m growlib.ship ship|verify --exp
+    ant|room``), print what each shipped run did as the README's Markdown table
+    (:func:`growlib.replicate_analysis.run_line`), or print each contrast of the committed report's tables that has
+    runs on both sides as the pages' Markdown bullets (:func:`growlib.replicate_analysis.contrast_text`)."""
     ap = argparse.ArgumentParser(prog="python -m growlib.replicate", description=__doc__.splitlines()[0])
-    ap.add_argument("action", choices=["run", "list", "runs"])
+    ap.add_argument("action", choices=["run", "list", "runs", "contrasts"])
     ap.add_argument("--exp", default="ant", help=f"the replication: {' | '.join(REPLICATIONS)}")
     ap.add_argument("--scale", default="full")
     ap.add_argument("--settings", default="a,b", help="comma-separated settings, in campaign order")
@@ -161,6 +164,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.action == "run":
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
         run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp, threads=args.threads)
+    elif args.action == "contrasts":
+        try:
+            rows = replicate_analysis.contrast_rows(exp, report_dir() / "tables")
+        except FileNotFoundError as e:
+            print(f"{ap.prog}: error: {e}", file=sys.stderr)
+            return 2
+        lines = [replicate_analysis.contrast_text(r, exp) for r in rows[rows["setting"].isin(settings)].itertuples()
+                 if r.verdict not in (replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED)]
+        print("\n".join(f"- {line}" for line in lines))
     elif args.action == "runs":
         each = replicate_analysis.run_table(archive.shipped_evaluations(study, exp),
                                             archive.run_manifests(study, exp=exp), exp)

@@ -15,12 +15,13 @@ denominator is within the margin of 0 or of the other sign."""
 from __future__ import annotations
 
 import zlib
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from growlib import fewseeds, stats, verdicts
+from growlib import fewseeds, prose, stats, verdicts
 from growlib.comparison import growth_estimate, growth_judgement
 from growlib.curves import mean_ci_over_seeds, training_curve
 from growlib.experiments import experiment
@@ -428,9 +429,7 @@ def run_cells(row: Any) -> dict[str, str]:
     decimals), ``solved`` (``k of n`` held-out levels), ``first``, ``best`` (with its first step: ``1.00 (525k)``)
     and ``last`` of its periodic curve (2 decimals), ``share`` (of periodic episodes reaching the goal, in %) and
     ``hours`` (core-hours); ``--`` where a run has none of them."""
-    def signed(x: float, digits: int) -> str:
-        return "--" if pd.isna(x) else f"{x:.{digits}f}".replace("-", "\u2212")  # the pages' typographic minus
-
+    signed = prose.number
     step = row.periodic_best_step
     return {"final": signed(row.final_return, 3),
             "solved": "--" if pd.isna(row.final_solved) else f"{int(row.final_solved)} of {row.final_episodes}",
@@ -447,3 +446,73 @@ def run_line(row: Any) -> str:
     of periodic episodes that reach the goal and the core-hours (:func:`run_cells`)."""
     c = run_cells(row)
     return f"| `{row.label}` | {c['final']} | {c['solved']} | {c['best']} | {c['share']} | {c['hours']} |"
+
+
+PAGE_DIGITS: dict[tuple[str, str], int] = {("ant", "return"): 1, ("ant", "forward"): 1, ("room", "return"): 3,
+                                           ("room", "success"): 2}
+"""Per replication and metric, the decimals the pages give a contrast's estimates in (:func:`contrast_text`)."""
+
+
+def contrast_stems(exp: str) -> list[str]:
+    """The files (stems) notebook 10 writes a replication's contrasts to: grown vs static per metric, the 2 x 2 of
+    the control arms and, where the replication has a reference arm, the reference arm against every other."""
+    rep = replication(exp)
+    stems = [f"tab_{rep.stem}" + ("" if metric == "return" else f"_{metric}") for metric in METRICS[exp]]
+    stems.append(f"tab_{rep.stem}_2x2")
+    if any(s.references for s in rep.settings.values()):
+        stems.append(f"tab_{rep.stem}_reference")
+    return stems
+
+
+def contrast_rows(exp: str, folder: Path) -> pd.DataFrame:
+    """Every contrast row of the replication's tables in `folder` (the committed report's ``tables/``, or a
+    figures folder notebook 10 wrote), in :func:`contrast_stems`' order, with ``name`` (its pair or contrast) and
+    ``table`` (the stem it came from); a table notebook 10 has not written is one clear error."""
+    frames = []
+    for stem in contrast_stems(exp):
+        path = folder / f"{stem}.csv"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} is missing: `make notebook NB=10_replicate_headline SCALE=full` "
+                                    "writes it (and `make report` copies it into report/tables/)")
+        df = pd.read_csv(path)
+        frames.append(df.assign(name=df["pair"] if "pair" in df else df["contrast"], table=stem))
+    return pd.concat(frames, ignore_index=True)
+
+
+def contrast_parts(row: Any, exp: str) -> dict[str, str]:
+    """One judged contrast row (:func:`contrast_rows`) as the pages write its numbers: ``diff``, the difference of the
+    means with its studentized-bootstrap CI; ``hl``, the Hodges-Lehmann shift with its exact interval and coverage;
+    ``p``, the exact rank test's; ``kept``, the verdict's kind and how often two more seeds per arm keep it. An
+    interval with no finite end on either side is ``unbounded``."""
+    def n(x: float) -> str:
+        return prose.number(x, PAGE_DIGITS[(exp, row.metric)], sign=True, thousands=True)
+
+    def interval(method: str, lo: float, hi: float) -> str:
+        return f"[{method}: unbounded]" if np.isinf(lo) and np.isinf(hi) else f"[{method}: {n(lo)}, {n(hi)}]"
+
+    kept = getattr(row, fewseeds.KEPT_COLUMN)
+    finding = row.finding is True or str(row.finding) == "True"  # (read back from a CSV: a string)
+    return {"diff": f"difference of means {n(row.mean_diff)} "
+                    + interval("studentized bootstrap", row.mean_diff_bootstrap_t_lo, row.mean_diff_bootstrap_t_hi),
+            "hl": f"HL shift {n(row.hl_shift)} " + (interval("exact", row.hl_exact_lo, row.hl_exact_hi)
+                                                     if np.isinf(row.hl_exact_lo) and np.isinf(row.hl_exact_hi) else
+                                                     interval(f"exact {row.hl_exact_coverage:.1%}", row.hl_exact_lo,
+                                                              row.hl_exact_hi)),
+            "p": f"exact rank test p = {prose.p_value(row.rank_test_p_exact)}",
+            "kept": f"{str(row.verdict).split(':')[0]}, kept by two more seeds per arm in {100 * kept:.3g}% of draws "
+                    + ("(a finding)" if finding else "(not a finding)")}
+
+
+def contrast_text(row: Any, exp: str) -> str:
+    """One contrast row (:func:`contrast_rows`) as the pages state it, in a line: the contrast, setting, metric and
+    seeds, then :func:`contrast_parts`; a row with one seed on a side gives the difference of the means alone, one
+    not run or not recorded says so (``python -m growlib.replicate contrasts`` prints them)."""
+    head = f"{row.name} ({row.setting}, {row.metric}, {row.seeds})"
+    said = str(row.verdict)
+    if said in (NOT_RUN, NOT_RECORDED):
+        return f"{head}: {said}"
+    if said.endswith(verdicts.ONE_SEED):
+        diff = prose.number(row.mean_diff, PAGE_DIGITS[(exp, row.metric)], sign=True, thousands=True)
+        return f"{head}: difference of means {diff} ({verdicts.ONE_SEED})"
+    c = contrast_parts(row, exp)
+    return f"{head}: {c['diff']}; {c['hl']}; {c['p']}: {c['kept']}"

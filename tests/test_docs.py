@@ -1,10 +1,12 @@
 """The project's own pages, as a reader follows them: in README.md, docs/*.md and the report's README every local
 link names a file that exists, and every ``#anchor`` into a Markdown page names one of its headings (GitHub's
-anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and the tables of
-the Room runs in the README and in docs/results.md, the count of shipped runs beside them, docs/results.md's table
-of probes and the probes' one-sentence summary on both pages are what the shipped runs did (fails when a run is
-shipped and a page not updated: ``python -m growlib.replicate runs --exp room`` prints the README's rows,
-``python -m growlib.probes table --markdown`` the probes' rows and summary)."""
+anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and what the pages
+say of the replication is what the shipped runs and the committed report's tables say: the tables of the Room runs
+in the README and in docs/results.md and the count of shipped runs beside them, docs/results.md's table of probes and
+the probes' one-sentence summary on both pages, the list of Room contrasts on both pages, and the README's Ant
+verdicts' numbers (fails when a run is shipped and a page not updated: ``python -m growlib.replicate runs --exp
+room`` prints the README's rows, ``python -m growlib.replicate contrasts --exp room`` the contrasts, ``python -m
+growlib.probes table --markdown`` the probes' rows and summary)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import re
 
 import pytest
 
-from growlib import archive, pages, probes, replicate_analysis
+from growlib import archive, pages, probes, replicate_analysis, verdicts
 from growlib.paths import ROOT, report_dir
 from growlib.study import Study
 
@@ -110,3 +112,70 @@ def test_the_pages_summary_of_the_probes_is_what_the_shipped_probes_say():
     line = probes.summary_line(probes.table(Study.of("full"), "room"))
     for page in (ROOT / "README.md", ROOT / "docs" / "results.md"):
         assert line in page.read_text(), f"{page.name} lacks `python -m growlib.probes table --markdown`'s summary"
+
+
+def flat(text: str) -> str:
+    """A page's text with every run of white space one space (a sentence may break anywhere)."""
+    return re.sub(r"\s+", " ", text)
+
+
+def judged(rows, metric: str | None = None):
+    """The contrast rows with a verdict on runs on both sides (:func:`replicate_analysis.contrast_rows`)."""
+    keep = ~rows["verdict"].isin([replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED])
+    keep &= ~rows["verdict"].str.endswith(verdicts.ONE_SEED)
+    return rows[keep & ((rows["metric"] == metric) if metric else True)]
+
+
+def misstated_contrasts(text: str, rows, exp: str) -> list[str]:
+    """The judged contrasts whose difference of the means, Hodges-Lehmann shift or, within the 400 characters after
+    them, rank test p the page does not state as :func:`replicate_analysis.contrast_parts` writes them."""
+    text, out = flat(text), []
+    for row in rows.itertuples():
+        c = replicate_analysis.contrast_parts(row, exp)
+        at = text.find(c["diff"])
+        if at < 0 or c["hl"] not in text[at:at + 400] or c["p"] not in text[at:at + 400]:
+            out.append(f"{row.name} ({row.setting}, {row.metric})")
+    return out
+
+
+@pytest.fixture(scope="module")
+def ant_contrasts():
+    return replicate_analysis.contrast_rows("ant", report_dir() / "tables")
+
+
+def test_the_readme_s_ant_verdicts_are_notebook_10s(ant_contrasts):
+    rows = judged(ant_contrasts, "return")
+    assert len(rows) >= 7  # the three pairs and the four 2 x 2 contrasts
+    assert misstated_contrasts((ROOT / "README.md").read_text(), rows, "ant") == []
+
+
+def test_a_misstated_ant_verdict_is_caught(ant_contrasts):
+    rows = judged(ant_contrasts, "return").head(1)
+    text = (ROOT / "README.md").read_text()
+    assert misstated_contrasts(text, rows.assign(mean_diff=rows["mean_diff"] + 0.1), "ant") != []
+    assert misstated_contrasts(text, rows.assign(rank_test_p_exact=0.5), "ant") != []
+
+
+ROOM_CONTRAST = re.compile(r"^- \S+ vs \S+ \([ab], (return|success), \d+ vs \d+\): ")
+"""A line of the pages' list of Room contrasts (``python -m growlib.replicate contrasts --exp room``)."""
+
+
+def test_the_pages_room_contrasts_are_notebook_10s():
+    rows = replicate_analysis.contrast_rows("room", report_dir() / "tables")
+    expected = [f"- {replicate_analysis.contrast_text(r, 'room')}" for r in rows.itertuples()
+                if r.verdict not in (replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED)]
+    assert expected
+    for page in (ROOT / "README.md", ROOT / "docs" / "results.md"):
+        shown = [line for line in page.read_text().splitlines() if ROOM_CONTRAST.match(line)]
+        assert shown == expected, page.name
+
+
+def test_replicate_contrasts_prints_the_pages_lines(capsys, tmp_path, monkeypatch):
+    from growlib import replicate
+    assert replicate.main(["contrasts", "--exp", "room", "--settings", "a"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed and all(ROOM_CONTRAST.match(line) for line in printed)
+    assert printed == [line for line in (ROOT / "README.md").read_text().splitlines() if ROOM_CONTRAST.match(line)]
+    monkeypatch.setattr(replicate, "report_dir", lambda: tmp_path)  # a report without notebook 10's tables
+    assert replicate.main(["contrasts", "--exp", "room"]) == 2
+    assert "tab_replicate_room.csv is missing" in capsys.readouterr().err

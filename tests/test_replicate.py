@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -17,6 +18,7 @@ import pytest
 from growlib import (
     archive,
     checkpoints,
+    fewseeds,
     paths,
     perf,
     probes,
@@ -26,6 +28,7 @@ from growlib import (
     ship,
     shipping,
     snapshots,
+    verdicts,
 )
 from growlib.evaluation import Evaluator
 from growlib.experiments import experiment, get_profile
@@ -684,6 +687,37 @@ def test_cost_table_on_known_manifests():
     assert grown["cpu"] == "AMD EPYC, Intel Xeon"
     assert rows.loc[("a", "static-d4@grown-d4"), "core_hours"] == 1.0
     assert replicate_analysis.cost_table([]).empty
+
+
+def test_contrast_text_on_known_rows():
+    """A judged row, one with an unbounded interval, a one-seed row and one not run, as the pages write them (rows as
+    `itertuples` gives them: `name` is a field)."""
+    base = {"name": "grown-d4 vs static-d4", "setting": "a", "metric": "return", "seeds": "5 vs 5",
+            "mean_diff": 677.715, "mean_diff_bootstrap_t_lo": 249.951, "mean_diff_bootstrap_t_hi": 1023.152,
+            "hl_shift": 707.06, "hl_exact_lo": 250.83, "hl_exact_hi": 1051.78, "hl_exact_coverage": 0.968254,
+            "rank_test_p_exact": 2 / 252, fewseeds.KEPT_COLUMN: 0.995, "finding": "True",
+            "verdict": "grown-d4 better"}
+    row = SimpleNamespace(**base)
+    assert replicate_analysis.contrast_text(row, "ant") == (
+        "grown-d4 vs static-d4 (a, return, 5 vs 5): difference of means +677.7 [studentized bootstrap: +250.0, "
+        "+1,023.2]; HL shift +707.1 [exact 96.8%: +250.8, +1,051.8]; exact rank test p = 0.008: grown-d4 better, "
+        "kept by two more seeds per arm in 99.5% of draws (a finding)")
+    room = SimpleNamespace(**{**base, "seeds": "3 vs 2", "mean_diff": 0.1734, "mean_diff_bootstrap_t_lo": -np.inf,
+                      "mean_diff_bootstrap_t_hi": np.inf, "hl_shift": -0.4, "hl_exact_lo": -np.inf,
+                      "hl_exact_hi": np.inf, "hl_exact_coverage": 1.0, "rank_test_p_exact": 1.0,
+                      fewseeds.KEPT_COLUMN: 1.0, "finding": False,
+                      "verdict": "inconclusive: neither a difference (rank test p = 1.00) nor ..."})
+    assert replicate_analysis.contrast_text(room, "room") == (
+        "grown-d4 vs static-d4 (a, return, 3 vs 2): difference of means +0.173 [studentized bootstrap: unbounded]; "
+        "HL shift \u22120.400 [exact: unbounded]; exact rank test p = 1.00: inconclusive, kept by two more seeds per "
+        "arm in 100% of draws (not a finding)")
+    one = SimpleNamespace(**{**base, "seeds": "2 vs 1", "mean_diff": -0.195,
+                             "verdict": f"inconclusive: {verdicts.ONE_SEED}"})
+    assert replicate_analysis.contrast_text(one, "room") == (
+        "grown-d4 vs static-d4 (a, return, 2 vs 1): difference of means \u22120.195 (1 seed: no CI)")
+    not_run = SimpleNamespace(**{**base, "verdict": replicate_analysis.NOT_RUN})
+    assert replicate_analysis.contrast_text(not_run, "room") == (
+        "grown-d4 vs static-d4 (a, return, 5 vs 5): not run yet")
 
 
 def test_run_table_on_known_episodes():

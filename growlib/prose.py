@@ -1,0 +1,32 @@
+"""How the pages write a number: the one formatting that the README's and docs' tables and the lines printed for
+them share (:func:`growlib.replicate_analysis.run_cells`, :func:`growlib.replicate_analysis.contrast_text`,
+:func:`growlib.probes.page_rows`), so that ``tests/test_docs.py`` can compare a page with what the shipped runs
+say, digit for digit. Standard library only: the campaign's workers import it."""
+
+from __future__ import annotations
+
+import math
+
+MINUS = "\u2212"
+"""The pages' minus sign (typographic, not the hyphen)."""
+MISSING = "--"
+"""What a cell says where there is no number."""
+
+
+def number(x: float, digits: int, sign: bool = False, thousands: bool = False) -> str:
+    """`x` to `digits` decimals with the pages' minus; ``+`` before a positive number where `sign`; thousands
+    separated by commas where `thousands`; ``+∞`` / ``−∞`` for an unbounded interval end; :data:`MISSING` for NaN
+    (or None)."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return MISSING
+    if math.isinf(x):
+        return ("+" if x > 0 else MINUS) + "\u221e"
+    text = f"{x:{'+' if sign else ''}{',' if thousands else ''}.{digits}f}"
+    if text.lstrip("+-").strip("0.,") == "":  # a number that rounds to zero has no sign
+        text = text.lstrip("+-")
+    return text.replace("-", MINUS)
+
+
+def p_value(p: float) -> str:
+    """A test's p as the pages give it: 3 decimals below 0.1 (where a reader compares it with 0.05), else 2."""
+    return number(p, 3 if p < 0.1 else 2)
