@@ -65,7 +65,8 @@ def test_the_readme_s_room_runs_are_what_the_shipped_runs_did(shipped_room_runs)
     expected = {row.label: replicate_analysis.run_line(row) for row in shipped_room_runs.itertuples()}
     text = (ROOT / "README.md").read_text()
     assert readme_run_rows(text) == expected
-    assert f"{len(expected)} of its 30 setting-`a` runs are shipped" in text
+    counts = re.findall(r"(\d+) of its 30 setting-`a` runs are shipped", flat(text))
+    assert len(counts) >= 3 and set(counts) == {str(len(expected))}, counts  # the intro, the Room section, the gaps
 
 
 def test_the_results_page_s_room_runs_are_what_the_shipped_runs_did(shipped_room_runs):
