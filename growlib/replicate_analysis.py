@@ -505,8 +505,10 @@ def contrast_parts(row: Any, exp: str) -> dict[str, str]:
 
 def contrast_text(row: Any, exp: str) -> str:
     """One contrast row (:func:`contrast_rows`) as the pages state it, in a line: the contrast, setting, metric and
-    seeds, then :func:`contrast_parts`; a row with one seed on a side gives the difference of the means alone, one
-    not run or not recorded says so (``python -m growlib.replicate contrasts`` prints them)."""
+    seeds, then :func:`contrast_parts` (the difference is the first arm's less the second's) and, for a grown vs
+    static pair, whether the companion paper's gain, as a difference (derived), lies in the bootstrap CI; a row with
+    one seed on a side gives the difference of the means alone, one not run or not recorded says so (``python -m
+    growlib.replicate contrasts`` prints them)."""
     head = f"{row.name} ({row.setting}, {row.metric}, {row.seeds})"
     said = str(row.verdict)
     if said in (NOT_RUN, NOT_RECORDED):
@@ -515,4 +517,9 @@ def contrast_text(row: Any, exp: str) -> str:
         diff = prose.number(row.mean_diff, PAGE_DIGITS[(exp, row.metric)], sign=True, thousands=True)
         return f"{head}: difference of means {diff} ({verdicts.ONE_SEED})"
     c = contrast_parts(row, exp)
-    return f"{head}: {c['diff']}; {c['hl']}; {c['p']}: {c['kept']}"
+    within = getattr(row, "paper_gain_within_mean_diff_ci", np.nan)  # grown vs static pairs only
+    paper = "" if pd.isna(within) else (
+        f"; the paper's {row.paper_max_gain_pct:g}% as a difference of "
+        f"{prose.number(row.paper_gain_as_difference, PAGE_DIGITS[(exp, row.metric)], sign=True, thousands=True)} "
+        f"(derived) lies {'inside' if str(within) == 'True' else 'outside'} the bootstrap CI")
+    return f"{head}: {c['diff']}; {c['hl']}; {c['p']}: {c['kept']}{paper}"
