@@ -137,7 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     run), list every run's state (shipping and verifying by hand: ``python -m growlib.ship ship|verify --exp
     ant|room``), print what each shipped run did as the README's Markdown table
     (:func:`growlib.replicate_analysis.run_line`), or print each contrast of the committed report's tables that has
-    runs on both sides as the pages' Markdown bullets (:func:`growlib.replicate_analysis.contrast_text`)."""
+    runs on both sides, and the return across each growth, as the pages' Markdown bullets
+    (:func:`growlib.replicate_analysis.contrast_text`, :func:`~growlib.replicate_analysis.growth_text`)."""
     ap = argparse.ArgumentParser(prog="python -m growlib.replicate", description=__doc__.splitlines()[0])
     ap.add_argument("action", choices=["run", "list", "runs", "contrasts"])
     ap.add_argument("--exp", default="ant", help=f"the replication: {' | '.join(REPLICATIONS)}")
@@ -167,11 +168,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.action == "contrasts":
         try:
             rows = replicate_analysis.contrast_rows(exp, report_dir() / "tables")
+            growth = replicate_analysis.growth_rows(exp, report_dir() / "tables")
         except FileNotFoundError as e:
             print(f"{ap.prog}: error: {e}", file=sys.stderr)
             return 2
         lines = [replicate_analysis.contrast_text(r, exp) for r in rows[rows["setting"].isin(settings)].itertuples()
                  if r.verdict not in (replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED)]
+        lines += [replicate_analysis.growth_text(r, exp) for r in growth[growth["setting"].isin(settings)].itertuples()
+                  if not pd.isna(r.change)]
         print("\n".join(f"- {line}" for line in lines))
     elif args.action == "runs":
         each = replicate_analysis.run_table(archive.shipped_evaluations(study, exp),

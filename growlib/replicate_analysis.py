@@ -464,19 +464,44 @@ def contrast_stems(exp: str) -> list[str]:
     return stems
 
 
+def _table(folder: Path, stem: str) -> pd.DataFrame:
+    path = folder / f"{stem}.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: `make notebook NB=10_replicate_headline SCALE=full` "
+                                "writes it (and `make report` copies it into report/tables/)")
+    return pd.read_csv(path)
+
+
 def contrast_rows(exp: str, folder: Path) -> pd.DataFrame:
     """Every contrast row of the replication's tables in `folder` (the committed report's ``tables/``, or a
     figures folder notebook 10 wrote), in :func:`contrast_stems`' order, with ``name`` (its pair or contrast) and
     ``table`` (the stem it came from); a table notebook 10 has not written is one clear error."""
     frames = []
     for stem in contrast_stems(exp):
-        path = folder / f"{stem}.csv"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path} is missing: `make notebook NB=10_replicate_headline SCALE=full` "
-                                    "writes it (and `make report` copies it into report/tables/)")
-        df = pd.read_csv(path)
+        df = _table(folder, stem)
         frames.append(df.assign(name=df["pair"] if "pair" in df else df["contrast"], table=stem))
     return pd.concat(frames, ignore_index=True)
+
+
+def growth_rows(exp: str, folder: Path) -> pd.DataFrame:
+    """The replication's table of the return across growth (:func:`growth_table`) as notebook 10 wrote it in
+    `folder`; a table it has not written is one clear error."""
+    return _table(folder, f"tab_{replication(exp).stem}_growth")
+
+
+def growth_text(row: Any, exp: str) -> str:
+    """One row of :func:`growth_rows` as the pages state it, in a line: the grown arm, setting and seeds; the mean
+    change of the return across growth (first evaluation after minus last before) with its t 95% CI; the margin and
+    the judgement; or that it has not run."""
+    head = f"across growth, {row.approach} ({row.setting}, {row.seeds} seed{'' if row.seeds == 1 else 's'})"
+    if pd.isna(row.change):
+        return f"{head}: {row.agrees}"
+
+    def n(x: float) -> str:
+        return prose.number(x, PAGE_DIGITS[(exp, "return")], sign=True, thousands=True)
+
+    return (f"{head}: change {n(row.change)} [t 95%: {n(row.change_t_lo)}, {n(row.change_t_hi)}] (first evaluation "
+            f"after growth less the last before; margin ±{row.margin:g}; the claim: {row.claim}): {row.agrees}")
 
 
 def contrast_parts(row: Any, exp: str) -> dict[str, str]:

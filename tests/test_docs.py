@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 
+import pandas as pd
 import pytest
 
 from growlib import archive, pages, probes, replicate_analysis, verdicts
@@ -150,6 +151,16 @@ def test_the_readme_s_ant_verdicts_are_notebook_10s(ant_contrasts):
     assert misstated_contrasts((ROOT / "README.md").read_text(), rows, "ant") == []
 
 
+def test_the_readme_s_ant_growth_rows_are_notebook_10s():
+    text = flat((ROOT / "README.md").read_text())
+    growth = replicate_analysis.growth_rows("ant", report_dir() / "tables")
+    assert len(growth) == 3
+    for row in growth.itertuples():  # "change +36.7 [t 95%: ...] (...)" as the table's cell "+36.7 [t 95%: ...]"
+        change = replicate_analysis.growth_text(row, "ant").split(": change ", 1)[1].split(" (first")[0]
+        at = text.find(f"`{row.setting}/{row.approach}` | ")
+        assert at >= 0 and f"| {change} " in text[at:at + 120], row.approach
+
+
 def test_a_misstated_ant_verdict_is_caught(ant_contrasts):
     rows = judged(ant_contrasts, "return").head(1)
     text = (ROOT / "README.md").read_text()
@@ -157,14 +168,18 @@ def test_a_misstated_ant_verdict_is_caught(ant_contrasts):
     assert misstated_contrasts(text, rows.assign(rank_test_p_exact=0.5), "ant") != []
 
 
-ROOM_CONTRAST = re.compile(r"^- \S+ vs \S+ \([ab], (return|success), \d+ vs \d+\): ")
-"""A line of the pages' list of Room contrasts (``python -m growlib.replicate contrasts --exp room``)."""
+ROOM_CONTRAST = re.compile(r"^- (\S+ vs \S+ \([ab], (return|success), \d+ vs \d+\)"
+                           r"|across growth, \S+ \([ab], \d+ seeds?\)): ")
+"""A line of the pages' list of Room contrasts and of the return across growth (``python -m growlib.replicate
+contrasts --exp room``)."""
 
 
 def test_the_pages_room_contrasts_are_notebook_10s():
     rows = replicate_analysis.contrast_rows("room", report_dir() / "tables")
+    growth = replicate_analysis.growth_rows("room", report_dir() / "tables")
     expected = [f"- {replicate_analysis.contrast_text(r, 'room')}" for r in rows.itertuples()
                 if r.verdict not in (replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED)]
+    expected += [f"- {replicate_analysis.growth_text(r, 'room')}" for r in growth.itertuples() if not pd.isna(r.change)]
     assert expected
     for page in (ROOT / "README.md", ROOT / "docs" / "results.md"):
         shown = [line for line in page.read_text().splitlines() if ROOM_CONTRAST.match(line)]

@@ -720,6 +720,18 @@ def test_contrast_text_on_known_rows():
         "grown-d4 vs static-d4 (a, return, 5 vs 5): not run yet")
 
 
+def test_growth_text_on_known_rows():
+    row = SimpleNamespace(approach="grown-d4", setting="a", seeds=2, margin=0.1, change=0.6071, change_t_lo=-4.2487,
+                          change_t_hi=5.4631, claim="Net2Deeper keeps performance across growth",
+                          agrees="inconclusive")
+    assert replicate_analysis.growth_text(row, "room") == (
+        "across growth, grown-d4 (a, 2 seeds): change +0.607 [t 95%: \u22124.249, +5.463] (first evaluation after "
+        "growth less the last before; margin ±0.1; the claim: Net2Deeper keeps performance across growth): "
+        "inconclusive")
+    not_run = SimpleNamespace(**{**vars(row), "seeds": 0, "change": np.nan, "agrees": "not run yet"})
+    assert replicate_analysis.growth_text(not_run, "room") == "across growth, grown-d4 (a, 0 seeds): not run yet"
+
+
 def test_run_table_on_known_episodes():
     """One grown run of two stages: periodic mean returns -1.5 (step 0), 1.0 (steps 10 and 30: the first is the
     best's step), 0.5 (step 40, the last); its stages' held-out means 0.25 and 0.8 (the last: 4 of 5 episodes at 1.0
