@@ -215,15 +215,17 @@ def table(study: Study, exp: str = "room", confidence: float = 0.95) -> pd.DataF
 
 
 PAGE_HEADER = ("| run | argmax: levels solved [Wilson 95%], mean return [t 95%] | sampled from the policy "
-               "| uniform random policy (the same levels) | policy entropy on the states visited (argmax / sampled; "
-               "uniform: ln 8 = 2.08 nats) |\n|---|---|---|---|---|")
+               "| uniform random policy (the same levels) | exact McNemar p against the uniform policy (argmax / "
+               "sampled) | policy entropy on the states visited (argmax / sampled; uniform: ln 8 = 2.08 nats) |"
+               "\n|---|---|---|---|---|---|")
 """The head of the pages' table of probes (:func:`page_rows`; docs/results.md)."""
 
 
 def page_rows(probes: pd.DataFrame) -> dict[str, str]:
     """The rows of :data:`PAGE_HEADER`'s table by run label, from :func:`table`: per mode the share of levels solved
-    with its Wilson interval (in %) and the mean return with its t interval, then the policy's entropy under the
-    argmax and sampled from (a typographic minus, as the pages write it)."""
+    with its Wilson interval (in %) and the mean return with its t interval, the exact McNemar test's p against the
+    uniform policy by the argmax and sampled from, then the policy's entropy under each (:mod:`growlib.prose`'s
+    numbers)."""
     def num(x: float) -> str:
         return prose.number(x, 2)
 
@@ -233,8 +235,9 @@ def page_rows(probes: pd.DataFrame) -> dict[str, str]:
         cells = [f"{r.solved_share:.0%} [{100 * r.solved_wilson_lo:.1f}, {100 * r.solved_wilson_hi:.1f}], "
                  f"{num(r.mean_return)} [{num(r.mean_return_t_lo)}, {num(r.mean_return_t_hi)}]"
                  for r in (by.loc[mode] for mode in MODES)]
+        p = " / ".join(prose.p_value(by.loc[mode, "mcnemar_p_vs_uniform"]) for mode in ("deterministic", "stochastic"))
         entropy = f"{by.loc['deterministic', 'policy_entropy']:.2f} / {by.loc['stochastic', 'policy_entropy']:.2f}"
-        out[label] = f"| `{label}` | {' | '.join(cells)} | {entropy} |"
+        out[label] = f"| `{label}` | {' | '.join(cells)} | {p} | {entropy} |"
     return out
 
 

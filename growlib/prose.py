@@ -28,5 +28,6 @@ def number(x: float, digits: int, sign: bool = False, thousands: bool = False) -
 
 
 def p_value(p: float) -> str:
-    """A test's p as the pages give it: 3 decimals below 0.1 (where a reader compares it with 0.05), else 2."""
-    return number(p, 3 if p < 0.1 else 2)
+    """A test's p as the pages give it: 2 decimals, 3 below 0.1 (where a reader compares it with 0.05), one
+    significant digit in scientific notation below 0.001 (``3e-15``)."""
+    return f"{p:.0e}".replace("e-0", "e-") if 0 < p < 0.001 else number(p, 3 if p < 0.1 else 2)

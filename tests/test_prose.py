@@ -16,6 +16,6 @@ def test_numbers_as_the_pages_write_them():
     assert prose.number(math.nan, 2) == prose.MISSING and prose.number(None, 2) == prose.MISSING
 
 
-def test_p_values_keep_three_decimals_below_a_tenth():
-    assert [prose.p_value(p) for p in (2 / 252, 4 / 252, 0.0952, 0.309524, 1.0)] == [
-        "0.008", "0.016", "0.095", "0.31", "1.00"]
+def test_p_values_keep_three_decimals_below_a_tenth_and_one_digit_below_a_thousandth():
+    assert [prose.p_value(p) for p in (2 / 252, 4 / 252, 0.0952, 0.309524, 1.0, 2.6e-15, 2.4e-7, 0.0)] == [
+        "0.008", "0.016", "0.095", "0.31", "1.00", "3e-15", "2e-7", "0.000"]
