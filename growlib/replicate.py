@@ -172,8 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except FileNotFoundError as e:
             print(f"{ap.prog}: error: {e}", file=sys.stderr)
             return 2
-        lines = [replicate_analysis.contrast_text(r, exp) for r in rows[rows["setting"].isin(settings)].itertuples()
-                 if r.verdict not in (replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED)]
+        rows = replicate_analysis.stated(rows[rows["setting"].isin(settings)])
+        lines = [replicate_analysis.contrast_text(r, exp) for r in rows.itertuples()]
         lines += [replicate_analysis.growth_text(r, exp) for r in growth[growth["setting"].isin(settings)].itertuples()
                   if not pd.isna(r.change)]
         print("\n".join(f"- {line}" for line in lines))

@@ -504,6 +504,12 @@ def growth_text(row: Any, exp: str) -> str:
             f"after growth less the last before; margin ±{row.margin:g}; the claim: {row.claim}): {row.agrees}")
 
 
+def stated(rows: pd.DataFrame) -> pd.DataFrame:
+    """The contrast rows (:func:`contrast_rows`) the pages state: those with runs on both sides (not
+    :data:`NOT_RUN`, not :data:`NOT_RECORDED`), one-seed rows included."""
+    return rows[~rows["verdict"].isin([NOT_RUN, NOT_RECORDED])]
+
+
 def contrast_parts(row: Any, exp: str) -> dict[str, str]:
     """One judged contrast row (:func:`contrast_rows`) as the pages write its numbers: ``diff``, the difference of the
     means with its studentized-bootstrap CI; ``hl``, the Hodges-Lehmann shift with its exact interval and coverage;

@@ -121,11 +121,10 @@ def flat(text: str) -> str:
     return re.sub(r"\s+", " ", text)
 
 
-def judged(rows, metric: str | None = None):
-    """The contrast rows with a verdict on runs on both sides (:func:`replicate_analysis.contrast_rows`)."""
-    keep = ~rows["verdict"].isin([replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED])
-    keep &= ~rows["verdict"].str.endswith(verdicts.ONE_SEED)
-    return rows[keep & ((rows["metric"] == metric) if metric else True)]
+def judged(rows, metric: str):
+    """The contrast rows of `metric` the pages state with intervals: runs on both sides, more than one seed each."""
+    rows = replicate_analysis.stated(rows)
+    return rows[~rows["verdict"].str.endswith(verdicts.ONE_SEED) & (rows["metric"] == metric)]
 
 
 def misstated_contrasts(text: str, rows, exp: str) -> list[str]:
@@ -177,8 +176,8 @@ contrasts --exp room``)."""
 def test_the_pages_room_contrasts_are_notebook_10s():
     rows = replicate_analysis.contrast_rows("room", report_dir() / "tables")
     growth = replicate_analysis.growth_rows("room", report_dir() / "tables")
-    expected = [f"- {replicate_analysis.contrast_text(r, 'room')}" for r in rows.itertuples()
-                if r.verdict not in (replicate_analysis.NOT_RUN, replicate_analysis.NOT_RECORDED)]
+    rows = replicate_analysis.stated(rows)
+    expected = [f"- {replicate_analysis.contrast_text(r, 'room')}" for r in rows.itertuples()]
     expected += [f"- {replicate_analysis.growth_text(r, 'room')}" for r in growth.itertuples() if not pd.isna(r.change)]
     assert expected
     for page in (ROOT / "README.md", ROOT / "docs" / "results.md"):
