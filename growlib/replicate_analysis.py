@@ -498,10 +498,15 @@ def growth_text(row: Any, exp: str) -> str:
         return f"{head}: {row.agrees}"
 
     def n(x: float) -> str:
-        return prose.number(x, PAGE_DIGITS[(exp, "return")], sign=True, thousands=True)
+        return _page_number(x, exp, "return")
 
     return (f"{head}: change {n(row.change)} [t 95%: {n(row.change_t_lo)}, {n(row.change_t_hi)}] (first evaluation "
             f"after growth less the last before; margin ±{row.margin:g}; the claim: {row.claim}): {row.agrees}")
+
+
+def _page_number(x: float, exp: str, metric: str) -> str:
+    """A contrast's estimate as the pages write it: signed, thousands separated, :data:`PAGE_DIGITS` decimals."""
+    return prose.number(x, PAGE_DIGITS[(exp, metric)], sign=True, thousands=True)
 
 
 def stated(rows: pd.DataFrame) -> pd.DataFrame:
@@ -516,7 +521,7 @@ def contrast_parts(row: Any, exp: str) -> dict[str, str]:
     ``p``, the exact rank test's; ``kept``, the verdict's kind and how often two more seeds per arm keep it. An
     interval with no finite end on either side is ``unbounded``."""
     def n(x: float) -> str:
-        return prose.number(x, PAGE_DIGITS[(exp, row.metric)], sign=True, thousands=True)
+        return _page_number(x, exp, row.metric)
 
     def interval(method: str, lo: float, hi: float) -> str:
         return f"[{method}: unbounded]" if np.isinf(lo) and np.isinf(hi) else f"[{method}: {n(lo)}, {n(hi)}]"
@@ -545,12 +550,11 @@ def contrast_text(row: Any, exp: str) -> str:
     if said in (NOT_RUN, NOT_RECORDED):
         return f"{head}: {said}"
     if said.endswith(verdicts.ONE_SEED):
-        diff = prose.number(row.mean_diff, PAGE_DIGITS[(exp, row.metric)], sign=True, thousands=True)
-        return f"{head}: difference of means {diff} ({verdicts.ONE_SEED})"
+        return f"{head}: difference of means {_page_number(row.mean_diff, exp, row.metric)} ({verdicts.ONE_SEED})"
     c = contrast_parts(row, exp)
     within = getattr(row, "paper_gain_within_mean_diff_ci", np.nan)  # grown vs static pairs only
     paper = "" if pd.isna(within) else (
         f"; the paper's {row.paper_max_gain_pct:g}% as a difference of "
-        f"{prose.number(row.paper_gain_as_difference, PAGE_DIGITS[(exp, row.metric)], sign=True, thousands=True)} "
+        f"{_page_number(row.paper_gain_as_difference, exp, row.metric)} "
         f"(derived) lies {'inside' if str(within) == 'True' else 'outside'} the bootstrap CI")
     return f"{head}: {c['diff']}; {c['hl']}; {c['p']}: {c['kept']}{paper}"
