@@ -542,7 +542,8 @@ def contrast_parts(row: Any, exp: str) -> dict[str, str]:
 def contrast_text(row: Any, exp: str) -> str:
     """One contrast row (:func:`contrast_rows`) as the pages state it, in a line: the contrast, setting, metric and
     seeds, then :func:`contrast_parts` (the difference is the first arm's less the second's) and, for a grown vs
-    static pair, whether the companion paper's gain, as a difference (derived), lies in the bootstrap CI; a row with
+    static pair, whether the companion paper's gain, as a difference (derived), lies in the bootstrap CI (an unbounded
+    CI is said to decide nothing: every number lies in it); a row with
     one seed on a side gives the difference of the means alone, one not run or not recorded says so (``python -m
     growlib.replicate contrasts`` prints them)."""
     head = f"{row.name} ({row.setting}, {row.metric}, {row.seeds})"
@@ -553,8 +554,10 @@ def contrast_text(row: Any, exp: str) -> str:
         return f"{head}: difference of means {_page_number(row.mean_diff, exp, row.metric)} ({verdicts.ONE_SEED})"
     c = contrast_parts(row, exp)
     within = getattr(row, "paper_gain_within_mean_diff_ci", np.nan)  # grown vs static pairs only
+    unbounded = np.isinf(row.mean_diff_bootstrap_t_lo) and np.isinf(row.mean_diff_bootstrap_t_hi)
+    placed = ("the bootstrap CI, unbounded, can neither hold nor exclude it" if unbounded else
+              f"it lies {'inside' if str(within) == 'True' else 'outside'} the bootstrap CI")
     paper = "" if pd.isna(within) else (
         f"; the paper's {row.paper_max_gain_pct:g}% as a difference of "
-        f"{_page_number(row.paper_gain_as_difference, exp, row.metric)} "
-        f"(derived) lies {'inside' if str(within) == 'True' else 'outside'} the bootstrap CI")
+        f"{_page_number(row.paper_gain_as_difference, exp, row.metric)} (derived): {placed}")
     return f"{head}: {c['diff']}; {c['hl']}; {c['p']}: {c['kept']}{paper}"

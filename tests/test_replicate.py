@@ -711,6 +711,20 @@ def test_contrast_text_on_known_rows():
         "grown-d4 vs static-d4 (a, return, 3 vs 2): difference of means +0.173 [studentized bootstrap: unbounded]; "
         "HL shift \u22120.400 [exact: unbounded]; exact rank test p = 1.00: inconclusive, kept by two more seeds per "
         "arm in 100% of draws (not a finding)")
+    # the paper's gain as a difference: placed against a bounded CI, and said to be undecided by an unbounded one
+    paper = {"paper_max_gain_pct": 48.0, "paper_gain_as_difference": 0.3811}
+    bounded = SimpleNamespace(**{**vars(room), **paper, "mean_diff_bootstrap_t_lo": -0.5,
+                                 "mean_diff_bootstrap_t_hi": 0.3, "paper_gain_within_mean_diff_ci": "False"})
+    assert replicate_analysis.contrast_text(bounded, "room").endswith(
+        "[studentized bootstrap: −0.500, +0.300]; HL shift −0.400 [exact: unbounded]; exact rank test "
+        "p = 1.00: inconclusive, kept by two more seeds per arm in 100% of draws (not a finding); the paper's 48% as "
+        "a difference of +0.381 (derived): it lies outside the bootstrap CI")
+    inside = SimpleNamespace(**{**vars(bounded), "paper_gain_within_mean_diff_ci": True})
+    assert replicate_analysis.contrast_text(inside, "room").endswith("(derived): it lies inside the bootstrap CI")
+    assert replicate_analysis.contrast_text(SimpleNamespace(**{**vars(room), **paper,
+                                                               "paper_gain_within_mean_diff_ci": True}),
+                                            "room").endswith(
+        "(derived): the bootstrap CI, unbounded, can neither hold nor exclude it")
     one = SimpleNamespace(**{**base, "seeds": "2 vs 1", "mean_diff": -0.195,
                              "verdict": f"inconclusive: {verdicts.ONE_SEED}"})
     assert replicate_analysis.contrast_text(one, "room") == (
