@@ -61,6 +61,12 @@ def snapshot_path(runs_root: Path, key: str, k: int) -> Path:
     return run_dir(runs_root, key) / f"stage_{k}.snapshot.pt"
 
 
+def snapshot_request_path(runs_root: Path) -> Path:
+    """The file that asks every stage training under `runs_root` for a snapshot at its next rollout start
+    (:mod:`growlib.snapshots`; ``python -m growlib.replicate snapshot`` writes it before a planned stop)."""
+    return Path(runs_root) / "snapshot-now"
+
+
 def snapshot_of(runs_root: Path, key: str, n_stages: int) -> tuple[int, Path] | None:
     """The stage of run `key` (of `n_stages`) in training and its snapshot, which a rerun resumes; None if none."""
     found = [(k, p) for k in range(n_stages) if (p := snapshot_path(runs_root, key, k)).is_file()]

@@ -14,12 +14,13 @@ import argparse
 import json
 import os
 import sys
+import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import pandas as pd
 
-from growlib import archive, checkpoints, probes, replicate_analysis, shipping
+from growlib import archive, checkpoints, probes, replicate_analysis, shipping, snapshots
 from growlib.archive import run_status, run_threads
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.paths import report_dir
@@ -132,15 +133,32 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
     return done
 
 
+def snapshot_now(runs_root: Path, expect: int, wait_s: float, poll_s: float = 5.0) -> list[Path]:
+    """Ask every stage training under `runs_root` for a snapshot at its next rollout start (touch
+    :func:`growlib.checkpoints.snapshot_request_path`) and wait until `expect` snapshots newer than the request
+    exist, or `wait_s` seconds; returns those written (before a planned stop: what a stop then loses is the
+    rollout in progress, not up to :data:`growlib.snapshots.EVERY_S`)."""
+    request = checkpoints.snapshot_request_path(runs_root)
+    request.parent.mkdir(parents=True, exist_ok=True)
+    request.touch()
+    asked, deadline = request.stat().st_mtime, time.monotonic() + wait_s
+    while True:
+        written = sorted(p for p in Path(runs_root).glob("*/stage_*.snapshot.pt") if p.stat().st_mtime >= asked)
+        if len(written) >= expect or time.monotonic() >= deadline:
+            return written
+        time.sleep(poll_s)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m growlib.replicate run|list|runs|contrasts [--exp ant|room]``: train what is missing (shipping each
-    run), list every run's state (shipping and verifying by hand: ``python -m growlib.ship ship|verify --exp
-    ant|room``), print what each shipped run did as the README's Markdown table
-    (:func:`growlib.replicate_analysis.run_line`), or print each contrast of the committed report's tables that has
-    runs on both sides, and the return across each growth, as the pages' Markdown bullets
-    (:func:`growlib.replicate_analysis.contrast_text`, :func:`~growlib.replicate_analysis.growth_text`)."""
+    """``python -m growlib.replicate run|list|runs|contrasts|snapshot [--exp ant|room]``: train what is missing
+    (shipping each run), list every run's state (shipping and verifying by hand: ``python -m growlib.ship ship|verify
+    --exp ant|room``), snapshot every run in training now (:func:`snapshot_now`: before a planned stop), print what
+    each shipped run did as the README's Markdown table (:func:`growlib.replicate_analysis.run_line`), or print each
+    contrast of the committed report's tables that has runs on both sides, and the return across each growth, as the
+    pages' Markdown bullets (:func:`growlib.replicate_analysis.contrast_text`,
+    :func:`~growlib.replicate_analysis.growth_text`)."""
     ap = argparse.ArgumentParser(prog="python -m growlib.replicate", description=__doc__.splitlines()[0])
-    ap.add_argument("action", choices=["run", "list", "runs", "contrasts"])
+    ap.add_argument("action", choices=["run", "list", "runs", "contrasts", "snapshot"])
     ap.add_argument("--exp", default="ant", help=f"the replication: {' | '.join(REPLICATIONS)}")
     ap.add_argument("--scale", default="full")
     ap.add_argument("--settings", default="a,b", help="comma-separated settings, in campaign order")
@@ -149,6 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help=f"torch threads per run (default {RUN_THREADS}; a resumed run keeps its own)")
     ap.add_argument("--limit", type=int, default=None, help="train at most this many runs")
     ap.add_argument("--labels", default=None, help="comma-separated runs to train, e.g. a/grown-d8/seed1")
+    ap.add_argument("--wait", type=float, default=300.0,
+                    help="snapshot: seconds to wait for --workers snapshots (default 300: a few rollouts)")
     args = ap.parse_args(argv)
     settings, exp = [s for s in args.settings.split(",") if s], args.exp
     try:
@@ -165,6 +185,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.action == "run":
         labels = [x for x in args.labels.split(",") if x] if args.labels else None
         run_missing(study, settings, args.workers, args.limit, labels=labels, exp=exp, threads=args.threads)
+    elif args.action == "snapshot":
+        written = snapshot_now(study.runs_dir, args.workers, args.wait)
+        for path in written:
+            step = snapshots.step_of(path)
+            print(f"[replicate] snapshot {path.parent.name} {path.name.split('.')[0]}"
+                  + ("" if step is None else f" at step {step:,}"), flush=True)
+        if len(written) < args.workers:
+            print(f"{ap.prog}: error: {len(written)} of {args.workers} runs in training wrote a snapshot within "
+                  f"{args.wait:g} s", file=sys.stderr)
+            return 1
     elif args.action == "contrasts":
         try:
             rows = replicate_analysis.contrast_rows(exp, report_dir() / "tables")

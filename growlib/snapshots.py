@@ -2,7 +2,9 @@
 
 A stage banks its checkpoint and sidecar only at its end (:mod:`growlib.checkpoints`), and a static arm is one
 2M-step stage: hours on a core. :class:`Snapshotter` writes ``stage_<k>.snapshot.pt`` (atomically) every `every_s`
-seconds, at the start of a rollout, right after a PPO update. It holds
+seconds, at the start of a rollout, right after a PPO update, and also at the first rollout start after its
+*request* file (:func:`growlib.checkpoints.snapshot_request_path`) was last touched, if that was after its last
+snapshot: before a planned stop, touching it banks every stage in training within one rollout. It holds
 
 - the policy with its optimizer, pickled whole (the sparse input layer's collapsed layout and Adam state as they
   are: a reload through SB3's dense state dict would re-collapse them and round differently);
@@ -68,6 +70,8 @@ class Plan:
     path: Path
     every_s: float | None
     resumed: Snapshot | None = None
+    request: Path | None = None
+    """A file whose modification after the last snapshot asks for one now (None: only every `every_s`)."""
 
     @property
     def wall_s(self) -> float:
@@ -80,7 +84,7 @@ class Plan:
 
     def snapshotter(self, key: str, k: int, t0: float, stage: StageCallback) -> Snapshotter:
         """The :class:`Snapshotter` of stage `k` of run `key`, started at `t0`, beside `stage` in one ``learn``."""
-        return Snapshotter(self.path, key, k, self.every_s, t0, stage, resumed=self.resumed)
+        return Snapshotter(self.path, key, k, self.every_s, t0, stage, resumed=self.resumed, request=self.request)
 
 
 def streams(venv: VecEnv) -> list[SeedStream]:
@@ -155,7 +159,8 @@ def restore(snap: Snapshot, model: PPO, venv: VecEnv, callback: StageCallback) -
 
 class Snapshotter(BaseCallback):
     """Records every training env's actions since its episode began and writes a snapshot of the stage to `path`
-    at the first rollout start `every_s` seconds after the last one (None: never); see the module docstring.
+    at the first rollout start `every_s` seconds after the last one (None: never), or after `request` was touched
+    (later than the last snapshot, or than this stage's start in this process); see the module docstring.
 
     `key` / `k` name the stage, `t0` is the ``time.perf_counter()`` of its start (less the seconds it trained before
     an interruption), `stage` the :class:`StageCallback` of the same ``learn`` (its evaluations and divergence
@@ -164,9 +169,11 @@ class Snapshotter(BaseCallback):
     """
 
     def __init__(self, path: Path, key: str, k: int, every_s: float | None, t0: float, stage: StageCallback,
-                 resumed: Snapshot | None = None) -> None:
+                 resumed: Snapshot | None = None, request: Path | None = None) -> None:
         super().__init__()
         self.path, self.key, self.k, self.every_s, self.t0, self.stage = path, key, k, every_s, t0, stage
+        self.request = request
+        self._saved_wall = time.time()  # (a request file's clock: one touched before this is an old stop's)
         self.actions: list[list[Any]] = [list(a) for a in resumed["actions"]] if resumed else []
         """Per training env, the actions it took since its episode began."""
         self._saved_at = time.perf_counter()
@@ -188,12 +195,21 @@ class Snapshotter(BaseCallback):
                 log_i.append(np.array(a, copy=True))
         return True
 
+    def _requested(self) -> bool:
+        """Whether the request file was touched after the last snapshot (or this stage's start here)."""
+        try:
+            return self.request is not None and self.request.stat().st_mtime > self._saved_wall
+        except OSError:  # no request
+            return False
+
     def _on_rollout_start(self) -> None:
         now, t = time.perf_counter(), self.model.num_timesteps
-        if self.every_s is None or self.stage.diverged or t == self._saved_step or now - self._saved_at < self.every_s:
+        if self.every_s is None or self.stage.diverged or t == self._saved_step:
+            return
+        if now - self._saved_at < self.every_s and not self._requested():
             return
         save(self.path, self.snapshot())
-        self._saved_at, self._saved_step = time.perf_counter(), t
+        self._saved_at, self._saved_step, self._saved_wall = time.perf_counter(), t, time.time()
 
     def snapshot(self) -> Snapshot:
         """The stage as it stands (between two rollouts)."""

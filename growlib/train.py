@@ -68,7 +68,8 @@ def _train_stage(
     evaluation and its checkpoint. A snapshot that cannot resume the stage exactly is dropped (said once) and the
     stage is retrained from its start."""
     path = checkpoints.snapshot_path(runs_root, spec.key, k)
-    plan = snapshots.Plan(path, snapshot_every_s, snapshots.load(path, spec.key, k, device))
+    plan = snapshots.Plan(path, snapshot_every_s, snapshots.load(path, spec.key, k, device),
+                          request=checkpoints.snapshot_request_path(runs_root))
     try:
         return _train_stage_from(spec, k, runs_root, prev, bar, tensorboard, device, plan)
     except snapshots.Mismatch as e:

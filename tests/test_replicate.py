@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -135,6 +136,39 @@ def test_more_threads_than_cores_is_one_clear_error(capsys, monkeypatch):
         assert replicate.main(["run", "--exp", "room", "--scale", "ci", *argv]) == 2  # before anything trains
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and says in err, err
+
+
+def test_snapshot_now_waits_for_the_snapshots_written_after_its_request(tmp_path, monkeypatch, capsys):
+    """`snapshot_now` touches the request and returns the snapshots newer than it (an older one is not counted),
+    at once when `expect` are there, else when `wait_s` is over; the CLI says how many of --workers came, in one
+    line, and fails when fewer did."""
+    import threading
+
+    old = checkpoints.snapshot_path(tmp_path, "old", 1)
+    old.parent.mkdir(parents=True)
+    old.touch()
+    os.utime(old, (1_000_000, 1_000_000))  # an earlier stop's
+    request = checkpoints.snapshot_request_path(tmp_path)
+
+    def a_run_answers() -> None:
+        while not request.exists():
+            time.sleep(0.01)
+        new = checkpoints.snapshot_path(tmp_path, "new", 0)
+        new.parent.mkdir(parents=True)
+        new.touch()
+
+    answer = threading.Thread(target=a_run_answers)
+    answer.start()
+    assert replicate.snapshot_now(tmp_path, expect=1, wait_s=30, poll_s=0.01) == [
+        checkpoints.snapshot_path(tmp_path, "new", 0)]
+    answer.join()
+    t = time.monotonic()
+    assert len(replicate.snapshot_now(tmp_path, expect=2, wait_s=0.2, poll_s=0.01)) <= 1  # "new" may predate it
+    assert time.monotonic() - t >= 0.2
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    assert replicate.main(["snapshot", "--exp", "room", "--scale", "ci", "--workers", "1", "--wait", "0"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "0 of 1 runs in training wrote a snapshot within 0 s" in err, err
 
 
 @pytest.fixture(scope="module")

@@ -162,6 +162,27 @@ def test_snapshots_are_taken_every_so_often_and_only_between_rollouts(tmp_path, 
     assert not list((tmp_path / "a").rglob("*.snapshot.pt"))  # deleted as each stage finished
 
 
+@pytest.mark.parametrize("touched", ["before", "after"])
+def test_a_request_touched_after_the_last_snapshot_takes_one_at_the_next_rollout_start(tmp_path, monkeypatch,
+                                                                                        touched):
+    """A request file touched before the stage began (an earlier stop's) takes no snapshot; one touched after each
+    snapshot (its time set an hour ahead) takes one at every rollout start, as ``every_s=0`` does, though the
+    interval is never due."""
+    spec = long_spec("room")
+    taken: list[tuple[int, int]] = []
+    save = snapshots.save
+    monkeypatch.setattr(snapshots, "save", lambda path, snap: (taken.append((snap["stage"], snap["timestep"])),
+                                                              save(path, snap)))
+    request = checkpoints.snapshot_request_path(tmp_path)
+    request.touch()
+    when = request.stat().st_mtime + (-3600 if touched == "before" else 3600)
+    os.utime(request, (when, when))
+    train(spec, tmp_path, progress=False, tensorboard=False, snapshot_every_s=1e9)
+    rollout = spec.params.n_steps * spec.params.n_envs
+    every = [(k, k * STEPS + j * rollout) for k in range(2) for j in range(1, STEPS // rollout)]
+    assert taken == ([] if touched == "before" else every)
+
+
 def test_the_update_log_keeps_one_row_per_update_of_a_resumed_stage(tmp_path):
     """Two event files of one stage (a stage resumed from its snapshot logs the updates after it again) give one row
     per (stage, timestep), the later file's value kept; stages come from the folder names, rows sorted."""
