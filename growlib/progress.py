@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import IO
 
+from growlib import prose
+
 MEASURED_STEPS_PER_S: dict[str, float] = {"ci": 340.0, "small": 546.0, "full": 546.0}
 """Machine-wide training env steps/s of the HPO on this 2-core machine with 2 workers, measured
 2026-12-16 at computation version 2: ci 145,408 env steps in ~7 min of notebook 02 on a fresh clone;
@@ -23,14 +25,6 @@ small ``benchmarks/hpo_profile.py --quick`` (546.5 env steps/s; full scale: no m
 rate). Used for the first estimate only, when this scale's store has no finished stage yet."""
 MEASURED_SOURCE = "measured here on 2026-12-16, 2 workers"
 """Where :data:`MEASURED_STEPS_PER_S` comes from, as the first estimate's line names it."""
-
-
-def _duration(seconds: float) -> str:
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 @dataclass
@@ -67,7 +61,7 @@ class MatrixProgress:
         """The line before anything runs: `what` (e.g. "4 experiments, 12 HPOs"), the env steps, the
         expected wall time at `rate` env steps/s for the machine (None: no estimate), and what finished
         before (shipped or cached)."""
-        eta = f"expected {_duration(self.total / rate)} here at {rate:,.0f} env steps/s ({rate_source})" \
+        eta = f"expected {prose.duration(self.total / rate)} here at {rate:,.0f} env steps/s ({rate_source})" \
             if rate else "no rate measured yet"
         self._say(f"[hpo] scale={self.scale}: {what}, {self.total:,} env steps; {eta}; {shipped}")
 
@@ -86,7 +80,7 @@ class MatrixProgress:
             done = min(sum(self.done.values()), self.total)
             elapsed = now - self._start
             rate = self._live_steps / elapsed if elapsed > 0 and self._live_steps else 0.0
-            eta = f"ETA {_duration((self.total - done) / rate)}" if rate else "ETA -"
+            eta = f"ETA {prose.duration((self.total - done) / rate)}" if rate else "ETA -"
             self._say(f"[hpo] {done:,} / {self.total:,} env steps ({100 * done / max(1, self.total):.0f}%), "
                       f"{self.trials} trials, {rate:,.0f} env steps/s, {eta}")
 
@@ -95,7 +89,7 @@ class MatrixProgress:
         cost = "no incumbent" if incumbent_cost is None else f"incumbent cost {incumbent_cost:.4g}"
         with self._lock:
             self._say(f"[hpo] done {job}: {trials} trials, {cost}, {steps_per_seed:,.0f} env steps per seed, "
-                      f"{_duration(time.monotonic() - self._start)} since the start")
+                      f"{prose.duration(time.monotonic() - self._start)} since the start")
 
 
 def store_rate(stage_rates: Sequence[tuple[float, float]], n_workers: int) -> float | None:

@@ -27,6 +27,15 @@ def number(x: float, digits: int, sign: bool = False, thousands: bool = False) -
     return text.replace("-", MINUS)
 
 
+def duration(seconds: float) -> str:
+    """A length of time as a progress line says it: ``45 s``, ``12 min`` (below 90 min), ``2.4 h``."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
 def p_value(p: float) -> str:
     """A test's p as the pages give it: 2 decimals, 3 below 0.1 (where a reader compares it with 0.05), one
     significant digit in scientific notation below 0.001 (``3e-15``)."""

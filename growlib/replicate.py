@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from growlib import archive, checkpoints, probes, replicate_analysis, shipping, snapshots
+from growlib import archive, checkpoints, probes, prose, replicate_analysis, shipping, snapshots
 from growlib.archive import run_status, run_threads
 from growlib.cluster import DaskExecutor, SerialExecutor, dask_client_or_none
 from growlib.paths import report_dir
@@ -188,9 +188,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.action == "snapshot":
         written = snapshot_now(study.runs_dir, args.workers, args.wait)
         for path in written:
-            step = snapshots.step_of(path)
+            got = snapshots.progress_of(path)
             print(f"[replicate] snapshot {path.parent.name} {path.name.split('.')[0]}"
-                  + ("" if step is None else f" at step {step:,}"), flush=True)
+                  + ("" if got is None else f" at step {got.step:,}"), flush=True)
         if len(written) < args.workers:
             print(f"{ap.prog}: error: {len(written)} of {args.workers} runs in training wrote a snapshot within "
                   f"{args.wait:g} s", file=sys.stderr)
@@ -219,7 +219,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             banked = [f"{row.banked} of {row.stages} stages banked here"] if row.banked else []
             if not pd.isna(row.snapshot_stage):  # (pandas' str column holds NaN, which is truthy, for none)
                 step = "" if pd.isna(row.snapshot_step) else f" at step {row.snapshot_step:,} of {row.steps:,}"
-                banked += [f"stage {row.snapshot_stage} snapshotted{step} on {row.snapshot_at}"]
+                pace = "" if pd.isna(row.snapshot_stage_left_s) else (
+                    f", {row.snapshot_rate:,.0f} env steps/s so far: ~{prose.duration(row.snapshot_stage_left_s)} to"
+                    f" the stage's end at that rate")
+                banked += [f"stage {row.snapshot_stage} snapshotted{step} on {row.snapshot_at}{pace}"]
             banked = f" ({', '.join(banked)}; a rerun resumes)" if banked else ""
             print(f"{row.label:{width}}  {row.run_key}  " + ("STALE" if row.state == "stale" else row.state) + banked)
     return 0

@@ -121,10 +121,30 @@ def load(path: Path, key: str, stage: int, device: torch.device | str = "cpu") -
     return snap
 
 
-def step_of(path: Path) -> int | None:
-    """The env step at which the snapshot at `path` was taken (the run's timestep); None if it is unreadable."""
+@dataclass(frozen=True)
+class Progress:
+    """Where a snapshot was taken: the run's env step, the step its stage began at and the seconds the stage had
+    trained to it, resumes included (None where the file does not say)."""
+
+    step: int
+    step_start: int | None = None
+    wall_s: float | None = None
+
+    @property
+    def rate(self) -> float:
+        """Env steps per second of the stage so far (NaN where unknown)."""
+        if self.step_start is None or not self.wall_s:
+            return float("nan")
+        return (self.step - self.step_start) / self.wall_s
+
+
+def progress_of(path: Path) -> Progress | None:
+    """Where the snapshot at `path` was taken (:class:`Progress`); None if it is unreadable."""
     try:  # mmap: the tensors stay on disk, only the pickled structure is read
-        return int(torch.load(path, map_location="cpu", weights_only=False, mmap=True)["timestep"])
+        snap = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+        start, wall = snap.get("step_start"), snap.get("wall_s")
+        return Progress(int(snap["timestep"]), None if start is None else int(start),
+                        None if wall is None else float(wall))
     except Exception:  # truncated, foreign or from an incompatible version of a dependency
         return None
 

@@ -19,3 +19,8 @@ def test_numbers_as_the_pages_write_them():
 def test_p_values_keep_three_decimals_below_a_tenth_and_one_digit_below_a_thousandth():
     assert [prose.p_value(p) for p in (2 / 252, 4 / 252, 0.0952, 0.309524, 1.0, 2.6e-15, 2.4e-7, 0.0)] == [
         "0.008", "0.016", "0.095", "0.31", "1.00", "3e-15", "2e-7", "0.000"]
+
+
+def test_durations_in_seconds_minutes_or_hours():
+    assert [prose.duration(s) for s in (45, 89.4, 90, 5399, 5400, 8900)] == ["45 s", "89 s", "2 min", "90 min",
+                                                                            "1.5 h", "2.5 h"]

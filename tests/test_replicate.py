@@ -23,6 +23,7 @@ from growlib import (
     paths,
     perf,
     probes,
+    prose,
     replicate,
     replicate_analysis,
     replications,
@@ -169,6 +170,29 @@ def test_snapshot_now_waits_for_the_snapshots_written_after_its_request(tmp_path
     assert replicate.main(["snapshot", "--exp", "room", "--scale", "ci", "--workers", "1", "--wait", "0"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "0 of 1 runs in training wrote a snapshot within 0 s" in err, err
+
+
+def test_list_says_where_a_snapshot_stands_and_how_long_its_stage_has_left(tmp_path, monkeypatch, capsys):
+    """A run in training is listed with its snapshot's step, its stage's env steps/s so far (resumes included) and
+    the time to the stage's end at that rate; a snapshot that does not say its stage's start and time gives no
+    pace."""
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    run = replications.runs(get_profile("ci"), ["a"], "room")[1]  # a static arm: one stage
+    steps = run.spec.stages[0].steps
+    path = checkpoints.snapshot_path(paths.runs_dir("ci"), run.spec.key, 0)
+    path.parent.mkdir(parents=True)
+    snapshots.save(path, {"timestep": 100, "step_start": 0, "wall_s": 4.0})  # 25 env steps/s
+    row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[run.label]
+    assert row["snapshot_rate"] == pytest.approx(25.0)
+    assert row["snapshot_stage_left_s"] == pytest.approx((steps - 100) / 25.0)
+    assert replicate.main(["list", "--exp", "room", "--scale", "ci", "--settings", "a"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(run.label))
+    assert line.endswith(f"missing (stage 0 snapshotted at step 100 of {steps:,} on {row['snapshot_at']}, 25 env "
+                         f"steps/s so far: ~{prose.duration((steps - 100) / 25.0)} to the stage's end at that rate; "
+                         "a rerun resumes)"), line
+    snapshots.save(path, {"timestep": 100})
+    row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[run.label]
+    assert np.isnan(row["snapshot_rate"]) and np.isnan(row["snapshot_stage_left_s"]) and row["snapshot_step"] == 100
 
 
 @pytest.fixture(scope="module")
