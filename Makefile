@@ -17,7 +17,7 @@ LIB := $(sort $(wildcard growlib/*.py growlib/*/*.py))
 export OMP_NUM_THREADS ?= 2
 export PYTHONWARNINGS ?= ignore::DeprecationWarning
 
-.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate probe ship figures verify report
+.PHONY: help setup test test-all reproduce hpo notebook benchmark clean clean-runs distclean replicate verify-replicate probe pages ship figures verify report
 .DEFAULT_GOAL := help
 
 help:  ## list targets
@@ -211,6 +211,9 @@ replicate: $(STAMP)  ## train + ship the missing runs of replication EXP=ant|roo
 verify-replicate: $(STAMP)  ## retrain the shipped run of EXP=ant|room cheapest to retrain (this CPU kind's first), its first STAGES stage(s) or only its first STEPS env steps, and compare bit for bit
 	$(PY) -m growlib.ship verify --exp $(EXP) --scale $(REPLICATE_SCALE) --stages $(or $(STAGES),1) \
 	  $(if $(STEPS),--steps $(STEPS))
+
+pages: $(STAMP)  ## rewrite the pages' generated blocks (README, docs/results: Room runs, contrasts, probes) from results/ and report/tables/
+	$(PY) -m growlib.page_blocks write
 
 probe: $(STAMP)  ## play the final policy of each shipped Room run whose checkpoint is here by its argmax, by sampling and against the uniform policy; ship it (RUNS=a/static-d4/seed0,...)
 	$(PY) -m growlib.probes run --exp $(if $(filter file,$(origin EXP)),room,$(EXP)) --scale $(REPLICATE_SCALE) \

@@ -197,15 +197,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
     elif args.action == "contrasts":
         try:
-            rows = replicate_analysis.contrast_rows(exp, report_dir() / "tables")
-            growth = replicate_analysis.growth_rows(exp, report_dir() / "tables")
+            lines = replicate_analysis.contrast_lines(exp, report_dir() / "tables", settings)
         except FileNotFoundError as e:
             print(f"{ap.prog}: error: {e}", file=sys.stderr)
             return 2
-        rows = replicate_analysis.stated(rows[rows["setting"].isin(settings)])
-        lines = [replicate_analysis.contrast_text(r, exp) for r in rows.itertuples()]
-        lines += [replicate_analysis.growth_text(r, exp) for r in growth[growth["setting"].isin(settings)].itertuples()
-                  if not pd.isna(r.change)]
         print("\n".join(f"- {line}" for line in lines))
     elif args.action == "runs":
         each = replicate_analysis.run_table(archive.shipped_evaluations(study, exp),

@@ -15,6 +15,7 @@ denominator is within the margin of 0 or of the other sign."""
 from __future__ import annotations
 
 import zlib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -513,6 +514,17 @@ def stated(rows: pd.DataFrame) -> pd.DataFrame:
     """The contrast rows (:func:`contrast_rows`) the pages state: those with runs on both sides (not
     :data:`NOT_RUN`, not :data:`NOT_RECORDED`), one-seed rows included."""
     return rows[~rows["verdict"].isin([NOT_RUN, NOT_RECORDED])]
+
+
+def contrast_lines(exp: str, folder: Path, settings: Sequence[str]) -> list[str]:
+    """The pages' lines of replication `exp` in `settings` from the tables in `folder` (:func:`contrast_rows`,
+    :func:`growth_rows`): each contrast with runs on both sides (:func:`stated`, :func:`contrast_text`), then the
+    return across each growth that has run (:func:`growth_text`)."""
+    rows = stated(contrast_rows(exp, folder))
+    growth = growth_rows(exp, folder)
+    return ([contrast_text(r, exp) for r in rows[rows["setting"].isin(settings)].itertuples()]
+            + [growth_text(r, exp) for r in growth[growth["setting"].isin(settings)].itertuples()
+               if not pd.isna(r.change)])
 
 
 def contrast_parts(row: Any, exp: str) -> dict[str, str]:

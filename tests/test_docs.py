@@ -1,21 +1,19 @@
 """The project's own pages, as a reader follows them: in README.md, docs/*.md and the report's README every local
 link names a file that exists, and every ``#anchor`` into a Markdown page names one of its headings (GitHub's
 anchors: :func:`growlib.pages.anchor`; tests/test_report_site.py feeds the checks broken links); and what the pages
-say of the replication is what the shipped runs and the committed report's tables say: the tables of the Room runs
-in the README and in docs/results.md and the count of shipped runs beside them, docs/results.md's table of probes and
-the probes' one-sentence summary on both pages, the list of Room contrasts on both pages, and the README's Ant
-verdicts' numbers (fails when a run is shipped and a page not updated: ``python -m growlib.replicate runs --exp
-room`` prints the README's rows, ``python -m growlib.replicate contrasts --exp room`` the contrasts, ``python -m
-growlib.probes table --markdown`` the probes' rows and summary)."""
+say of the replication is what the shipped runs and the committed report's tables say: the generated blocks
+(:mod:`growlib.page_blocks`: the README's table of Room runs, the Room contrasts on both pages, docs/results.md's
+probe table, the probes' summary on both) are current and are what the commands print, the count of shipped Room
+runs, the numeric cells of docs/results.md's own table of runs, and the README's Ant verdicts' numbers (fails when
+a run is shipped and a page not updated: ``python -m growlib.page_blocks write`` rewrites the blocks)."""
 
 from __future__ import annotations
 
 import re
 
-import pandas as pd
 import pytest
 
-from growlib import archive, pages, probes, replicate_analysis, verdicts
+from growlib import archive, page_blocks, pages, probes, replicate_analysis, verdicts
 from growlib.paths import ROOT, report_dir
 from growlib.study import Study
 
@@ -34,19 +32,6 @@ def test_the_pages_link_into_each_other_by_anchor():
     assert any(u.startswith("#") for u in linked) and any(".md#" in u for u in linked)
 
 
-def readme_run_rows(text: str) -> dict[str, str]:
-    """The rows of the README's table of runs (below :data:`growlib.replicate_analysis.RUN_LINE_HEADER`) by run
-    label, each with what follows the label in its first cell (``(reference arm)``) dropped."""
-    _, found, rest = text.partition(replicate_analysis.RUN_LINE_HEADER + "\n")
-    assert found, "README.md has no table of the Room runs"
-    rows = []
-    for line in rest.splitlines():
-        if not line.startswith("| `"):
-            break
-        rows.append(re.sub(r"^\| `([^`]+)`[^|]*\|", r"| `\1` |", line))
-    return {re.match(r"^\| `([^`]+)`", row).group(1): row for row in rows}
-
-
 RESULTS_RUN_HEADER = ("| run | commit; wall time recorded | final held-out return, levels solved "
                       "| periodic return: step 0, best (first step), last | periodic episodes reaching the goal "
                       "| what it did |")
@@ -62,12 +47,53 @@ def shipped_room_runs():
     return table
 
 
-def test_the_readme_s_room_runs_are_what_the_shipped_runs_did(shipped_room_runs):
-    expected = {row.label: replicate_analysis.run_line(row) for row in shipped_room_runs.itertuples()}
-    text = (ROOT / "README.md").read_text()
-    assert readme_run_rows(text) == expected
-    counts = re.findall(r"(\d+) of its 30 setting-`a` runs are shipped", flat(text))
-    assert len(counts) >= 3 and set(counts) == {str(len(expected))}, counts  # the intro, the Room section, the gaps
+def test_the_pages_generated_blocks_are_current():
+    """Every block of `growlib.page_blocks.PAGES` holds what its command prints now (`python -m growlib.page_blocks
+    write` rewrites them)."""
+    assert page_blocks.stale() == []
+
+
+def test_a_stale_or_missing_block_is_named_and_a_page_without_one_is_not_written(tmp_path):
+    """The check above can fail: a changed digit in a block and a block whose markers are gone are named; `write`
+    refuses a page that lacks a block and writes nothing, and with the markers back it makes every block current."""
+    for page in page_blocks.PAGES:
+        (tmp_path / page).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / page).write_text((ROOT / page).read_text())
+    readme, results = tmp_path / "README.md", tmp_path / "docs" / "results.md"
+    text = readme.read_text()
+    runs = page_blocks.block(text, "room-runs")
+    assert runs and runs[2].count("|") == 7
+    readme.write_text(text.replace(runs[2], runs[2].replace("%", "1%", 1)))
+    results.write_text(results.read_text().replace("<!-- end: room-probes -->", ""))
+    assert page_blocks.stale(tmp_path) == ["README.md: room-runs (stale)", "docs/results.md: room-probes (no block: "
+                                           "add lines <!-- generated: room-probes --> and <!-- end: room-probes -->)"]
+    before = {p: (tmp_path / p).read_text() for p in page_blocks.PAGES}
+    with pytest.raises(ValueError, match="docs/results.md: no block room-probes"):
+        page_blocks.write(tmp_path)
+    assert {p: (tmp_path / p).read_text() for p in page_blocks.PAGES} == before
+    results.write_text((ROOT / "docs" / "results.md").read_text())
+    assert page_blocks.write(tmp_path) == ["README.md"] and page_blocks.stale(tmp_path) == []
+    assert readme.read_text() == (ROOT / "README.md").read_text()
+
+
+def test_the_blocks_are_what_the_commands_print(capsys):
+    """The README's table of runs is `replicate runs --exp room --settings a`'s output, the contrasts `replicate
+    contrasts`'s, the probe table and summary `probes table --markdown`'s."""
+    from growlib import replicate
+    readme, results = (ROOT / "README.md").read_text(), (ROOT / "docs" / "results.md").read_text()
+    assert replicate.main(["runs", "--exp", "room", "--settings", "a"]) == 0
+    assert capsys.readouterr().out.splitlines() == page_blocks.block(readme, "room-runs")
+    assert replicate.main(["contrasts", "--exp", "room", "--settings", "a"]) == 0
+    assert capsys.readouterr().out.splitlines() == page_blocks.block(readme, "room-contrasts")
+    assert probes.main(["table", "--markdown"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[-1:] == page_blocks.block(results, "room-probe-summary")
+    assert sorted(printed[:-2]) == sorted(page_blocks.block(results, "room-probes"))  # the page: campaign order
+
+
+def test_the_readme_counts_the_shipped_room_runs(shipped_room_runs):
+    counts = re.findall(r"(\d+) of its 30 setting-`a` runs are shipped", flat((ROOT / "README.md").read_text()))
+    assert len(counts) >= 3 and set(counts) == {str(len(shipped_room_runs))}, counts  # intro, Room section, gaps
 
 
 def test_the_results_page_s_room_runs_are_what_the_shipped_runs_did(shipped_room_runs):
@@ -86,34 +112,6 @@ def test_the_results_page_s_room_runs_are_what_the_shipped_runs_did(shipped_room
         assert cells[2].startswith(f"{c['final']}, {c['solved']}"), (row.label, cells[2])
         assert (cells[3], cells[4]) == (f"{c['first']}, {c['best']}, {c['last']}", c["share"]), row.label
     assert f"**Shipped: {len(rows)} of 30**" in text
-
-
-def test_a_readme_run_row_that_differs_from_its_run_is_caught():
-    """The check above can fail: a row's label annotation is dropped, a changed number is not."""
-    row = "| `a/static-d1/seed0` | −0.191 | 0 of 10 | 1.00 (750k) | 38% | 2.8 |"
-    text = f"x\n{replicate_analysis.RUN_LINE_HEADER}\n" + row.replace("` |", "` (reference arm) |", 1) + "\n\nmore\n"
-    assert readme_run_rows(text) == {"a/static-d1/seed0": row}
-    assert readme_run_rows(text.replace("38%", "39%")) != {"a/static-d1/seed0": row}
-
-
-def test_the_results_page_s_probes_are_the_shipped_probes():
-    table = probes.table(Study.of("full"), "room")
-    assert not table.empty
-    text = (ROOT / "docs" / "results.md").read_text()
-    _, found, rest = text.partition(probes.PAGE_HEADER + "\n")
-    assert found, "docs/results.md has no table of probes"
-    shown = {}
-    for line in rest.splitlines():
-        if not line.startswith("| `"):
-            break
-        shown[line.split("`")[1]] = line
-    assert shown == probes.page_rows(table)
-
-
-def test_the_pages_summary_of_the_probes_is_what_the_shipped_probes_say():
-    line = probes.summary_line(probes.table(Study.of("full"), "room"))
-    for page in (ROOT / "README.md", ROOT / "docs" / "results.md"):
-        assert line in page.read_text(), f"{page.name} lacks `python -m growlib.probes table --markdown`'s summary"
 
 
 def flat(text: str) -> str:
@@ -171,18 +169,6 @@ ROOM_CONTRAST = re.compile(r"^- (\S+ vs \S+ \([ab], (return|success), \d+ vs \d+
                            r"|across growth, \S+ \([ab], \d+ seeds?\)): ")
 """A line of the pages' list of Room contrasts and of the return across growth (``python -m growlib.replicate
 contrasts --exp room``)."""
-
-
-def test_the_pages_room_contrasts_are_notebook_10s():
-    rows = replicate_analysis.contrast_rows("room", report_dir() / "tables")
-    growth = replicate_analysis.growth_rows("room", report_dir() / "tables")
-    rows = replicate_analysis.stated(rows)
-    expected = [f"- {replicate_analysis.contrast_text(r, 'room')}" for r in rows.itertuples()]
-    expected += [f"- {replicate_analysis.growth_text(r, 'room')}" for r in growth.itertuples() if not pd.isna(r.change)]
-    assert expected
-    for page in (ROOT / "README.md", ROOT / "docs" / "results.md"):
-        shown = [line for line in page.read_text().splitlines() if ROOM_CONTRAST.match(line)]
-        assert shown == expected, page.name
 
 
 def test_replicate_contrasts_prints_the_pages_lines(capsys, tmp_path, monkeypatch):
