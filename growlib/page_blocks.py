@@ -22,6 +22,7 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
+from functools import cached_property
 from pathlib import Path
 
 import pandas as pd
@@ -35,38 +36,47 @@ SETTINGS = ["a"]
 """The Room settings the pages state (the campaign's; setting b's depth-4 pair is not run)."""
 
 
-def room_runs() -> list[str]:
+class Sources:
+    """What the blocks are made from, each read once per :func:`write` or :func:`stale` (the probe table feeds two
+    blocks; reading it checks every shipped probe)."""
+
+    @cached_property
+    def full(self) -> Study:
+        return Study.of("full")
+
+    @cached_property
+    def probes(self) -> pd.DataFrame:
+        return probes.table(self.full, "room")
+
+
+def room_runs(src: Sources) -> list[str]:
     """The table of the shipped Room runs: :data:`~growlib.replicate_analysis.RUN_LINE_HEADER` and a row per run."""
-    full = Study.of("full")
-    each = replicate_analysis.run_table(archive.shipped_evaluations(full, "room"),
-                                        archive.run_manifests(full, exp="room"), "room")
+    each = replicate_analysis.run_table(archive.shipped_evaluations(src.full, "room"),
+                                        archive.run_manifests(src.full, exp="room"), "room")
     rows = [replicate_analysis.run_line(r) for r in each[each["setting"].isin(SETTINGS)].itertuples()]
     return [*replicate_analysis.RUN_LINE_HEADER.splitlines(), *rows]
 
 
-def room_contrasts() -> list[str]:
+def room_contrasts(src: Sources) -> list[str]:
     """The Room contrasts with runs on both sides and the return across growth, one bullet each."""
     return [f"- {line}" for line in replicate_analysis.contrast_lines("room", report_dir() / "tables", SETTINGS)]
 
 
-def _probes() -> pd.DataFrame:
-    return probes.table(Study.of("full"), "room")
-
-
-def room_probes() -> list[str]:
+def room_probes(src: Sources) -> list[str]:
     """The table of the shipped probes: :data:`~growlib.probes.PAGE_HEADER` and a row per run, in campaign order."""
-    rows = probes.page_rows(_probes())
-    order = [r.label for r in runs(Study.of("full").profile, SETTINGS, "room")]
+    rows = probes.page_rows(src.probes)
+    order = [r.label for r in runs(src.full.profile, SETTINGS, "room")]
     return [*probes.PAGE_HEADER.splitlines(), *(rows[label] for label in order if label in rows)]
 
 
-def room_probe_summary() -> list[str]:
+def room_probe_summary(src: Sources) -> list[str]:
     """The probes' one-sentence summary (:func:`growlib.probes.summary_line`)."""
-    return [probes.summary_line(_probes())]
+    return [probes.summary_line(src.probes)]
 
 
-BLOCKS: dict[str, Callable[[], list[str]]] = {"room-runs": room_runs, "room-contrasts": room_contrasts,
-                                              "room-probes": room_probes, "room-probe-summary": room_probe_summary}
+BLOCKS: dict[str, Callable[[Sources], list[str]]] = {
+    "room-runs": room_runs, "room-contrasts": room_contrasts, "room-probes": room_probes,
+    "room-probe-summary": room_probe_summary}
 """Each block's name and the lines it holds."""
 
 PAGES: dict[str, tuple[str, ...]] = {"README.md": ("room-contrasts", "room-runs", "room-probe-summary"),
@@ -99,7 +109,8 @@ def block(text: str, name: str) -> list[str] | None:
 
 
 def _expected(names: Sequence[str]) -> dict[str, list[str]]:
-    return {name: BLOCKS[name]() for name in dict.fromkeys(names)}
+    src = Sources()
+    return {name: BLOCKS[name](src) for name in dict.fromkeys(names)}
 
 
 def stale(root: Path = ROOT) -> list[str]:
