@@ -135,18 +135,29 @@ def run_missing(study: Study, settings: Iterable[str] | None = None, n_workers: 
 
 def snapshot_now(runs_root: Path, expect: int, wait_s: float, poll_s: float = 5.0) -> list[Path]:
     """Ask every stage training under `runs_root` for a snapshot at its next rollout start (touch
-    :func:`growlib.checkpoints.snapshot_request_path`) and wait until `expect` snapshots newer than the request
-    exist, or `wait_s` seconds; returns those written (before a planned stop: what a stop then loses is the
-    rollout in progress, not up to :data:`growlib.snapshots.EVERY_S`)."""
+    :func:`growlib.checkpoints.snapshot_request_path`) and wait until `expect` runs have answered, or `wait_s`
+    seconds; returns each answering run's newest snapshot, or banked stage record, newer than the request (a stage
+    that banks in the meantime answers with its record: its successor began after the request and ignores it). Before
+    a planned stop: what a stop then loses is the rollout in progress, not up to :data:`growlib.snapshots.EVERY_S`."""
     request = checkpoints.snapshot_request_path(runs_root)
     request.parent.mkdir(parents=True, exist_ok=True)
     request.touch()
     asked, deadline = request.stat().st_mtime, time.monotonic() + wait_s
     while True:
-        written = sorted(p for p in Path(runs_root).glob("*/stage_*.snapshot.pt") if p.stat().st_mtime >= asked)
-        if len(written) >= expect or time.monotonic() >= deadline:
-            return written
+        newer = sorted((t, p) for p in Path(runs_root).glob("*/stage_*") if p.name.endswith((".snapshot.pt", ".json"))
+                       and (t := _mtime(p)) is not None and t >= asked)
+        answered = {p.parent: p for _, p in newer}  # each run's newest
+        if len(answered) >= expect or time.monotonic() >= deadline:
+            return sorted(answered.values())
         time.sleep(poll_s)
+
+
+def _mtime(path: Path) -> float | None:
+    """`path`'s modification time; None if it is gone (a stage that banks removes its snapshot)."""
+    try:
+        return path.stat().st_mtime
+    except FileNotFoundError:
+        return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -188,12 +199,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.action == "snapshot":
         written = snapshot_now(study.runs_dir, args.workers, args.wait)
         for path in written:
-            got = snapshots.progress_of(path)
-            print(f"[replicate] snapshot {path.parent.name} {path.name.split('.')[0]}"
+            snap = path.name.endswith(".snapshot.pt")
+            got = snapshots.progress_of(path) if snap else None
+            print(f"[replicate] {'snapshot' if snap else 'banked'} {path.parent.name} {path.name.split('.')[0]}"
                   + ("" if got is None else f" at step {got.step:,}"), flush=True)
         if len(written) < args.workers:
-            print(f"{ap.prog}: error: {len(written)} of {args.workers} runs in training wrote a snapshot within "
-                  f"{args.wait:g} s", file=sys.stderr)
+            print(f"{ap.prog}: error: {len(written)} of {args.workers} runs in training answered (a snapshot or a "
+                  f"banked stage) within {args.wait:g} s", file=sys.stderr)
             return 1
     elif args.action == "contrasts":
         try:

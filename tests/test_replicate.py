@@ -139,37 +139,39 @@ def test_more_threads_than_cores_is_one_clear_error(capsys, monkeypatch):
         assert err.count("\n") == 1 and says in err, err
 
 
-def test_snapshot_now_waits_for_the_snapshots_written_after_its_request(tmp_path, monkeypatch, capsys):
-    """`snapshot_now` touches the request and returns the snapshots newer than it (an older one is not counted),
-    at once when `expect` are there, else when `wait_s` is over; the CLI says how many of --workers came, in one
-    line, and fails when fewer did."""
+def test_snapshot_now_waits_for_the_runs_that_answer_after_its_request(tmp_path, monkeypatch, capsys):
+    """`snapshot_now` touches the request and returns, per run, the newest snapshot or banked stage record newer
+    than it (an older one is not counted; a stage that banks instead of snapshotting answers; a run's two files count
+    once), at once when `expect` runs answered, else when `wait_s` is over; the CLI says how many of --workers came,
+    in one line, and fails when fewer did."""
     import threading
 
-    old = checkpoints.snapshot_path(tmp_path, "old", 1)
-    old.parent.mkdir(parents=True)
-    old.touch()
-    os.utime(old, (1_000_000, 1_000_000))  # an earlier stop's
+    for old in (checkpoints.snapshot_path(tmp_path, "old", 1), checkpoints.sidecar_path(tmp_path, "old", 0)):
+        old.parent.mkdir(parents=True, exist_ok=True)
+        old.touch()
+        os.utime(old, (1_000_000, 1_000_000))  # an earlier stop's
     request = checkpoints.snapshot_request_path(tmp_path)
+    snapshot, banked = checkpoints.snapshot_path(tmp_path, "new", 0), checkpoints.sidecar_path(tmp_path, "banks", 2)
 
-    def a_run_answers() -> None:
+    def two_runs_answer() -> None:
         while not request.exists():
             time.sleep(0.01)
-        new = checkpoints.snapshot_path(tmp_path, "new", 0)
-        new.parent.mkdir(parents=True)
-        new.touch()
+        for path in (checkpoints.sidecar_path(tmp_path, "new", 0), snapshot, banked):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.touch()
+            time.sleep(0.02)  # mtimes in this order
 
-    answer = threading.Thread(target=a_run_answers)
+    answer = threading.Thread(target=two_runs_answer)
     answer.start()
-    assert replicate.snapshot_now(tmp_path, expect=1, wait_s=30, poll_s=0.01) == [
-        checkpoints.snapshot_path(tmp_path, "new", 0)]
+    assert replicate.snapshot_now(tmp_path, expect=2, wait_s=30, poll_s=0.01) == sorted([snapshot, banked])
     answer.join()
     t = time.monotonic()
-    assert len(replicate.snapshot_now(tmp_path, expect=2, wait_s=0.2, poll_s=0.01)) <= 1  # "new" may predate it
+    assert len(replicate.snapshot_now(tmp_path, expect=3, wait_s=0.2, poll_s=0.01)) <= 2  # "new" may predate it
     assert time.monotonic() - t >= 0.2
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     assert replicate.main(["snapshot", "--exp", "room", "--scale", "ci", "--workers", "1", "--wait", "0"]) == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "0 of 1 runs in training wrote a snapshot within 0 s" in err, err
+    assert err.count("\n") == 1 and "0 of 1 runs in training answered (a snapshot or a banked stage) within 0 s" in err
 
 
 def test_list_says_where_a_snapshot_stands_and_how_long_its_stage_has_left(tmp_path, monkeypatch, capsys):
