@@ -96,6 +96,24 @@ def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Gen
     return out
 
 
+def success_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str,
+                   ) -> dict[tuple[str, str], pd.DataFrame]:
+    """Per (setting, approach) of a replication that records :data:`SUCCESS` (:data:`METRICS`; none elsewhere): the
+    share of each seed's periodic evaluation episodes that reach the goal, the mean over seeds with a 95% bootstrap
+    CI over seeds (what "solves" means: the return mixes the goal's +1 with time-outs at 0 and walls at -2), each
+    from the :func:`arm_stream` of the arm's name and ``success`` (the return curve's band stays as it was)."""
+    if SUCCESS not in METRICS[exp]:
+        return {}
+    periodic = evals[evals["kind"] == "periodic"]
+    out = {}
+    for (s, a), df in periodic.groupby(["setting", "approach"]):
+        solved = df.assign(**{SUCCESS: (df["status"] == SUCCESS).astype(float)})
+        per_seed = solved.groupby(["seed", "timestep"])[SUCCESS].mean().reset_index()
+        out[s, a] = mean_ci_over_seeds(per_seed, ["timestep"], SUCCESS, n_resamples, 0.95,
+                                       arm_stream(rng, s, f"{a}/{SUCCESS}"))
+    return out
+
+
 def final_scores(evals: pd.DataFrame, metric: str = "return") -> pd.DataFrame:
     """One row per (setting, approach, seed) whose run finished: ``score``, the mean of `metric` (``return``, the
     thesis's cost is its negative, or an Ant reward component such as ``forward``) over the held-out episodes of

@@ -21,7 +21,9 @@
 # out). **Writes** to `growlib.paths.figures_dir(replication_scale)` (`figures/` for the full-length runs, whatever
 # `scale` make runs it at), per replication `<stem>` (`replicate_ant`,
 # `replicate_room`): `<stem>_training_<setting>_<grown>.{png,pdf}` (the pair, with its setting's reference arms beside
-# it, as the thesis's Fig 5.3 and A.1 draw the depth-1 baseline) and `<stem>_action_size_<setting>.{png,pdf}`
+# it, as the thesis's Fig 5.3 and A.1 draw the depth-1 baseline), `<stem>_success_<setting>_<grown>.{png,pdf}`
+# (MiniHack only: the same arms' share of periodic episodes reaching the goal) and
+# `<stem>_action_size_<setting>.{png,pdf}`
 # where it has shipped runs (Ant only: MiniHack has no action size), and always (rows not run yet say so):
 # `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
 # `tab_<stem>_2x2` (growth x hyperparameters from the control arms), `tab_<stem>_growth` (the return across growth)
@@ -87,6 +89,7 @@ for key, rep in replications.REPLICATIONS.items():
 # %%
 for key, rep in replications.REPLICATIONS.items():
     curves = replicate_analysis.curves(evals[key], n_boot, rngs[key])
+    solved = replicate_analysis.success_curves(evals[key], n_boot, rngs[key], key)  # MiniHack: "solves" over training
     # each figure says its verdict (by the exact rank test and interval: no random draw, the table's below)
     verdicts = replicate_analysis.headline_table(evals[key], n_boot, np.random.default_rng(0), exp=key)
     verdicts = verdicts.set_index(["setting", "pair"])
@@ -106,6 +109,15 @@ for key, rep in replications.REPLICATIONS.items():
                          f"final held-out return of the pair: {said['verdict'].split(':')[0]} ({p}{said['seeds']} "
                          "seeds)", fontsize=9)
             plots.save(ax, out / f"{rep.stem}_training_{setting.name}_{grown}", replication_scale)
+            if not solved:
+                continue
+            ax = plots.training_process({a: solved[(setting.name, a)] for a in drawn},
+                                        {grown: replications.growth_steps(grown, replication.profile, key)},
+                                        ylabel="Success rate (mean over seeds)")
+            ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+            ax.set_title(f"{rep.env}, setting {setting.name}: {grown} vs {static}{refs}:\nsuccess rate, the share of "
+                         "each seed's 10 periodic episodes that reach the goal", fontsize=9)
+            plots.save(ax, out / f"{rep.stem}_success_{setting.name}_{grown}", replication_scale)
 plt.show()
 
 # %% [markdown]

@@ -479,11 +479,13 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeyp
     if which == "shipped":
         assert (figures / "replicate_ant_training_a_grown-d8.png").is_file()
         assert (figures / "replicate_ant_action_size_a.png").is_file()
+        assert not list(figures.glob("replicate_ant_success_*"))  # Ant records no success
         assert table["verdict"].iloc[0].startswith("inconclusive: 1 seed")
     else:
         assert set(table["verdict"]) == {"not run yet"}
     if which == "room shipped":
         assert (figures / "replicate_room_training_a_grown-d4.png").is_file()
+        assert (figures / "replicate_room_success_a_grown-d4.png").is_file()  # MiniHack's success rate over training
         assert room["verdict"].iloc[0].startswith("inconclusive: 1 seed")
         modes = pd.read_csv(figures / "tab_replicate_room_policy_modes.csv")  # the runs' probes, shipped with them
         assert list(modes["mode"]) == list(probes.MODES) * 2 and (figures / "replicate_room_policy_modes.png").is_file()
@@ -715,20 +717,42 @@ def test_a_run_shipped_to_one_arm_leaves_every_other_arm_s_curve_band_as_it_was(
     def evals(arms: dict[tuple[str, str], int]) -> pd.DataFrame:
         return pd.DataFrame([{"setting": s, "approach": a, "seed": seed, "stage": 0, "kind": "periodic",
                               "timestep": t, "episode": ep, "return": float(rng.normal(100 * seed, 50)),
-                              "action_size": float(rng.uniform())}
+                              "action_size": float(rng.uniform()),
+                              "status": "success" if rng.uniform() < 0.5 else "timeout"}
                              for (s, a), n in arms.items() for seed in range(n) for t in (0, 10) for ep in range(3)])
 
     arms = {("a", "grown-d8"): 3, ("a", "static-d8"): 3, ("b", "grown-d8"): 3, ("b", "static-d8"): 3}
     before = evals(arms)
     more = evals({("a", "grown-d8"): 5})
     after = pd.concat([more, before[~((before.setting == "a") & (before.approach == "grown-d8"))]])
-    for fn in (replicate_analysis.curves, replicate_analysis.action_size_curves):
+    def success_curves(df, n, rng):
+        return replicate_analysis.success_curves(df, n, rng, "room")
+
+    for fn in (replicate_analysis.curves, replicate_analysis.action_size_curves, success_curves):
         was, now = (fn(df, 200, np.random.default_rng(0)) for df in (before, after))
         for arm in [k for k in arms if k != ("a", "grown-d8")]:
             pd.testing.assert_frame_equal(was[arm], now[arm])
         assert not was["a", "grown-d8"].equals(now["a", "grown-d8"])
         again = fn(after, 200, np.random.default_rng(0))
         assert all(again[k].equals(now[k]) for k in now)  # and a rerun draws the same
+
+
+def test_success_curves_on_known_episodes():
+    """The share of each seed's periodic episodes that reach the goal, the mean over seeds per timestep (held-out
+    episodes are not periodic; a time-out and a death count 0); a replication that does not record success has
+    none."""
+    ends = {(0, 0): ["success", "success", "timeout", "death"], (1, 0): ["success"] * 4,
+            (0, 10): ["timeout"] * 4, (1, 10): ["death"] * 4}
+    evals = pd.DataFrame([{"setting": "a", "approach": "static-d1", "seed": seed, "stage": 0, "kind": "periodic",
+                           "timestep": t, "episode": ep, "return": 0.0, "status": end}
+                          for (seed, t), each in ends.items() for ep, end in enumerate(each)]
+                         + [{"setting": "a", "approach": "static-d1", "seed": 0, "stage": 0, "kind": "final",
+                             "timestep": 10, "episode": 0, "return": 1.0, "status": "success"}])
+    got = replicate_analysis.success_curves(evals, 200, np.random.default_rng(0), "room")[("a", "static-d1")]
+    assert list(got["timestep"]) == [0, 10] and list(got["n_seeds"]) == [2, 2]
+    assert list(got["mean"]) == pytest.approx([0.75, 0.0])
+    assert 0.5 <= got["lo"].iloc[0] <= 0.75 <= got["hi"].iloc[0] <= 1.0 and got["hi"].iloc[1] == 0.0
+    assert replicate_analysis.success_curves(evals, 200, np.random.default_rng(0), "ant") == {}
 
 
 def test_cost_table_on_known_manifests():
