@@ -233,6 +233,7 @@ def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "
     stage in training whose snapshot a rerun resumes, the env step and UTC time it was taken at; None if none or,
     the step, if unreadable), ``snapshot_rate`` (that stage's env steps/s up to its snapshot, resumes included) and
     ``snapshot_stage_left_s`` (the seconds to the stage's end at that rate; NaN where either is unknown),
+    ``snapshot_stage_end`` (the env step that stage ends at),
     ``steps_done`` (the env steps of a run not shipped that a rerun resumes after: its
     snapshot's step, else its banked stages' steps; 0 for a shipped run), and the shipped run's ``commit`` and
     ``wall_s`` (`check`: every shipped file verified against its MANIFEST)."""
@@ -246,20 +247,21 @@ def run_status(study: Study, settings: Iterable[str] | None = None, exp: str = "
         got = None if snap is None else snapshots.progress_of(snap[1])
         snap_step = None if got is None else got.step
         rate = np.nan if got is None else got.rate
+        end = None if snap is None else sum(s.steps for s in r.spec.stages[:snap[0] + 1])
         left = (np.nan if got is None or got.step_start is None or not rate > 0 else
-                max(0, got.step_start + r.spec.stages[snap[0]].steps - got.step) / rate)
+                max(0, end - got.step) / rate)
         rows.append({"label": r.label, "run_key": r.spec.key, "state": state, "stages": len(r.spec.stages),
                      "steps": r.spec.total_steps, "banked": banked,
                      "snapshot_stage": None if snap is None else snap[0], "snapshot_step": snap_step,
                      "steps_done": snap_step if snap_step is not None else sum(s.steps for s in r.spec.stages[:banked]),
                      "snapshot_at": None if snap is None else datetime.fromtimestamp(
                          snap[1].stat().st_mtime, UTC).strftime("%Y-%m-%d %H:%M UTC"),
-                     "snapshot_rate": rate, "snapshot_stage_left_s": left,
+                     "snapshot_rate": rate, "snapshot_stage_left_s": left, "snapshot_stage_end": end,
                      "commit": None if m is None else m["commit"], "wall_s": np.nan if m is None else m["wall_s"]})
     return pd.DataFrame(rows, columns=["label", "run_key", "state", "stages", "steps", "banked", "snapshot_stage",
                                        "snapshot_step", "snapshot_at", "snapshot_rate", "snapshot_stage_left_s",
-                                       "steps_done", "commit", "wall_s"]).astype(
-        {"snapshot_stage": "Int64", "snapshot_step": "Int64"})
+                                       "snapshot_stage_end", "steps_done", "commit", "wall_s"]).astype(
+        {"snapshot_stage": "Int64", "snapshot_step": "Int64", "snapshot_stage_end": "Int64"})
 
 
 def nothing_shipped(study: Study, exp: str = "ant") -> str:

@@ -225,7 +225,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for row in status.itertuples():
             banked = [f"{row.banked} of {row.stages} stages banked here"] if row.banked else []
             if not pd.isna(row.snapshot_stage):  # (pandas' str column holds NaN, which is truthy, for none)
-                step = "" if pd.isna(row.snapshot_step) else f" at step {row.snapshot_step:,} of {row.steps:,}"
+                ends = "" if row.snapshot_stage_end == row.steps else f" (the stage ends at {row.snapshot_stage_end:,})"
+                step = "" if pd.isna(row.snapshot_step) else f" at step {row.snapshot_step:,} of {row.steps:,}{ends}"
                 pace = "" if pd.isna(row.snapshot_stage_left_s) else (
                     f", {row.snapshot_rate:,.0f} env steps/s so far: ~{prose.duration(row.snapshot_stage_left_s)} to"
                     f" the stage's end at that rate")

@@ -175,8 +175,8 @@ def test_snapshot_now_waits_for_the_runs_that_answer_after_its_request(tmp_path,
 
 
 def test_list_says_where_a_snapshot_stands_and_how_long_its_stage_has_left(tmp_path, monkeypatch, capsys):
-    """A run in training is listed with its snapshot's step, its stage's env steps/s so far (resumes included) and
-    the time to the stage's end at that rate; a snapshot that does not say its stage's start and time gives no
+    """A run in training is listed with its snapshot's step (and, where its stage ends before the run, the step it
+    ends at), its stage's env steps/s so far (resumes included) and the time to the stage's end at that rate; a snapshot that does not say its stage's start and time gives no
     pace."""
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     run = replications.runs(get_profile("ci"), ["a"], "room")[1]  # a static arm: one stage
@@ -192,6 +192,18 @@ def test_list_says_where_a_snapshot_stands_and_how_long_its_stage_has_left(tmp_p
     assert line.endswith(f"missing (stage 0 snapshotted at step 100 of {steps:,} on {row['snapshot_at']}, 25 env "
                          f"steps/s so far: ~{prose.duration((steps - 100) / 25.0)} to the stage's end at that rate; "
                          "a rerun resumes)"), line
+    grown = replications.runs(get_profile("ci"), ["a"], "room")[0]  # a grown arm: its stage 0 ends before the run
+    first, total = grown.spec.stages[0].steps, grown.spec.total_steps
+    assert len(grown.spec.stages) > 1 and first < total
+    grown_path = checkpoints.snapshot_path(paths.runs_dir("ci"), grown.spec.key, 0)
+    grown_path.parent.mkdir(parents=True)
+    snapshots.save(grown_path, {"timestep": 100, "step_start": 0, "wall_s": 4.0})
+    assert archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[
+        grown.label, "snapshot_stage_end"] == first
+    assert replicate.main(["list", "--exp", "room", "--scale", "ci", "--settings", "a"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(grown.label))
+    assert f"stage 0 snapshotted at step 100 of {total:,} (the stage ends at {first:,}) on " in line, line
+    assert f"~{prose.duration((first - 100) / 25.0)} to the stage's end" in line, line
     snapshots.save(path, {"timestep": 100})
     row = archive.run_status(Study.of("ci"), ["a"], "room").set_index("label").loc[run.label]
     assert np.isnan(row["snapshot_rate"]) and np.isnan(row["snapshot_stage_left_s"]) and row["snapshot_step"] == 100
