@@ -97,6 +97,9 @@ def test_the_readme_counts_the_shipped_room_runs(shipped_room_runs):
 
 
 def test_the_results_page_s_room_runs_are_what_the_shipped_runs_did(shipped_room_runs):
+    """docs/results.md's row of each shipped Room run states its numbers as `replicate_analysis.run_cells` writes
+    them, begins its "commit; wall time" cell with the commit the run was begun at and states its core-hours; its
+    count of shipped runs is the shipped runs'. The rest of the row (the sessions, what the run did) is prose."""
     text = (ROOT / "docs" / "results.md").read_text()
     _, found, rest = text.partition(RESULTS_RUN_HEADER + "\n")
     assert found, "docs/results.md has no table of the Room runs"
@@ -111,6 +114,7 @@ def test_the_results_page_s_room_runs_are_what_the_shipped_runs_did(shipped_room
         c, cells = replicate_analysis.run_cells(row), rows[row.label]
         assert cells[2].startswith(f"{c['final']}, {c['solved']}"), (row.label, cells[2])
         assert (cells[3], cells[4]) == (f"{c['first']}, {c['best']}, {c['last']}", c["share"]), row.label
+        assert cells[1].startswith(row.commit) and f"{c['hours']} core-hours" in cells[1], (row.label, cells[1])
     assert f"**Shipped: {len(rows)} of 30**" in text
 
 
