@@ -176,8 +176,8 @@ def test_snapshot_now_waits_for_the_runs_that_answer_after_its_request(tmp_path,
 
 def test_list_says_where_a_snapshot_stands_and_how_long_its_stage_has_left(tmp_path, monkeypatch, capsys):
     """A run in training is listed with its snapshot's step (and, where its stage ends before the run, the step it
-    ends at), its stage's env steps/s so far (resumes included) and the time to the stage's end at that rate; a snapshot that does not say its stage's start and time gives no
-    pace."""
+    ends at), its stage's env steps/s so far (resumes included) and the time to the stage's end at that rate; a
+    snapshot that does not say its stage's start and time gives no pace."""
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     run = replications.runs(get_profile("ci"), ["a"], "room")[1]  # a static arm: one stage
     steps = run.spec.stages[0].steps
