@@ -398,7 +398,8 @@ def cost_table(manifests: list[dict[str, Any]]) -> pd.DataFrame:
 
 
 RUN_LINE_HEADER = ("| run | final held-out return | held-out levels solved | best periodic return (step) "
-                   "| periodic episodes reaching the goal | core-hours |\n|---|---|---|---|---|---|")
+                   "| periodic episodes reaching the goal | lapses after the first periodic 10 of 10 "
+                   "| core-hours |\n|---|---|---|---|---|---|---|")
 """The head of the table of :func:`run_line` rows (the README's table of the Room runs)."""
 
 
@@ -408,14 +409,17 @@ def run_table(evals: pd.DataFrame, manifests: list[dict[str, Any]], exp: str = "
     ``label``; ``final_return`` (:func:`final_scores`: the mean over its last stage's held-out episodes);
     ``final_episodes``, and where the replication has :data:`SUCCESS` (:data:`METRICS`; NaN elsewhere)
     ``final_solved`` (of them, those that reach the goal) and ``periodic_success`` (the share of its periodic
-    evaluation episodes that do); ``stage_final_returns`` (each stage's held-out mean, for a run of several stages);
+    evaluation episodes that do), ``periodic_mastered_step`` (the first step at which every periodic episode reaches
+    it; NaN if none) and ``periodic_lapses`` (after that step, the spells of consecutive periodic evaluations in
+    which none does; NaN if never mastered);
+    ``stage_final_returns`` (each stage's held-out mean, for a run of several stages);
     of its periodic evaluations' mean returns ``periodic_first`` (at step 0), ``periodic_best`` with
     ``periodic_best_step`` (the first step it is reached at) and ``periodic_last``; ``core_hours`` (:func:`core_hours`
     of its MANIFEST among `manifests`, :func:`growlib.archive.run_manifests`), ``commit`` (its
     first 7 characters) and ``cpu``."""
     columns = ["setting", "approach", "seed", "label", "final_return", "final_episodes", "final_solved",
                "stage_final_returns", "periodic_first", "periodic_best", "periodic_best_step", "periodic_last",
-               "periodic_success", "core_hours", "commit", "cpu"]
+               "periodic_success", "periodic_mastered_step", "periodic_lapses", "core_hours", "commit", "cpu"]
     by_run = {(m["setting"], m.get("arm", m["approach"]), m["seed"]): m for m in manifests if not m["stale"]}
     has_success = SUCCESS in METRICS[exp]
     rows = []
@@ -427,6 +431,7 @@ def run_table(evals: pd.DataFrame, manifests: list[dict[str, Any]], exp: str = "
         curve = periodic.groupby("timestep")["return"].mean()
         stages = final.groupby("stage")["return"].mean()
         m = by_run.get((score.setting, score.approach, score.seed))
+        mastered, lapses = _mastery(periodic) if has_success else (np.nan, np.nan)
         rows.append({"setting": score.setting, "approach": score.approach, "seed": score.seed,
                      "label": f"{score.setting}/{score.approach}/seed{score.seed}", "final_return": score.score,
                      "final_episodes": len(last),
@@ -438,33 +443,56 @@ def run_table(evals: pd.DataFrame, manifests: list[dict[str, Any]], exp: str = "
                      "periodic_last": curve.iloc[-1] if len(curve) else np.nan,
                      "periodic_success": (periodic["status"] == SUCCESS).mean() if has_success and len(periodic)
                      else np.nan,
+                     "periodic_mastered_step": mastered, "periodic_lapses": lapses,
                      "core_hours": np.nan if m is None else core_hours(m),
                      "commit": "" if m is None else m["commit"][:7], "cpu": "" if m is None else m["machine"]["cpu"]})
     return pd.DataFrame(rows, columns=columns)
 
 
+def _mastery(periodic: pd.DataFrame) -> tuple[float, float]:
+    """Of one run's periodic episodes: the first step at which every episode reaches the goal, and the spells after
+    it of consecutive evaluations in which none does (NaN, NaN if no evaluation had every episode reach it)."""
+    share = (periodic["status"] == SUCCESS).groupby(periodic["timestep"]).mean().sort_index()
+    full = share.index[share.to_numpy() == 1.0]
+    if not len(full):
+        return np.nan, np.nan
+    none = (share[share.index > full[0]] == 0.0).to_numpy()
+    return float(full[0]), float(np.sum(none & ~np.concatenate([[False], none[:-1]])))
+
+
 def run_cells(row: Any) -> dict[str, str]:
     """One row of :func:`run_table` as the pages write its numbers: ``final`` (the final held-out return, 3
     decimals), ``solved`` (``k of n`` held-out levels), ``first``, ``best`` (with its first step: ``1.00 (525k)``)
-    and ``last`` of its periodic curve (2 decimals), ``share`` (of periodic episodes reaching the goal, in %) and
+    and ``last`` of its periodic curve (2 decimals), ``share`` (of periodic episodes reaching the goal, in %),
+    ``lapses`` (after the first evaluation in which every periodic episode reaches it, the spells in which none
+    does) and
     ``hours`` (core-hours); ``--`` where a run has none of them."""
     signed = prose.number
     step = row.periodic_best_step
+    lapses = row.periodic_lapses
     return {"final": signed(row.final_return, 3),
             "solved": "--" if pd.isna(row.final_solved) else f"{int(row.final_solved)} of {row.final_episodes}",
             "first": signed(row.periodic_first, 2), "last": signed(row.periodic_last, 2),
             "best": "--" if pd.isna(row.periodic_best) else f"{signed(row.periodic_best, 2)} ("
-            + (f"{step / 1e6:g}M" if step >= 1_000_000 else f"{step / 1e3:g}k") + ")",
+            + _step(step) + ")",
             "share": "--" if pd.isna(row.periodic_success) else f"{row.periodic_success:.0%}",
+            "lapses": "--" if pd.isna(lapses) else f"{int(lapses)}",
             "hours": "--" if pd.isna(row.core_hours) else f"{row.core_hours:.1f}"}
+
+
+def _step(step: float) -> str:
+    """An env step as the pages write it: ``525k``, ``1.65M``."""
+    return f"{step / 1e6:g}M" if step >= 1_000_000 else f"{step / 1e3:g}k"
 
 
 def run_line(row: Any) -> str:
     """One row of :func:`run_table` as a row of the README's table of runs (:data:`RUN_LINE_HEADER`): the label,
     the final held-out return, the held-out levels solved, the best periodic return with its first step, the share
-    of periodic episodes that reach the goal and the core-hours (:func:`run_cells`)."""
+    of periodic episodes that reach the goal, the lapses after the first evaluation in which all do, and the
+    core-hours (:func:`run_cells`)."""
     c = run_cells(row)
-    return f"| `{row.label}` | {c['final']} | {c['solved']} | {c['best']} | {c['share']} | {c['hours']} |"
+    return (f"| `{row.label}` | {c['final']} | {c['solved']} | {c['best']} | {c['share']} | {c['lapses']} "
+            f"| {c['hours']} |")
 
 
 PAGE_DIGITS: dict[tuple[str, str], int] = {("ant", "return"): 1, ("ant", "forward"): 1, ("room", "return"): 3,

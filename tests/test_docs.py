@@ -62,7 +62,7 @@ def test_a_stale_or_missing_block_is_named_and_a_page_without_one_is_not_written
     readme, results = tmp_path / "README.md", tmp_path / "docs" / "results.md"
     text = readme.read_text()
     runs = page_blocks.block(text, "room-runs")
-    assert runs and runs[2].count("|") == 7
+    assert runs and runs[2].count("|") == 8
     readme.write_text(text.replace(runs[2], runs[2].replace("%", "1%", 1)))
     results.write_text(results.read_text().replace("<!-- end: room-probes -->", ""))
     assert page_blocks.stale(tmp_path) == ["README.md: room-runs (stale)", "docs/results.md: room-probes (no block: "

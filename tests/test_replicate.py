@@ -844,13 +844,17 @@ def test_growth_text_on_known_rows():
 
 def test_run_table_on_known_episodes():
     """One grown run of two stages: periodic mean returns -1.5 (step 0), 1.0 (steps 10 and 30: the first is the
-    best's step), 0.5 (step 40, the last); its stages' held-out means 0.25 and 0.8 (the last: 4 of 5 episodes at 1.0
-    reach the goal, one times out at 0.0); 5 of its 8 periodic episodes reach the goal. Its MANIFEST: 7,200 s on 2
-    threads = 4 core-hours. A run without a finished last stage has no row; on Ant there is no success."""
+    best's step, and the first at which every episode reaches the goal), -2.0 (steps 20, 35 and 36: none does, in two
+    spells, the lapses after step 10), 0.5 (step 40, the last); its stages' held-out means 0.25 and 0.8 (the last: 4
+    of 5 episodes at 1.0 reach the goal, one times out at 0.0); 5 of its 14 periodic episodes reach the goal. Its
+    MANIFEST: 7,200 s on 2 threads = 4 core-hours. A run without a finished last stage has no row; on Ant there is
+    no success."""
     rows = [{"setting": "a", "approach": "grown-d4", "seed": 3, "stage": 0 if t < 30 else 1, "kind": "periodic",
              "timestep": t, "episode": ep, "return": r, "length": 10, "status": s}
             for t, pair in ((0, ((-1.0, "timeout"), (-2.0, "timeout"))), (10, ((1.0, "success"), (1.0, "success"))),
-                            (30, ((1.0, "success"), (1.0, "success"))), (40, ((1.0, "success"), (0.0, "timeout"))))
+                            (20, ((-2.0, "timeout"),) * 2), (30, ((1.0, "success"), (1.0, "success"))),
+                            (35, ((-2.0, "timeout"),) * 2), (36, ((-2.0, "timeout"),) * 2),
+                            (40, ((1.0, "success"), (0.0, "timeout"))))
             for ep, (r, s) in enumerate(pair)]
     rows += [{"setting": "a", "approach": "grown-d4", "seed": 3, "stage": 0, "kind": "final", "timestep": 30,
               "episode": ep, "return": r, "length": 10, "status": "success" if r == 1.0 else "timeout"}
@@ -869,11 +873,12 @@ def test_run_table_on_known_episodes():
     assert (row["final_return"], row["final_episodes"], row["final_solved"]) == (0.8, 5, 4)
     assert (row["periodic_first"], row["periodic_best"], row["periodic_best_step"], row["periodic_last"]) == (
         -1.5, 1.0, 10, 0.5)
-    assert (row["periodic_success"], row["core_hours"], row["commit"], row["cpu"]) == (5 / 8, 4.0, "0123456",
+    assert (row["periodic_success"], row["core_hours"], row["commit"], row["cpu"]) == (5 / 14, 4.0, "0123456",
                                                                                      "AMD EPYC")
+    assert (row["periodic_mastered_step"], row["periodic_lapses"]) == (10, 2)
     assert replicate_analysis.run_line(next(table.itertuples())) == (
-        "| `a/grown-d4/seed3` | 0.800 | 4 of 5 | 1.00 (0.01k) | 62% | 4.0 |")
+        "| `a/grown-d4/seed3` | 0.800 | 4 of 5 | 1.00 (0.01k) | 36% | 2 | 4.0 |")
     ant = replicate_analysis.run_table(pd.DataFrame(rows), [], exp="ant")
-    assert ant[["final_solved", "periodic_success", "core_hours"]].isna().all(axis=None)
+    assert ant[["final_solved", "periodic_success", "periodic_lapses", "core_hours"]].isna().all(axis=None)
     assert replicate_analysis.run_line(next(ant.itertuples())) == (
-        "| `a/grown-d4/seed3` | 0.800 | -- | 1.00 (0.01k) | -- | -- |")
+        "| `a/grown-d4/seed3` | 0.800 | -- | 1.00 (0.01k) | -- | -- | -- |")
