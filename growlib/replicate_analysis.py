@@ -83,17 +83,26 @@ def curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator) -> d
             for (s, a), df in periodic.groupby(["setting", "approach"])}
 
 
+def _seed_mean_curves(periodic: pd.DataFrame, column: str, n_resamples: int, rng: np.random.Generator,
+                      stream_suffix: str = "") -> dict[tuple[str, str], pd.DataFrame]:
+    """Per (setting, approach) of the `periodic` evaluation episodes: the mean over seeds of each seed's mean of
+    `column` per timestep, with a 95% bootstrap CI over seeds drawn from the :func:`arm_stream` of the arm's name
+    followed by `stream_suffix` (so that two quantities of one arm draw from separate streams)."""
+    out = {}
+    for (s, a), df in periodic.groupby(["setting", "approach"]):
+        per_seed = df.groupby(["seed", "timestep"])[column].mean().reset_index()
+        out[s, a] = mean_ci_over_seeds(per_seed, ["timestep"], column, n_resamples, 0.95,
+                                       arm_stream(rng, s, f"{a}{stream_suffix}"))
+    return out
+
+
 def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator,
                        ) -> dict[tuple[str, str], pd.DataFrame]:
     """Per (setting, approach): the mean squared action norm per step (Fig 5.17's quantity), the mean over seeds of
     each seed's mean over its periodic evaluation episodes, with a 95% bootstrap CI over seeds (each from its
     :func:`arm_stream`)."""
     periodic = evals[(evals["kind"] == "periodic") & evals["action_size"].notna()]
-    out = {}
-    for (s, a), df in periodic.groupby(["setting", "approach"]):
-        per_seed = df.groupby(["seed", "timestep"])["action_size"].mean().reset_index()
-        out[s, a] = mean_ci_over_seeds(per_seed, ["timestep"], "action_size", n_resamples, 0.95, arm_stream(rng, s, a))
-    return out
+    return _seed_mean_curves(periodic, "action_size", n_resamples, rng)
 
 
 def success_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str,
@@ -105,13 +114,8 @@ def success_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generat
     if SUCCESS not in METRICS[exp]:
         return {}
     periodic = evals[evals["kind"] == "periodic"]
-    out = {}
-    for (s, a), df in periodic.groupby(["setting", "approach"]):
-        solved = df.assign(**{SUCCESS: (df["status"] == SUCCESS).astype(float)})
-        per_seed = solved.groupby(["seed", "timestep"])[SUCCESS].mean().reset_index()
-        out[s, a] = mean_ci_over_seeds(per_seed, ["timestep"], SUCCESS, n_resamples, 0.95,
-                                       arm_stream(rng, s, f"{a}/{SUCCESS}"))
-    return out
+    solved = periodic.assign(**{SUCCESS: (periodic["status"] == SUCCESS).astype(float)})
+    return _seed_mean_curves(solved, SUCCESS, n_resamples, rng, f"/{SUCCESS}")
 
 
 def final_scores(evals: pd.DataFrame, metric: str = "return") -> pd.DataFrame:
