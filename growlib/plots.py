@@ -411,6 +411,51 @@ def update_diagnostics(df: pd.DataFrame, columns: Sequence[tuple[str, str]] = (
     return fig, axes[0]
 
 
+def run_successes(df: pd.DataFrame, growth_steps: Mapping[str, Sequence[int]] | None = None,
+                  notes: Mapping[tuple[str, int], str] | None = None, panel: tuple[float, float] = (2.3, 1.5),
+                  ) -> tuple[Figure, np.ndarray]:
+    """Each run's share of periodic evaluation episodes that reach the goal over training, one panel per run: a row
+    per approach (in order of appearance), a column per seed (in order), in the approach's style, with a black line
+    at each of the approach's growths (`growth_steps`: approach -> timesteps) and `notes` ((approach, seed) -> text,
+    e.g. its held-out levels solved) in the panel's title. What single runs did, so no band: where a mean over seeds
+    hides that one seed learned and another lost what it learned, these panels show it.
+
+    `df` is :func:`growlib.replicate_analysis.run_successes` output (columns ``approach, seed, timestep, reached,
+    episodes``). Returns ``(Figure, axes)``, ``axes[row, column]``; a cell whose approach has fewer seeds is hidden.
+    Artists per drawn panel: one Line2D of the share (``ax.lines[0]``), one filled area, one Line2D per growth."""
+    _require(df, ["approach", "seed", "timestep", "reached", "episodes"], "run_successes")
+    if df.empty:
+        raise ValueError("run_successes needs at least one run's periodic evaluations")
+    approaches = list(dict.fromkeys(df["approach"].astype(str)))
+    seeds = {a: sorted(df.loc[df["approach"] == a, "seed"].unique()) for a in approaches}
+    cols = max(len(s) for s in seeds.values())
+    fig, axes = plt.subplots(len(approaches), cols, figsize=(panel[0] * cols + 0.6, panel[1] * len(approaches) + 0.6),
+                             layout="constrained", squeeze=False, sharex=True, sharey=True)
+    styles = dict(zip(approaches, _styles(approaches), strict=True))
+    for row, approach in enumerate(approaches):
+        for col in range(cols):
+            ax = axes[row, col]
+            if col >= len(seeds[approach]):
+                ax.set_visible(False)
+                continue
+            seed = seeds[approach][col]
+            run = df[(df["approach"] == approach) & (df["seed"] == seed)].sort_values("timestep")
+            share = run["reached"] / run["episodes"]
+            color = styles[approach]["color"]
+            ax.plot(run["timestep"], share, linewidth=1.0, drawstyle="steps-mid", **styles[approach])
+            ax.fill_between(run["timestep"], share, step="mid", color=color, alpha=BAND_ALPHA, linewidth=0)
+            _vlines(ax, list((growth_steps or {}).get(approach, ())), GROWTH_COLOR, "growth", "-")
+            note = (notes or {}).get((approach, int(seed)))
+            ax.set_title(f"{approach} seed {seed}" + (f"\n{note}" if note else ""), fontsize=7)
+            ax.set_ylim(0.0, 1.02)
+            ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
+            ax.xaxis.set_major_formatter(EngFormatter())
+            ax.tick_params(labelsize=6)
+    fig.supxlabel("Environment interactions (timesteps)", fontsize=8)
+    fig.supylabel("Periodic episodes reaching the goal", fontsize=8)
+    return fig, axes
+
+
 def save(fig_or_ax: Figure | Axes, path: str | Path, scale: str, dpi: int = 200) -> list[Path]:
     """Write the figure as ``path.png`` and ``path.pdf`` with a small "scale=<scale>" stamp.
 

@@ -105,17 +105,30 @@ def action_size_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Gen
     return _seed_mean_curves(periodic, "action_size", n_resamples, rng)
 
 
+def run_successes(evals: pd.DataFrame, exp: str) -> pd.DataFrame:
+    """Per run (setting, approach, seed) and periodic evaluation (``timestep``) of a replication that records
+    :data:`SUCCESS` (:data:`METRICS`): ``reached``, how many of its ``episodes`` reach the goal (a time-out and a
+    death do not); empty (the same columns) elsewhere. One seed's curve, no estimate: what each run did."""
+    columns = ["setting", "approach", "seed", "timestep", "reached", "episodes"]
+    if SUCCESS not in METRICS[exp]:
+        return pd.DataFrame(columns=columns)
+    periodic = evals[evals["kind"] == "periodic"]
+    solved = periodic.assign(reached=(periodic["status"] == SUCCESS).astype(int))
+    runs = solved.groupby(["setting", "approach", "seed", "timestep"]).agg(reached=("reached", "sum"),
+                                                                           episodes=("reached", "size"))
+    return runs.reset_index()[columns]
+
+
 def success_curves(evals: pd.DataFrame, n_resamples: int, rng: np.random.Generator, exp: str,
                    ) -> dict[tuple[str, str], pd.DataFrame]:
     """Per (setting, approach) of a replication that records :data:`SUCCESS` (:data:`METRICS`; none elsewhere): the
-    share of each seed's periodic evaluation episodes that reach the goal, the mean over seeds with a 95% bootstrap
-    CI over seeds (what "solves" means: the return mixes the goal's +1 with time-outs at 0 and walls at -2), each
-    from the :func:`arm_stream` of the arm's name and ``success`` (the return curve's band stays as it was)."""
-    if SUCCESS not in METRICS[exp]:
-        return {}
-    periodic = evals[evals["kind"] == "periodic"]
-    solved = periodic.assign(**{SUCCESS: (periodic["status"] == SUCCESS).astype(float)})
-    return _seed_mean_curves(solved, SUCCESS, n_resamples, rng, f"/{SUCCESS}")
+    share of each seed's periodic evaluation episodes that reach the goal (:func:`run_successes`), the mean over
+    seeds with a 95% bootstrap CI over seeds (what "solves" means: the return mixes the goal's +1 with time-outs at
+    0 and walls at -2), each from the :func:`arm_stream` of the arm's name and ``success`` (the return curve's band
+    stays as it was)."""
+    runs = run_successes(evals, exp)
+    per_seed = runs.assign(**{SUCCESS: runs["reached"] / runs["episodes"]})
+    return _seed_mean_curves(per_seed, SUCCESS, n_resamples, rng, f"/{SUCCESS}")
 
 
 def final_scores(evals: pd.DataFrame, metric: str = "return") -> pd.DataFrame:

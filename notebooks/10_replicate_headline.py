@@ -22,7 +22,8 @@
 # `scale` make runs it at), per replication `<stem>` (`replicate_ant`,
 # `replicate_room`): `<stem>_training_<setting>_<grown>.{png,pdf}` (the pair, with its setting's reference arms beside
 # it, as the thesis's Fig 5.3 and A.1 draw the depth-1 baseline), `<stem>_success_<setting>_<grown>.{png,pdf}`
-# (MiniHack only: the same arms' share of periodic episodes reaching the goal) and
+# (MiniHack only: the same arms' share of periodic episodes reaching the goal; `<stem>_runs_success_<setting>`: each
+# run's, one panel a seed) and
 # `<stem>_action_size_<setting>.{png,pdf}`
 # where it has shipped runs (Ant only: MiniHack has no action size), and always (rows not run yet say so):
 # `tab_<stem>.{csv,tex}` (grown vs static on the return), `tab_<stem>_forward` (Ant: on forward progress),
@@ -150,6 +151,16 @@ for key, rep in replications.REPLICATIONS.items():
     plots.table_to_files(each, out / f"tab_{rep.stem}_runs", caption=f"{rep.description}: each shipped run, one "
                          f"seed ({replication_scale} length): a description, no estimate")
     display(each)
+    reached = replicate_analysis.run_successes(evals[key], key)  # MiniHack: each run's episodes reaching the goal
+    for setting, runs in reached.groupby("setting"):
+        done = each[each["setting"] == setting]
+        notes = {(r.approach, int(r.seed)): f"held-out: {r.final_solved:.0f} of {r.final_episodes:.0f} solved"
+                 for r in done.itertuples()}
+        growth = {a: replications.growth_steps(a, replication.profile, key) for a in runs["approach"].unique()}
+        fig, _ = plots.run_successes(runs, growth, notes)
+        fig.suptitle(f"{rep.env}, setting {setting}: each run's share of its 10 periodic episodes that reach the goal "
+                     "(one seed a panel; black: growth)", fontsize=9)
+        plots.save(fig, out / f"{rep.stem}_runs_success_{setting}", replication_scale)
 
 # %% [markdown]
 # ## Action size (Fig 5.17's quantity, Ant): mean squared action norm per step, per approach

@@ -259,3 +259,22 @@ def test_return_vs_flops_and_dormancy_labels():
     assert ax.get_ylabel() == "Dormant units (share)" and len(ax.lines) == 2
     with pytest.raises(ValueError, match="needs columns"):
         plots.return_vs_flops({"x": dorm})
+
+
+def test_run_successes_one_panel_per_run_its_share_and_growth() -> None:
+    rows = [("grown-d4", 0, t, r) for t, r in ((0, 1), (10, 5), (20, 10))] + [
+        ("grown-d4", 3, t, r) for t, r in ((0, 0), (10, 0), (20, 2))] + [("static-d4", 1, t, 10) for t in (0, 10, 20)]
+    df = pd.DataFrame(rows, columns=["approach", "seed", "timestep", "reached"]).assign(episodes=10)
+    fig, axes = plots.run_successes(df, {"grown-d4": [10], "static-d4": []}, {("grown-d4", 3): "held-out: 2 of 10"})
+    assert axes.shape == (2, 2) and not axes[1, 1].get_visible()  # static-d4 has one seed: its second cell hidden
+    grown0, grown3, static1 = axes[0, 0], axes[0, 1], axes[1, 0]
+    assert grown0.lines[0].get_ydata().tolist() == [0.1, 0.5, 1.0]
+    assert grown3.lines[0].get_ydata().tolist() == [0.0, 0.0, 0.2]
+    assert [line.get_xdata()[0] for line in grown0.lines[1:]] == [10]  # one growth line
+    assert len(static1.lines) == 1 and static1.lines[0].get_ydata().tolist() == [1.0, 1.0, 1.0]  # no growth
+    assert grown3.get_title() == "grown-d4 seed 3\nheld-out: 2 of 10" and static1.get_title() == "static-d4 seed 1"
+    assert grown0.lines[0].get_linestyle() != static1.lines[0].get_linestyle()  # the arm's style
+    with pytest.raises(ValueError, match="episodes"):
+        plots.run_successes(df.drop(columns="episodes"))
+    with pytest.raises(ValueError, match="at least one run"):
+        plots.run_successes(df.iloc[:0])

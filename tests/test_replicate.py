@@ -491,13 +491,14 @@ def test_notebook_10_runs_from_the_shipped_runs_alone(request, tmp_path, monkeyp
     if which == "shipped":
         assert (figures / "replicate_ant_training_a_grown-d8.png").is_file()
         assert (figures / "replicate_ant_action_size_a.png").is_file()
-        assert not list(figures.glob("replicate_ant_success_*"))  # Ant records no success
+        assert not list(figures.glob("replicate_ant_*success_*"))  # Ant records no success
         assert table["verdict"].iloc[0].startswith("inconclusive: 1 seed")
     else:
         assert set(table["verdict"]) == {"not run yet"}
     if which == "room shipped":
         assert (figures / "replicate_room_training_a_grown-d4.png").is_file()
         assert (figures / "replicate_room_success_a_grown-d4.png").is_file()  # MiniHack's success rate over training
+        assert (figures / "replicate_room_runs_success_a.png").is_file()  # and each run's, a panel a seed
         assert room["verdict"].iloc[0].startswith("inconclusive: 1 seed")
         modes = pd.read_csv(figures / "tab_replicate_room_policy_modes.csv")  # the runs' probes, shipped with them
         assert list(modes["mode"]) == list(probes.MODES) * 2 and (figures / "replicate_room_policy_modes.png").is_file()
@@ -765,6 +766,24 @@ def test_success_curves_on_known_episodes():
     assert list(got["mean"]) == pytest.approx([0.75, 0.0])
     assert 0.5 <= got["lo"].iloc[0] <= 0.75 <= got["hi"].iloc[0] <= 1.0 and got["hi"].iloc[1] == 0.0
     assert replicate_analysis.success_curves(evals, 200, np.random.default_rng(0), "ant") == {}
+
+
+def test_run_successes_on_known_episodes():
+    """Per run and periodic evaluation, how many of its episodes reach the goal (a time-out and a death do not; a
+    held-out episode is not periodic); none for a replication that does not record success."""
+    ends = {("static-d1", 0, 0): ["success", "timeout", "death"], ("static-d1", 0, 10): ["success"] * 3,
+            ("grown-d4", 2, 10): ["death", "timeout"]}
+    evals = pd.DataFrame([{"setting": "a", "approach": a, "seed": seed, "stage": 0, "kind": "periodic",
+                           "timestep": t, "episode": ep, "return": 0.0, "status": end}
+                          for (a, seed, t), each in ends.items() for ep, end in enumerate(each)]
+                         + [{"setting": "a", "approach": "grown-d4", "seed": 2, "stage": 0, "kind": "final",
+                             "timestep": 10, "episode": 0, "return": 1.0, "status": "success"}])
+    got = replicate_analysis.run_successes(evals, "room")
+    assert [tuple(r) for r in got.itertuples(index=False)] == [("a", "grown-d4", 2, 10, 0, 2),
+                                                               ("a", "static-d1", 0, 0, 1, 3),
+                                                               ("a", "static-d1", 0, 10, 3, 3)]
+    ant = replicate_analysis.run_successes(evals, "ant")
+    assert ant.empty and list(ant.columns) == list(got.columns)
 
 
 def test_cost_table_on_known_manifests():
