@@ -151,11 +151,20 @@ for key, rep in replications.REPLICATIONS.items():
     plots.table_to_files(each, out / f"tab_{rep.stem}_runs", caption=f"{rep.description}: each shipped run, one "
                          f"seed ({replication_scale} length): a description, no estimate")
     display(each)
-    reached = replicate_analysis.run_successes(evals[key], key)  # MiniHack: each run's episodes reaching the goal
+
+# %% [markdown]
+# ## Each run's success over training (MiniHack)
+# Per setting, one panel per shipped run (a row per arm, a column per seed): the share of its 10 periodic episodes
+# that reach the goal at each evaluation, its held-out levels solved in the title. Where the mean over seeds hides
+# which seed learned, when, and which lost it again, these show it; a description of single runs.
+
+# %%
+for key, rep in replications.REPLICATIONS.items():
+    reached = replicate_analysis.run_successes(evals[key], key)  # empty where the replication records no success
+    each = replicate_analysis.run_table(evals[key], archive.run_manifests(replication, exp=key), exp=key)
     for setting, runs in reached.groupby("setting"):
-        done = each[each["setting"] == setting]
         notes = {(r.approach, int(r.seed)): f"held-out: {r.final_solved:.0f} of {r.final_episodes:.0f} solved"
-                 for r in done.itertuples()}
+                 for r in each[each["setting"] == setting].itertuples()}
         growth = {a: replications.growth_steps(a, replication.profile, key) for a in runs["approach"].unique()}
         fig, _ = plots.run_successes(runs, growth, notes)
         fig.suptitle(f"{rep.env}, setting {setting}: each run's share of its 10 periodic episodes that reach the goal "
