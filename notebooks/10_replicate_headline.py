@@ -117,7 +117,8 @@ for key, rep in replications.REPLICATIONS.items():
                                         ylabel="Success rate (mean over seeds)")
             ax.legend(frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
             ax.set_title(f"{rep.env}, setting {setting.name}: {grown} vs {static}{refs}:\nsuccess rate, the share of "
-                         "each seed's 10 periodic episodes that reach the goal", fontsize=9)
+                         f"each seed's {replication.profile.eval_episodes} periodic episodes that reach the goal",
+                         fontsize=9)
             plots.save(ax, out / f"{rep.stem}_success_{setting.name}_{grown}", replication_scale)
 plt.show()
 
@@ -154,7 +155,7 @@ for key, rep in replications.REPLICATIONS.items():
 
 # %% [markdown]
 # ## Each run's success over training (MiniHack)
-# Per setting, one panel per shipped run (a row per arm, a column per seed): the share of its 10 periodic episodes
+# Per setting, one panel per shipped run (a row per arm, a column per seed): the share of its periodic episodes
 # that reach the goal at each evaluation, its held-out levels solved in the title. Where the mean over seeds hides
 # which seed learned, when, and which lost it again, these show it; a description of single runs.
 
@@ -167,8 +168,8 @@ for key, rep in replications.REPLICATIONS.items():
                  for r in each[each["setting"] == setting].itertuples()}
         growth = {a: replications.growth_steps(a, replication.profile, key) for a in runs["approach"].unique()}
         fig, _ = plots.run_successes(runs, growth, notes)
-        fig.suptitle(f"{rep.env}, setting {setting}: each run's share of its 10 periodic episodes that reach the goal "
-                     "(one seed a panel; black: growth)", fontsize=9)
+        fig.suptitle(f"{rep.env}, setting {setting}: each run's share of its {replication.profile.eval_episodes} "
+                     "periodic episodes that reach the goal (one seed a panel; black: growth)", fontsize=9)
         plots.save(fig, out / f"{rep.stem}_runs_success_{setting}", replication_scale)
 
 # %% [markdown]
