@@ -211,7 +211,7 @@ def choose(study: Study, n: int | None, seed: int = 0, cheapest: bool = False) -
     df = archive.shipped_trials(study)
     if df.empty or n is None:
         return df
-    here = df["cpu"].map(shipping.same_cpu)
+    here = df["cpu_kind"].map(shipping.same_cpu)
     df = df[here].reset_index(drop=True) if here.any() else df
     profile = study.profile
     if cheapest:
@@ -252,7 +252,7 @@ def verify_hpos(study: Study, n: int | None = 3, seed: int = 0, cheapest: bool =
             what = f"{row['experiment']}/{row['approach']} trial {row['trial']} (budget {row['budget']})"
             fn = TrialFunction(experiment(row["experiment"]).approach(row["approach"]), profile, tmp)
             result = fn(json.loads(row["config"]), int(row["budget"]), 0)
-            lines.append(shipping.verify_line(what, _trial_difference(row, fn, result), row["cpu"],
+            lines.append(shipping.verify_line(what, _trial_difference(row, fn, result), row["cpu_kind"],
                                               "cost, per-seed costs and evaluation rows bit-identical"))
     return lines
 
@@ -290,7 +290,7 @@ def verify_runs(study: Study, labels: Sequence[str] | None = None, stages: int |
         return steps if steps is not None else sum(s.steps for s in run.spec.stages[:upto(run)])
 
     current = [label for label, m in by_label.items() if not m["stale"]]
-    here = [label for label in current if shipping.same_cpu(by_label[label]["machine"]["cpu"])]
+    here = [label for label in current if shipping.same_cpu(shipping.cpu_kind(by_label[label]["machine"]))]
     # stable among equals; where every shipped run is stale, the first, which is reported so
     chosen = list(labels) if labels else (sorted(here or current, key=retrain_steps) or list(by_label))[:1]
     lines = []
@@ -313,7 +313,7 @@ def verify_runs(study: Study, labels: Sequence[str] | None = None, stages: int |
                   "(return as %.17g)")
             shipped = pd.read_csv(Path(m["path"]) / "evaluations.csv", float_precision="round_trip")
             lines.append(shipping.verify_line(label, evaluation_difference(shipped, result, n, upto_step),
-                                              m["machine"]["cpu"], ok))
+                                              shipping.cpu_kind(m["machine"]), ok))
     return lines
 
 

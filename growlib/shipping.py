@@ -41,40 +41,68 @@ def commit() -> str:
 
 
 def machine() -> dict[str, Any]:
-    """This machine: cores, CPU model, Python version."""
-    model = platform.processor() or "unknown"
+    """This machine: cores, CPU model name, CPU kind (:func:`cpu_kind_of`), Python version."""
+    model, cpuinfo = platform.processor() or "unknown", ""
     try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        model = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), model)
+        cpuinfo = Path("/proc/cpuinfo").read_text()
     except OSError:
         pass
-    return {"cores": os.cpu_count(), "cpu": model, "python": platform.python_version()}
+    model = _cpuinfo_field(cpuinfo, "model name") or model
+    return {"cores": os.cpu_count(), "cpu": model, "cpu_kind": cpu_kind_of(model, cpuinfo),
+            "python": platform.python_version()}
 
 
-def same_cpu(cpu: str) -> bool:
-    """Whether `cpu` (a MANIFEST's ``machine.cpu``) is this machine's CPU kind, the only one that reproduces a
-    result bit for bit (:func:`verify_line`)."""
-    return cpu == machine()["cpu"]
+def _cpuinfo_field(cpuinfo: str, name: str) -> str | None:
+    """The first value of field `name` in the text of ``/proc/cpuinfo`` (None without it)."""
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() == name:
+            return value.strip()
+    return None
+
+
+def cpu_kind_of(model: str, cpuinfo: str) -> str:
+    """The CPU kind of a machine whose CPU model name is `model` and whose ``/proc/cpuinfo`` reads `cpuinfo`: the
+    model name with the x86 family and model numbers, which name its microarchitecture. A model name alone does not:
+    virtual machines report ``AMD EPYC`` for several generations, and their float arithmetic differs (measured:
+    Room run ``a/grown-d4/seed0``, shipped on 2026-12-18 from an ``AMD EPYC``, retrains at 0b86ab3 and at 65e1223
+    alike to a different return at its third periodic evaluation on an ``AMD EPYC (family 26, model 2)``, where
+    ``a/static-d1/seed0``, shipped on 2026-12-22 from an ``AMD EPYC``, retrains bit for bit)."""
+    family, number = _cpuinfo_field(cpuinfo, "cpu family"), _cpuinfo_field(cpuinfo, "model")
+    return model if family is None or number is None else f"{model} (family {family}, model {number})"
+
+
+def cpu_kind(record: dict[str, Any]) -> str:
+    """The CPU kind a machine record (:func:`machine`, as a MANIFEST keeps it) names; a record from before the
+    kind was recorded names its model name only, which this says, so it is never taken for this machine's kind."""
+    return record.get("cpu_kind") or f"{record.get('cpu', 'unknown')} (family and model not recorded)"
+
+
+def same_cpu(kind: str) -> bool:
+    """Whether CPU `kind` (:func:`cpu_kind` of a MANIFEST's machine) is this machine's, the only kind that
+    reproduces a result bit for bit (:func:`verify_line`)."""
+    return kind == cpu_kind(machine())
 
 
 OTHER_CPU = "OTHER-CPU"
 """How a verify line starts for a retrained result that differs from one shipped from another CPU kind."""
 
 
-def verify_line(what: str, difference: str | None, shipped_cpu: str, ok: str) -> str:
-    """The verify line of `what`, retrained here and compared with what a machine whose CPU is `shipped_cpu`
-    shipped: ``OK {ok}`` when it matches bit for bit (`difference` None); else ``MISMATCH`` naming the
-    `difference` on the same CPU kind, and :data:`OTHER_CPU` on another kind, which is not a failure. PPO's float
-    arithmetic differs between CPU kinds and the difference grows within one stage (measured: the pinned tiny Ant
-    run of ``tests/test_train.py`` ends at 1005.7917 on ``Intel(R) Xeon(R) Processor`` and 1003.6679 on
-    ``AMD EPYC``), so only the CPU kind that made a result can check it bit for bit."""
+def verify_line(what: str, difference: str | None, shipped_kind: str, ok: str) -> str:
+    """The verify line of `what`, retrained here and compared with what a machine of CPU kind `shipped_kind`
+    (:func:`cpu_kind`) shipped: ``OK {ok}`` when it matches bit for bit (`difference` None); else ``MISMATCH``
+    naming the `difference` on the same CPU kind, and :data:`OTHER_CPU` on another kind (or one not recorded),
+    which is not a failure. PPO's float arithmetic differs between CPU kinds and the difference grows within one
+    stage (measured: the pinned tiny Ant run of ``tests/test_train.py`` ends at 1005.7917 on ``Intel(R) Xeon(R)
+    Processor`` and 1003.6679 on ``AMD EPYC``; :func:`cpu_kind_of` for two ``AMD EPYC`` kinds), so only the CPU
+    kind that made a result can check it bit for bit."""
     if difference is None:
         return f"OK {what}: {ok}"
-    if same_cpu(shipped_cpu):
+    if same_cpu(shipped_kind):
         return f"MISMATCH {what}: {difference}"
-    return (f"{OTHER_CPU} {what}: {difference}; shipped from a {shipped_cpu!r} CPU, this one is "
-            f"{machine()['cpu']!r}, whose float arithmetic may differ: not a failure, only the CPU kind that made it "
-            "checks it bit for bit")
+    return (f"{OTHER_CPU} {what}: {difference}; shipped from a {shipped_kind!r} CPU, this one is "
+            f"{cpu_kind(machine())!r}, whose float arithmetic may differ: not a failure, only the CPU kind that made "
+            "it checks it bit for bit")
 
 
 def verified(lines: list[str]) -> bool:

@@ -136,11 +136,27 @@ def test_a_difference_from_what_another_cpu_kind_shipped_is_named_not_failed(hpo
     trial = _move_a_shipped_cost()
     args = ["verify", "--scale", "ci", "--n", "1", "--cheapest"]
     assert ship.main(args) == 1
-    monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "Another CPU", "python": "3.11.7"})
+    monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "Another CPU",
+                                                      "cpu_kind": "Another CPU (family 1, model 2)", "python": "3"})
     [line] = ship.verify_hpos(Study.of("ci"), 1, cheapest=True, scratch=tmp_path)
     assert line.startswith(f"{shipping.OTHER_CPU} {EXP}/{APPROACH} trial {trial} (budget 1): cost"), line
-    assert "this one is 'Another CPU'" in line and ship.main(args) == 0
+    assert "this one is 'Another CPU (family 1, model 2)'" in line and ship.main(args) == 0
     assert not shipping.verified(["OK a", "MISMATCH b"]) and shipping.verified([line, "OK a"])
+
+
+def test_a_cpu_kind_is_its_microarchitecture_not_its_model_name_alone():
+    """Virtual machines report one model name (``AMD EPYC``) for CPU generations whose float arithmetic differs, so
+    a kind adds the x86 family and model; a record without them (shipped before kinds were recorded) names a kind
+    that no machine is, so a difference from it is never called a failure."""
+    amd = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\n"
+    assert shipping.cpu_kind_of("AMD EPYC", amd) == "AMD EPYC (family 26, model 2)"
+    assert shipping.cpu_kind_of("AMD EPYC", amd.replace("cpu family\t: 26", "cpu family\t: 25")) != \
+        shipping.cpu_kind_of("AMD EPYC", amd)
+    assert shipping.cpu_kind_of("Neoverse", "processor\t: 0\nBogoMIPS\t: 50.00\n") == "Neoverse"
+    here = shipping.machine()
+    assert shipping.cpu_kind(here) == here["cpu_kind"] and shipping.same_cpu(shipping.cpu_kind(here))
+    legacy = shipping.cpu_kind({"cores": 2, "cpu": here["cpu"], "python": "3.11.7"})
+    assert legacy == f"{here['cpu']} (family and model not recorded)" and not shipping.same_cpu(legacy)
 
 
 def test_a_result_changing_commit_makes_shipped_hpos_stale_not_wrong(hpo_root, tmp_path, monkeypatch):

@@ -279,21 +279,27 @@ def test_ci_replication_runs_ships_checks_and_verifies(shipped_ci, tmp_path, mon
 def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, monkeypatch):
     """By default verify retrains the run cheapest to retrain (grown-d8's 256-step first stage, static-d8's
     2,048) of those shipped from this machine's CPU kind; a difference from a run of another kind is an OTHER-CPU
-    line, not a failure (`make verify-replicate`'s exit status 0)."""
+    line, not a failure (`make verify-replicate`'s exit status 0). A MANIFEST that names this machine's CPU model
+    but not its kind (shipped before kinds were recorded) is not taken for this kind: one model name covers
+    several microarchitectures (shipping.cpu_kind_of)."""
     shutil.copytree(shipped_ci / "results", tmp_path / "results")
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     folder = archive.shipped_dir(Study.of("ci")) / "a" / "grown-d8" / "seed0"
     manifest = json.loads((folder / "MANIFEST.json").read_text())
-    (folder / "MANIFEST.json").write_text(json.dumps({**manifest, "machine": {**manifest["machine"],
-                                                                               "cpu": "Another CPU"}}))
+    model = shipping.machine()["cpu"]
+    (folder / "MANIFEST.json").write_text(json.dumps({**manifest, "machine": {"cores": 2, "cpu": model}}))
     [line] = ship.verify_runs(Study.of("ci"), None, stages=1, scratch=tmp_path)
-    assert line.startswith("OK a/static-d8/seed0:"), line  # grown-d8 is cheaper, but from another CPU kind
+    assert line.startswith("OK a/static-d8/seed0:"), line  # grown-d8 is cheaper, but of a kind not recorded
     df = pd.read_csv(folder / "evaluations.csv", float_precision="round_trip")
     df.loc[0, "return"] = np.nextafter(df.loc[0, "return"], np.inf)
     df.to_csv(folder / "evaluations.csv", index=False, float_format="%.17g")
     [line] = ship.verify_runs(Study.of("ci"), ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
     assert line.startswith("OTHER-CPU a/grown-d8/seed0: evaluation row 0 return"), line
-    assert "shipped from a 'Another CPU' CPU" in line and shipping.verified([line])
+    assert f"shipped from a '{model} (family and model not recorded)' CPU" in line and shipping.verified([line])
+    (folder / "MANIFEST.json").write_text(json.dumps(manifest))  # this machine's kind: the same difference fails
+    [line] = ship.verify_runs(Study.of("ci"), ["a/grown-d8/seed0"], stages=1, scratch=tmp_path)
+    assert line.startswith("MISMATCH a/grown-d8/seed0: evaluation row 0 return"), line
+    assert not shipping.verified([line])
     monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "A third CPU", "python": "3"})
     # retrains grown-d8: cheapest, none from this CPU
     assert ship.main(["verify", "--exp", "ant", "--scale", "ci"]) == 0
