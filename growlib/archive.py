@@ -181,9 +181,11 @@ def _keys(approach: Any, config: dict[str, Any], profile: ScaleProfile) -> list[
 
 def shipped_trials(study: Study) -> pd.DataFrame:
     """Every trial of the current (not stale) shipped HPOs of `study`'s scale, with its HPO's MANIFEST ``path``,
-    ``cpu`` (the model name) and ``cpu_kind`` (:func:`growlib.shipping.cpu_kind`)."""
+    ``cpu`` (the model name), ``cpu_kind`` (:func:`growlib.shipping.cpu_kind`) and ``cpu_rank`` (how near that is to
+    this machine's: :func:`growlib.shipping.cpu_rank`)."""
     frames = [read_only_frame(Path(m["path"]) / "store.sqlite", "SELECT * FROM trials").assign(
-        path=m["path"], cpu=m["machine"]["cpu"], cpu_kind=shipping.cpu_kind(m["machine"]))
+        path=m["path"], cpu=m["machine"]["cpu"], cpu_kind=shipping.cpu_kind(m["machine"]),
+        cpu_rank=shipping.cpu_rank(m["machine"]))
         for m in shipped(study) if not _is_stale(m, study.profile)]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 

@@ -206,13 +206,12 @@ def _retrain_cost(row: pd.Series, profile: ScaleProfile) -> int:
 def choose(study: Study, n: int | None, seed: int = 0, cheapest: bool = False) -> pd.DataFrame:
     """The shipped trials :func:`verify_hpos` retrains: `n` drawn with `seed` (None: all), or the `n` cheapest to
     retrain (a multi-fidelity trial at budget b retrains its runs' first b stages); drawn from the trials shipped
-    from this machine's CPU kind where there are any, since only those are checked bit for bit
-    (:func:`growlib.shipping.verify_line`)."""
+    from the CPU nearest this machine's (:func:`growlib.shipping.cpu_rank`: this kind where there are any, since
+    only those are checked bit for bit, :func:`growlib.shipping.verify_line`; else this model name)."""
     df = archive.shipped_trials(study)
     if df.empty or n is None:
         return df
-    here = df["cpu_kind"].map(shipping.same_cpu)
-    df = df[here].reset_index(drop=True) if here.any() else df
+    df = df[df["cpu_rank"] == df["cpu_rank"].min()].reset_index(drop=True)
     profile = study.profile
     if cheapest:
         df = df.assign(cost_steps=[_retrain_cost(r, profile) for _, r in df.iterrows()])
@@ -277,8 +276,9 @@ def verify_runs(study: Study, labels: Sequence[str] | None = None, stages: int |
     instead: the first `steps` env steps of stage 0 (:func:`prefix_spec`), whose periodic evaluations are compared
     with the shipped run's up to the prefix's last (a whole Room stage is 500k-2M steps; the learning rate and clip
     range are constant, so a prefix is the run's beginning bit for bit). `labels` default to the current run
-    cheapest to retrain, of those shipped from this machine's CPU kind where there are any (only they are checked
-    bit for bit). One line per run (:func:`growlib.shipping.verify_line`; ``STALE`` runs are not retrained)."""
+    cheapest to retrain, of those shipped from the CPU nearest this machine's (:func:`growlib.shipping.cpu_rank`:
+    this kind where there are any, since only they are checked bit for bit; else this model name). One line per
+    run (:func:`growlib.shipping.verify_line`; ``STALE`` runs are not retrained)."""
     by_label = {m["label"]: m for m in archive.run_manifests(study, exp=exp)}
     all_runs = {r.label: r for r in runs(study.profile, exp=exp)}
 
@@ -290,9 +290,9 @@ def verify_runs(study: Study, labels: Sequence[str] | None = None, stages: int |
         return steps if steps is not None else sum(s.steps for s in run.spec.stages[:upto(run)])
 
     current = [label for label, m in by_label.items() if not m["stale"]]
-    here = [label for label in current if shipping.same_cpu(shipping.cpu_kind(by_label[label]["machine"]))]
     # stable among equals; where every shipped run is stale, the first, which is reported so
-    chosen = list(labels) if labels else (sorted(here or current, key=retrain_steps) or list(by_label))[:1]
+    nearest = sorted(current, key=lambda label: (shipping.cpu_rank(by_label[label]["machine"]), retrain_steps(label)))
+    chosen = list(labels) if labels else (nearest or list(by_label))[:1]
     lines = []
     with tempfile.TemporaryDirectory(dir=scratch) as tmp:
         for label in chosen:

@@ -84,6 +84,16 @@ def same_cpu(kind: str) -> bool:
     return kind == cpu_kind(machine())
 
 
+def cpu_rank(record: dict[str, Any]) -> int:
+    """How near the CPU of machine record `record` is to this machine's, for choosing what to retrain: 0 this kind
+    (checked bit for bit), 1 this model name with no kind recorded (it may be this kind: a result that matches is
+    ``OK``, one that differs is :data:`OTHER_CPU`), 2 another CPU."""
+    here = machine()
+    if same_cpu(cpu_kind(record)):
+        return 0
+    return 1 if not record.get("cpu_kind") and record.get("cpu") == here["cpu"] else 2
+
+
 OTHER_CPU = "OTHER-CPU"
 """How a verify line starts for a retrained result that differs from one shipped from another CPU kind."""
 

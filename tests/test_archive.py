@@ -157,6 +157,8 @@ def test_a_cpu_kind_is_its_microarchitecture_not_its_model_name_alone():
     assert shipping.cpu_kind(here) == here["cpu_kind"] and shipping.same_cpu(shipping.cpu_kind(here))
     legacy = shipping.cpu_kind({"cores": 2, "cpu": here["cpu"], "python": "3.11.7"})
     assert legacy == f"{here['cpu']} (family and model not recorded)" and not shipping.same_cpu(legacy)
+    assert [shipping.cpu_rank(r) for r in (here, {"cpu": here["cpu"]}, {"cpu": "Another CPU"},
+                                            {"cpu": here["cpu"], "cpu_kind": "x (family 1, model 2)"})] == [0, 1, 2, 2]
 
 
 def test_a_result_changing_commit_makes_shipped_hpos_stale_not_wrong(hpo_root, tmp_path, monkeypatch):

@@ -303,6 +303,16 @@ def test_verify_prefers_runs_shipped_from_this_cpu_kind(shipped_ci, tmp_path, mo
     monkeypatch.setattr(shipping, "machine", lambda: {"cores": 2, "cpu": "A third CPU", "python": "3"})
     # retrains grown-d8: cheapest, none from this CPU
     assert ship.main(["verify", "--exp", "ant", "--scale", "ci"]) == 0
+    monkeypatch.undo()
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    static = folder.parent.parent / "static-d8" / "seed0"
+    other = {"cores": 2, "cpu": "Another CPU", "cpu_kind": "Another CPU (family 1, model 2)"}
+    (folder / "MANIFEST.json").write_text(json.dumps({**manifest, "machine": other}))
+    static_manifest = json.loads((static / "MANIFEST.json").read_text())
+    (static / "MANIFEST.json").write_text(json.dumps({**static_manifest, "machine": {"cores": 2, "cpu": model}}))
+    # none of this kind: the one of this model name with no kind recorded (it may be this kind), not the cheapest
+    [line] = ship.verify_runs(Study.of("ci"), None, stages=1, scratch=tmp_path)
+    assert line.startswith("OK a/static-d8/seed0:"), line
 
 
 def test_ci_room_replication_runs_ships_lists_and_verifies(shipped_room_ci, tmp_path, monkeypatch, capsys):

@@ -424,8 +424,10 @@ def test_many_threads_open_a_fresh_store_at_once(tmp_path):
         assert sqlite3.connect(path).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
 
 
-# The result of one tiny run at the current COMPUTATION_VERSION, per CPU kind (`shipping.machine()["cpu"]`) of
-# this project's 2-core x86_64 machines: float arithmetic differs between CPU kinds (growlib.shipping.other_cpu).
+# The result of one tiny run at the current COMPUTATION_VERSION, per CPU model name (`shipping.machine()["cpu"]`) of
+# this project's 2-core x86_64 machines: float arithmetic differs between CPU kinds (growlib.shipping.cpu_kind_of).
+# Keyed by the model name, not the kind: the pins are rounded to 4 decimals, and the AMD EPYC one has held on every
+# AMD EPYC kind seen, (family 26, model 2) included, where full Room runs differ at 1e-2 (docs/reproducibility.md).
 # A commit that changes it must bump growlib.specs.COMPUTATION_VERSION (so cached and shipped runs of the old
 # computation are no longer taken for current ones) and then update these pins.
 # The two Intel names have passed the same pin (made on the first, 2026-12-16; CI passed on the second, 2026-12-17).
