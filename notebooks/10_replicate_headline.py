@@ -145,8 +145,10 @@ for key, rep in replications.REPLICATIONS.items():
 # is these rows: `python -m growlib.replicate runs --exp room`).
 
 # %%
+run_tables = {key: replicate_analysis.run_table(evals[key], archive.run_manifests(replication, exp=key), exp=key)
+              for key in replications.REPLICATIONS}
 for key, rep in replications.REPLICATIONS.items():
-    each = replicate_analysis.run_table(evals[key], archive.run_manifests(replication, exp=key), exp=key)
+    each = run_tables[key]
     if each.empty:
         continue
     plots.table_to_files(each, out / f"tab_{rep.stem}_runs", caption=f"{rep.description}: each shipped run, one "
@@ -162,7 +164,7 @@ for key, rep in replications.REPLICATIONS.items():
 # %%
 for key, rep in replications.REPLICATIONS.items():
     reached = replicate_analysis.run_successes(evals[key], key)  # empty where the replication records no success
-    each = replicate_analysis.run_table(evals[key], archive.run_manifests(replication, exp=key), exp=key)
+    each = run_tables[key]
     for setting, runs in reached.groupby("setting"):
         notes = {(r.approach, int(r.seed)): f"held-out: {r.final_solved:.0f} of {r.final_episodes:.0f} solved"
                  for r in each[each["setting"] == setting].itertuples()}
